@@ -1,0 +1,1 @@
+"""uavfl common: the simulated cellular world shared by clients, server and planner."""

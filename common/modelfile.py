@@ -1,0 +1,180 @@
+"""The model file: safetensors weights plus metadata, written atomically, verified on load."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
+
+from common.model import ModelSpec, OutageNet, build_model, set_weights
+
+FORMAT = "uavfl-outage-model"
+FORMAT_VERSION = "1"
+MAX_FILE_BYTES = 64 * 1024 * 1024
+
+
+class ModelFileError(ValueError):
+    """A model file is missing, corrupt, foreign or inconsistent."""
+
+
+@dataclass(frozen=True)
+class ModelMeta:
+    """Metadata carried inside every model file."""
+
+    round: int
+    scenario_name: str
+    scenario_sha256: str
+    spec: ModelSpec
+    created_at: str = field(default_factory=lambda: datetime.now(UTC).isoformat())
+    metrics: dict[str, float] = field(default_factory=dict)
+    version: str = ""  # filled in from the weights when saved
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "version": self.version,
+            "round": self.round,
+            "created_at": self.created_at,
+            "scenario_name": self.scenario_name,
+            "scenario_sha256": self.scenario_sha256,
+            "spec": self.spec.to_dict(),
+            "metrics": dict(self.metrics),
+        }
+
+
+def _weights_digest(weights: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(weights):
+        arr = np.ascontiguousarray(weights[k], dtype=np.float32)
+        h.update(k.encode())
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename over the target."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes, ModelMeta]:
+    """Serialise weights + metadata; returns the bytes and the metadata with its version."""
+    for k, v in weights.items():
+        if not np.all(np.isfinite(v)):
+            raise ModelFileError(f"refusing to write a model with non-finite weights in {k}")
+    digest = _weights_digest(weights)
+    meta = ModelMeta(
+        round=meta.round,
+        scenario_name=meta.scenario_name,
+        scenario_sha256=meta.scenario_sha256,
+        spec=meta.spec,
+        created_at=meta.created_at,
+        metrics=meta.metrics,
+        version=f"r{meta.round:04d}-{digest[:12]}",
+    )
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "weights_sha256": digest,
+        "meta": json.dumps(meta.to_dict(), sort_keys=True),
+    }
+    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in weights.items()}
+    return st_save(tensors, metadata=header), meta
+
+
+def save_model(path: str | Path, weights: dict[str, np.ndarray], meta: ModelMeta) -> ModelMeta:
+    """Atomically write a model file; a failure leaves any previous file untouched."""
+    data, meta = encode_model(weights, meta)
+    atomic_write_bytes(Path(path), data)
+    return meta
+
+
+def _read_header(data: bytes) -> dict[str, str]:
+    if len(data) < 8:
+        raise ModelFileError("file is too short to be a model file")
+    n = int.from_bytes(data[:8], "little")
+    if n <= 0 or n > len(data) - 8 or n > 10_000_000:
+        raise ModelFileError("not a safetensors file (bad header length)")
+    try:
+        header = json.loads(data[8 : 8 + n])
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ModelFileError(f"not a safetensors file (header is not JSON: {err})") from err
+    meta = header.get("__metadata__") if isinstance(header, dict) else None
+    if not isinstance(meta, dict):
+        raise ModelFileError("safetensors file without metadata: not a uavfl model file")
+    return meta
+
+
+def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.ndarray], ModelMeta]:
+    """Parse and verify model bytes; raises ModelFileError saying what is wrong."""
+    try:
+        header = _read_header(data)
+        if header.get("format") != FORMAT:
+            raise ModelFileError(f"foreign file: format is {header.get('format')!r}, not {FORMAT!r}")
+        if header.get("format_version") != FORMAT_VERSION:
+            raise ModelFileError(
+                f"unsupported format_version {header.get('format_version')!r} "
+                f"(this uavfl reads {FORMAT_VERSION})"
+            )
+        try:
+            weights = st_load(data)
+        except SafetensorError as err:
+            raise ModelFileError(f"corrupt tensor data: {err}") from err
+        if _weights_digest(weights) != header.get("weights_sha256"):
+            raise ModelFileError("weights do not match their sha256: the file is corrupt")
+        raw = json.loads(header["meta"])
+        meta = ModelMeta(
+            round=int(raw["round"]),
+            scenario_name=str(raw["scenario_name"]),
+            scenario_sha256=str(raw["scenario_sha256"]),
+            spec=ModelSpec(**raw["spec"]),
+            created_at=str(raw["created_at"]),
+            metrics={str(k): float(v) for k, v in raw.get("metrics", {}).items()},
+            version=str(raw["version"]),
+        )
+    except ModelFileError as err:
+        raise ModelFileError(f"{source}: {err}") from None
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as err:
+        raise ModelFileError(f"{source}: bad metadata ({type(err).__name__}: {err})") from None
+    return weights, meta
+
+
+def load_model(path: str | Path) -> tuple[OutageNet, ModelMeta]:
+    """Load a model file into a ready-to-predict network; refuses corrupt or foreign files."""
+    p = Path(path)
+    if not p.is_file():
+        raise ModelFileError(f"{p}: no such model file (train one with `uavfl train`)")
+    if p.stat().st_size > MAX_FILE_BYTES:
+        raise ModelFileError(f"{p}: larger than {MAX_FILE_BYTES} bytes, not a uavfl model")
+    weights, meta = decode_model(p.read_bytes(), source=str(p))
+    model = build_model(meta.spec)
+    try:
+        set_weights(model, weights)
+    except ValueError as err:
+        raise ModelFileError(f"{p}: weights do not fit the declared model: {err}") from None
+    model.eval()
+    return model, meta

@@ -1,0 +1,76 @@
+"""Ground-truth outage maps on a regular grid (Monte Carlo over fading), cached on disk."""
+
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.channel import outage_monte_carlo
+from common.modelfile import atomic_write_bytes
+from common.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class TruthGrid:
+    """Cell-centred grid: xs (nx,), ys (ny,), outage (ny, nx), stderr (ny, nx)."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    outage: np.ndarray
+    stderr: np.ndarray
+
+    @property
+    def points(self) -> np.ndarray:
+        gx, gy = np.meshgrid(self.xs, self.ys)
+        return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def grid_axes(scn: Scenario, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n x n cell centres covering the area."""
+    xs = (np.arange(n) + 0.5) * scn.width_m / n
+    ys = (np.arange(n) + 0.5) * scn.length_m / n
+    return xs, ys
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("UAVFL_CACHE", Path.home() / ".cache" / "uavfl"))
+
+
+def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> TruthGrid:
+    """The ground-truth outage on an n x n grid; deterministic, cached by scenario hash."""
+    path = cache_dir() / f"truth-{scn.sha256[:16]}-n{n}-d{draws}-s{seed}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                return TruthGrid(z["xs"], z["ys"], z["outage"], z["stderr"])
+        except (OSError, ValueError, KeyError):
+            path.unlink(missing_ok=True)  # a damaged cache is recomputed, never trusted
+    xs, ys = grid_axes(scn, n)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    out, se = outage_monte_carlo(scn, pts, draws=draws, rng=np.random.default_rng(seed))
+    grid = TruthGrid(xs, ys, out.reshape(n, n), se.reshape(n, n))
+    buf = io.BytesIO()
+    np.savez(buf, xs=xs, ys=ys, outage=grid.outage, stderr=grid.stderr)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass  # a read-only cache only costs time
+    return grid
+
+
+def map_errors(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Accuracy of a predicted outage map against the truth: MAE, max error, Brier, CE."""
+    p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 1e-7, 1 - 1e-7)
+    t = np.asarray(truth, dtype=np.float64).ravel()
+    return {
+        "mae": float(np.mean(np.abs(p - t))),
+        "max_err": float(np.max(np.abs(p - t))),
+        # Expected Brier score and cross-entropy of a one-draw label with P(outage) = t.
+        "brier": float(np.mean(t * (1 - p) ** 2 + (1 - t) * p**2)),
+        "cross_entropy": float(np.mean(-(t * np.log(p) + (1 - t) * np.log(1 - p)))),
+    }

@@ -1,0 +1,1 @@
+"""uavfl planner: RRT* over the learned outage map, served over HTTP."""

@@ -1,0 +1,1 @@
+"""uavfl server: the GBS-side Flower ServerApp and the local federation launcher."""
