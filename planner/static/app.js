@@ -1,0 +1,632 @@
+// uavfl planning console: draws GET /map on a canvas, sends POST /plan, follows GET /model.
+"use strict";
+
+(() => {
+  const POLL_MS = 5000;
+  const MAP_STEP_M = 100;
+  const P0_MIN = 0.01;
+  const P0_MAX = 0.99;
+  // Plot margins in CSS pixels: room for the km axes (left, bottom) and the colour bar (right).
+  const M = { left: 50, right: 96, top: 12, bottom: 42 };
+  const PATH_COLOUR = "#ff2d55";
+
+  const REASONS = {
+    start_in_outage: (p0) => `The start is in outage at P0 = ${fmtP(p0)}: its predicted outage probability is above the threshold.`,
+    goal_in_outage: (p0) => `The goal is in outage at P0 = ${fmtP(p0)}: its predicted outage probability is above the threshold.`,
+    out_of_area: () => "A point lies outside the planning area.",
+    infeasible: (p0) => `No connected route at P0 = ${fmtP(p0)}: the start and the goal are in different connected regions.`,
+    budget_exhausted: () => "The planner used up its time budget before it found a path. Try again, raise P0, or use the fast mode.",
+  };
+
+  const $ = (id) => document.getElementById(id);
+  const el = {
+    canvas: $("map"), hint: $("click-target"), hover: $("hover-readout"),
+    form: $("plan-form"), sx: $("start-x"), sy: $("start-y"), gx: $("goal-x"), gy: $("goal-y"),
+    p0: $("p0"), p0r: $("p0-range"), mode: $("mode"), plan: $("plan-btn"), clear: $("clear-btn"),
+    msg: $("message"), msgText: $("message-text"), useP0: $("use-p0-btn"),
+    result: $("result"), version: $("model-version"), round: $("model-round"),
+    created: $("model-created"), status: $("service-status"),
+  };
+
+  const state = {
+    grid: null,          // normalised map: {nx, ny, xs, ys, v: Float64Array (row-major, y rows), w, l}
+    modelVersion: null,  // version shown on the map
+    start: null,         // [x, y] metres
+    goal: null,
+    path: null,          // waypoints [[x, y], ...] metres
+    pathModel: null,     // model version the path was planned with
+    next: "start",       // what the next map click sets
+    busy: false,
+    suggestedP0: null,
+  };
+
+  // ---------- formatting ----------
+  function fmtP(p) { return Number(p).toFixed(2); }
+  function fmtKm(m) { return (m / 1000).toFixed(3).replace(/\.?0+$/, "") || "0"; }
+  function fmtDuration(s) {
+    const total = Math.round(s);
+    const h = Math.floor(total / 3600), m = Math.floor((total % 3600) / 60), sec = total % 60;
+    const parts = h ? [`${h} h`, `${m} min`, `${sec} s`] : m ? [`${m} min`, `${sec} s`] : [`${sec} s`];
+    return `${parts.join(" ")} (${total.toLocaleString("en-US")} s)`;
+  }
+  function fmtCreated(iso) {
+    const d = new Date(iso);
+    if (Number.isNaN(d.getTime())) return String(iso ?? "–");
+    return d.toISOString().slice(0, 16).replace("T", " ") + " UTC";
+  }
+
+  // ---------- map data ----------
+  // Accepts the service's grid JSON: outage as rows over y (ny x nx) or flat with nx/ny, and
+  // grid coordinates as xs/ys arrays or as origin + step. Extent from width_m/length_m if given.
+  function normaliseMap(j) {
+    let rows = j.outage ?? j.values ?? j.grid;
+    if (!Array.isArray(rows)) throw new Error("map JSON has no outage grid");
+    let nx, ny, v;
+    if (Array.isArray(rows[0])) {
+      ny = rows.length; nx = rows[0].length;
+      v = new Float64Array(nx * ny);
+      rows.forEach((row, jy) => row.forEach((val, ix) => { v[jy * nx + ix] = val; }));
+    } else {
+      nx = j.nx; ny = j.ny;
+      if (!(nx * ny === rows.length)) throw new Error("map JSON: flat grid without matching nx, ny");
+      v = Float64Array.from(rows);
+    }
+    const axis = (arr, n, origin, step) => {
+      if (Array.isArray(arr) && arr.length === n) return Float64Array.from(arr);
+      const out = new Float64Array(n);
+      for (let i = 0; i < n; i++) out[i] = origin + i * step;
+      return out;
+    };
+    const step = j.step_m ?? MAP_STEP_M;
+    const xs = axis(j.xs ?? j.x, nx, j.x0 ?? step / 2, step);
+    const ys = axis(j.ys ?? j.y, ny, j.y0 ?? step / 2, step);
+    const dx = nx > 1 ? xs[1] - xs[0] : step, dy = ny > 1 ? ys[1] - ys[0] : step;
+    const w = j.width_m ?? j.area?.width_m ?? xs[nx - 1] + dx / 2;
+    const l = j.length_m ?? j.area?.length_m ?? ys[ny - 1] + dy / 2;
+    return { nx, ny, xs, ys, dx, dy, v, w, l, version: j.model?.version ?? j.version ?? null };
+  }
+
+  function outageAt(x, y) {
+    const g = state.grid;
+    if (!g) return null;
+    const ix = Math.min(g.nx - 1, Math.max(0, Math.round((x - g.xs[0]) / g.dx)));
+    const iy = Math.min(g.ny - 1, Math.max(0, Math.round((y - g.ys[0]) / g.dy)));
+    return g.v[iy * g.nx + ix];
+  }
+
+  // ---------- colours ----------
+  // Viridis control points; low outage (good coverage) is bright yellow, high outage dark purple.
+  const VIRIDIS = [
+    [68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
+    [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37],
+  ];
+  function colour(p) {
+    const t = Math.min(1, Math.max(0, 1 - p)) * (VIRIDIS.length - 1);
+    const i = Math.min(VIRIDIS.length - 2, Math.floor(t)), f = t - i;
+    const a = VIRIDIS[i], b = VIRIDIS[i + 1];
+    return [0, 1, 2].map((k) => Math.round(a[k] + (b[k] - a[k]) * f));
+  }
+
+  // ---------- geometry ----------
+  function plotRect() {
+    const r = el.canvas.getBoundingClientRect();
+    const size = Math.max(1, Math.min(r.width - M.left - M.right, r.height - M.top - M.bottom));
+    return { x: M.left, y: M.top, w: size, h: size, cssW: r.width, cssH: r.height };
+  }
+  function area() {
+    return state.grid ? { w: state.grid.w, l: state.grid.l } : { w: 10000, l: 10000 };
+  }
+  function toPx(pr, x, y) {
+    const a = area();
+    return [pr.x + (x / a.w) * pr.w, pr.y + (1 - y / a.l) * pr.h];
+  }
+  function fromPx(pr, px, py) {
+    const a = area();
+    return [((px - pr.x) / pr.w) * a.w, (1 - (py - pr.y) / pr.h) * a.l];
+  }
+  function niceStep(span, target) {
+    const raw = span / target, mag = 10 ** Math.floor(Math.log10(raw));
+    for (const k of [1, 2, 2.5, 5, 10]) if (k * mag >= raw) return k * mag;
+    return 10 * mag;
+  }
+
+  // ---------- marching squares: segments of the level set outage = p0 ----------
+  function contourSegments(g, level) {
+    const segs = [];
+    const { nx, ny, xs, ys, v } = g;
+    const at = (i, j) => v[j * nx + i];
+    const lerp = (x0, y0, v0, x1, y1, v1) => {
+      const t = v1 === v0 ? 0.5 : (level - v0) / (v1 - v0);
+      return [x0 + (x1 - x0) * t, y0 + (y1 - y0) * t];
+    };
+    for (let j = 0; j < ny - 1; j++) {
+      for (let i = 0; i < nx - 1; i++) {
+        const a = at(i, j), b = at(i + 1, j), c = at(i + 1, j + 1), d = at(i, j + 1);
+        const code = (a > level ? 1 : 0) | (b > level ? 2 : 0) | (c > level ? 4 : 0) | (d > level ? 8 : 0);
+        if (code === 0 || code === 15) continue;
+        const x0 = xs[i], x1 = xs[i + 1], y0 = ys[j], y1 = ys[j + 1];
+        const bottom = () => lerp(x0, y0, a, x1, y0, b);
+        const right = () => lerp(x1, y0, b, x1, y1, c);
+        const top = () => lerp(x1, y1, c, x0, y1, d);
+        const left = () => lerp(x0, y1, d, x0, y0, a);
+        const centreAbove = (a + b + c + d) / 4 > level;
+        switch (code) {
+          case 1: case 14: segs.push([left(), bottom()]); break;
+          case 2: case 13: segs.push([bottom(), right()]); break;
+          case 3: case 12: segs.push([left(), right()]); break;
+          case 4: case 11: segs.push([right(), top()]); break;
+          case 6: case 9: segs.push([bottom(), top()]); break;
+          case 7: case 8: segs.push([left(), top()]); break;
+          case 5: // a and c above: saddle, resolved by the cell centre
+            if (centreAbove) { segs.push([left(), top()]); segs.push([bottom(), right()]); }
+            else { segs.push([left(), bottom()]); segs.push([right(), top()]); }
+            break;
+          case 10: // b and d above
+            if (centreAbove) { segs.push([left(), bottom()]); segs.push([right(), top()]); }
+            else { segs.push([left(), top()]); segs.push([bottom(), right()]); }
+            break;
+          default: break;
+        }
+      }
+    }
+    return segs;
+  }
+
+  // ---------- drawing ----------
+  let baseImage = null; // offscreen canvas with one pixel per grid cell, rebuilt when P0 changes
+  let baseKey = "";
+
+  function currentP0() {
+    const p = Number(el.p0.value);
+    return Number.isFinite(p) && p >= P0_MIN && p <= P0_MAX ? p : null;
+  }
+
+  function buildBase(g, p0) {
+    const key = `${state.modelVersion}|${p0}`;
+    if (baseImage && key === baseKey) return baseImage;
+    const off = document.createElement("canvas");
+    off.width = g.nx; off.height = g.ny;
+    const ctx = off.getContext("2d");
+    const img = ctx.createImageData(g.nx, g.ny);
+    for (let j = 0; j < g.ny; j++) {
+      for (let i = 0; i < g.nx; i++) {
+        const p = g.v[j * g.nx + i];
+        let [r, gg, b] = colour(p);
+        if (p0 !== null && p > p0) { // in outage at P0: mix towards grey so it reads as "no go"
+          r = Math.round(r * 0.45 + 70); gg = Math.round(gg * 0.45 + 70); b = Math.round(b * 0.45 + 70);
+        }
+        const k = ((g.ny - 1 - j) * g.nx + i) * 4; // image row 0 is the top = largest y
+        img.data[k] = r; img.data[k + 1] = gg; img.data[k + 2] = b; img.data[k + 3] = 255;
+      }
+    }
+    ctx.putImageData(img, 0, 0);
+    baseImage = off; baseKey = key;
+    return off;
+  }
+
+  // The plot is square: as wide as the panel allows, and short enough that the whole map is
+  // visible in the window (1280x800), but never smaller than 240 px (narrow windows scroll).
+  function sizeCanvas() {
+    const c = el.canvas;
+    const wrapW = c.parentElement.clientWidth;
+    const docTop = c.getBoundingClientRect().top + window.scrollY;
+    const byHeight = window.innerHeight - docTop - 64; // room for the hint and legend lines
+    const plot = Math.max(240, Math.min(wrapW - M.left - M.right, byHeight - M.top - M.bottom));
+    const w = `${Math.floor(plot + M.left + M.right)}px`, h = `${Math.floor(plot + M.top + M.bottom)}px`;
+    if (c.style.width !== w) c.style.width = w;
+    if (c.style.height !== h) c.style.height = h;
+  }
+
+  function draw() {
+    const c = el.canvas;
+    const dpr = window.devicePixelRatio || 1;
+    sizeCanvas();
+    const r = c.getBoundingClientRect();
+    const wantW = Math.round(r.width * dpr), wantH = Math.round(r.height * dpr);
+    if (c.width !== wantW || c.height !== wantH) { c.width = wantW; c.height = wantH; }
+    const ctx = c.getContext("2d");
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.clearRect(0, 0, r.width, r.height);
+    const pr = plotRect();
+    const g = state.grid;
+    const p0 = currentP0();
+
+    ctx.fillStyle = "#e8e8e8";
+    ctx.fillRect(pr.x, pr.y, pr.w, pr.h);
+    if (g) {
+      const img = buildBase(g, p0);
+      const [ax, ay] = toPx(pr, g.xs[0] - g.dx / 2, g.ys[g.ny - 1] + g.dy / 2);
+      const [bx, by] = toPx(pr, g.xs[g.nx - 1] + g.dx / 2, g.ys[0] - g.dy / 2);
+      ctx.save();
+      ctx.beginPath(); ctx.rect(pr.x, pr.y, pr.w, pr.h); ctx.clip();
+      ctx.imageSmoothingEnabled = false;
+      ctx.drawImage(img, ax, ay, bx - ax, by - ay);
+      if (p0 !== null) drawContour(ctx, pr, contourSegments(g, p0));
+      ctx.restore();
+    }
+    drawAxes(ctx, pr);
+    drawColourBar(ctx, pr, p0);
+    drawPath(ctx, pr);
+    drawMarker(ctx, pr, state.start, "#1a7f37", "S");
+    drawMarker(ctx, pr, state.goal, "#cf222e", "G");
+    c.dataset.ready = g ? "1" : "0";
+    c.dataset.pathPoints = state.path ? String(state.path.length) : "0";
+  }
+
+  function drawContour(ctx, pr, segs) {
+    const stroke = (style, width) => {
+      ctx.beginPath();
+      for (const [p, q] of segs) {
+        const [x0, y0] = toPx(pr, p[0], p[1]);
+        const [x1, y1] = toPx(pr, q[0], q[1]);
+        ctx.moveTo(x0, y0); ctx.lineTo(x1, y1);
+      }
+      ctx.strokeStyle = style; ctx.lineWidth = width; ctx.lineCap = "round"; ctx.stroke();
+    };
+    stroke("rgba(0,0,0,0.75)", 3.2); // dark halo keeps the white line visible on yellow
+    stroke("#ffffff", 1.6);
+  }
+
+  function drawAxes(ctx, pr) {
+    const a = area();
+    ctx.strokeStyle = "#333"; ctx.lineWidth = 1;
+    ctx.strokeRect(pr.x + 0.5, pr.y + 0.5, pr.w - 1, pr.h - 1);
+    ctx.fillStyle = "#222"; ctx.font = "12px system-ui, 'DejaVu Sans', sans-serif";
+    const tick = (span) => niceStep(span / 1000, pr.w < 320 ? 4 : 8);
+    const sx = tick(a.w), sy = tick(a.l);
+    ctx.textAlign = "center"; ctx.textBaseline = "top";
+    for (let k = 0; k <= a.w / 1000 + 1e-9; k += sx) {
+      const [px] = toPx(pr, k * 1000, 0);
+      ctx.beginPath(); ctx.moveTo(px, pr.y + pr.h); ctx.lineTo(px, pr.y + pr.h + 5); ctx.stroke();
+      ctx.fillText(String(+k.toFixed(2)), px, pr.y + pr.h + 7);
+    }
+    ctx.fillText("x (km)", pr.x + pr.w / 2, pr.y + pr.h + 24);
+    ctx.textAlign = "right"; ctx.textBaseline = "middle";
+    for (let k = 0; k <= a.l / 1000 + 1e-9; k += sy) {
+      const [, py] = toPx(pr, 0, k * 1000);
+      ctx.beginPath(); ctx.moveTo(pr.x - 5, py); ctx.lineTo(pr.x, py); ctx.stroke();
+      ctx.fillText(String(+k.toFixed(2)), pr.x - 7, py);
+    }
+    ctx.save();
+    ctx.translate(13, pr.y + pr.h / 2); ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = "center"; ctx.fillText("y (km)", 0, 0);
+    ctx.restore();
+  }
+
+  function drawColourBar(ctx, pr, p0) {
+    const x = pr.x + pr.w + 24, w = 14, y = pr.y, h = pr.h;
+    for (let k = 0; k < h; k++) {
+      const [r, g, b] = colour(1 - k / (h - 1)); // top = outage 1
+      ctx.fillStyle = `rgb(${r},${g},${b})`;
+      ctx.fillRect(x, y + k, w, 1.5);
+    }
+    ctx.strokeStyle = "#333"; ctx.lineWidth = 1; ctx.strokeRect(x + 0.5, y + 0.5, w - 1, h - 1);
+    ctx.fillStyle = "#222"; ctx.font = "11px system-ui, 'DejaVu Sans', sans-serif";
+    ctx.textAlign = "left"; ctx.textBaseline = "middle";
+    for (const t of [0, 0.25, 0.5, 0.75, 1]) {
+      const py = y + (1 - t) * h;
+      ctx.beginPath(); ctx.moveTo(x + w, py); ctx.lineTo(x + w + 4, py); ctx.stroke();
+      ctx.fillText(t.toFixed(2), x + w + 6, py);
+    }
+    if (p0 !== null) { // mark the chosen threshold on the bar
+      const py = y + (1 - p0) * h;
+      ctx.strokeStyle = "#000"; ctx.lineWidth = 2;
+      ctx.beginPath(); ctx.moveTo(x - 3, py); ctx.lineTo(x + w + 3, py); ctx.stroke();
+      ctx.fillStyle = "#000"; ctx.textAlign = "right"; ctx.font = "bold 10px system-ui, 'DejaVu Sans', sans-serif";
+      ctx.fillText("P0", x - 4, py);
+    }
+    ctx.save();
+    ctx.translate(x + w + 50, y + h / 2); ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = "center"; ctx.fillStyle = "#222";
+    ctx.fillText("predicted outage probability", 0, 0);
+    ctx.restore();
+  }
+
+  function drawPath(ctx, pr) {
+    const pts = state.path;
+    if (!pts || pts.length < 2) return;
+    const line = (style, width) => {
+      ctx.beginPath();
+      pts.forEach(([x, y], k) => {
+        const [px, py] = toPx(pr, x, y);
+        if (k === 0) ctx.moveTo(px, py); else ctx.lineTo(px, py);
+      });
+      ctx.strokeStyle = style; ctx.lineWidth = width; ctx.lineJoin = "round"; ctx.stroke();
+    };
+    line("#ffffff", 5);
+    line(PATH_COLOUR, 2.5);
+    // Waypoints: every one is drawn; at 25 m spacing they merge into the line when zoomed out.
+    ctx.fillStyle = "#111";
+    for (const [x, y] of pts) {
+      const [px, py] = toPx(pr, x, y);
+      ctx.fillRect(px - 1, py - 1, 2, 2);
+    }
+  }
+
+  function drawMarker(ctx, pr, p, fill, label) {
+    if (!p) return;
+    const [px, py] = toPx(pr, p[0], p[1]);
+    ctx.beginPath(); ctx.arc(px, py, 8, 0, 2 * Math.PI);
+    ctx.fillStyle = fill; ctx.fill();
+    ctx.lineWidth = 2; ctx.strokeStyle = "#fff"; ctx.stroke();
+    ctx.fillStyle = "#fff"; ctx.font = "bold 10px system-ui, 'DejaVu Sans', sans-serif";
+    ctx.textAlign = "center"; ctx.textBaseline = "middle";
+    ctx.fillText(label, px, py + 0.5);
+  }
+
+  // ---------- coordinates typed by the operator ----------
+  // A value in km; a trailing unit "km" or "m" is accepted and converted. Returns metres or an error.
+  function parseCoord(raw, name, extent) {
+    const s = String(raw).trim().replace(",", ".");
+    if (s === "") return { error: `${name} is empty: type a number in km or click the map.` };
+    const m = /^([-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)\s*(km|m)?$/i.exec(s);
+    if (!m) return { error: `${name} "${raw}" is not a number (km, e.g. 2.5 or 2500 m).` };
+    const metres = Number(m[1]) * ((m[2] || "km").toLowerCase() === "m" ? 1 : 1000);
+    if (!Number.isFinite(metres)) return { error: `${name} "${raw}" is not a finite number.` };
+    if (metres < 0 || metres > extent) {
+      return { error: `${name} = ${fmtKm(metres)} km is outside the area (0–${fmtKm(extent)} km).` };
+    }
+    return { value: metres };
+  }
+
+  function readPoint(xIn, yIn, label) {
+    const a = area();
+    const px = parseCoord(xIn.value, `${label} x`, a.w);
+    const py = parseCoord(yIn.value, `${label} y`, a.l);
+    xIn.setAttribute("aria-invalid", px.error ? "true" : "false");
+    yIn.setAttribute("aria-invalid", py.error ? "true" : "false");
+    const errors = [px.error, py.error].filter(Boolean);
+    return errors.length ? { errors, first: px.error ? xIn : yIn } : { value: [px.value, py.value] };
+  }
+
+  function readP0() {
+    const s = String(el.p0.value).trim();
+    const p = Number(s);
+    const ok = s !== "" && Number.isFinite(p) && p >= P0_MIN && p <= P0_MAX;
+    el.p0.setAttribute("aria-invalid", ok ? "false" : "true");
+    return ok ? { value: p } : { errors: [`P0 must be a number from ${P0_MIN} to ${P0_MAX}.`], first: el.p0 };
+  }
+
+  function setPointInputs(which, p) {
+    const [xIn, yIn] = which === "start" ? [el.sx, el.sy] : [el.gx, el.gy];
+    xIn.value = p ? fmtKm(p[0]) : ""; yIn.value = p ? fmtKm(p[1]) : "";
+    xIn.setAttribute("aria-invalid", "false"); yIn.setAttribute("aria-invalid", "false");
+  }
+
+  // ---------- messages and results ----------
+  function showMessage(lines, kind = "error", suggestP0 = null) {
+    el.msgText.replaceChildren(...lines.map((t, k) => {
+      const node = document.createElement(k === 0 ? "strong" : "span");
+      node.textContent = t;
+      const wrap = document.createElement("span");
+      wrap.style.display = "block";
+      wrap.append(node);
+      return wrap;
+    }));
+    el.msg.dataset.kind = kind;
+    el.msg.hidden = false;
+    state.suggestedP0 = suggestP0;
+    if (suggestP0 !== null) {
+      el.useP0.textContent = `Use P0 = ${fmtP(suggestP0)}`;
+      el.useP0.hidden = false;
+    } else {
+      el.useP0.hidden = true;
+    }
+  }
+  function hideMessage() { el.msg.hidden = true; el.useP0.hidden = true; state.suggestedP0 = null; }
+
+  function showResult(res) {
+    $("r-length").textContent = `${(res.length_m / 1000).toFixed(2)} km (${Math.round(res.length_m).toLocaleString("en-US")} m)`;
+    $("r-time").textContent = fmtDuration(res.flight_time_s);
+    $("r-waypoints").textContent = String(res.waypoints.length);
+    $("r-outage").textContent = `${Number(res.max_outage).toFixed(3)} (P0 ${fmtP(currentP0() ?? 0)})`;
+    $("r-step").textContent = `${Number(res.max_step_m).toFixed(1)} m`;
+    $("r-planning").textContent = `${Math.round(res.planning_ms)} ms`;
+    $("r-mode").textContent = `${res.mode} / ${res.iterations}`;
+    updateResultModel();
+    el.result.hidden = false;
+  }
+  function updateResultModel() {
+    const node = $("r-model");
+    if (!state.pathModel) { node.textContent = "–"; return; }
+    const stale = state.modelVersion && state.pathModel.version !== state.modelVersion;
+    node.textContent = `${state.pathModel.version} (round ${state.pathModel.round})` +
+      (stale ? " — older than the loaded model; plan again" : "");
+  }
+
+  // Least feasible P0 rounded up to the field's 0.01 step, so the suggestion is feasible itself.
+  function suggestion(minP0) {
+    if (typeof minP0 !== "number" || !Number.isFinite(minP0)) return null;
+    const up = Math.ceil(minP0 * 100 - 1e-9) / 100;
+    const s = Math.max(P0_MIN, up < minP0 ? up + 0.01 : up);
+    return s <= P0_MAX ? Number(s.toFixed(2)) : null;
+  }
+
+  function explain422(detail, p0) {
+    if (detail && typeof detail === "object" && !Array.isArray(detail) && detail.reason) {
+      const words = REASONS[detail.reason] ? REASONS[detail.reason](p0) : `The service refused the request (${detail.reason}).`;
+      const lines = [words];
+      if (detail.message) lines.push(`Service: ${detail.message}`);
+      const minP0 = detail.min_feasible_p0;
+      const s = suggestion(minP0);
+      if (typeof minP0 === "number") {
+        lines.push(s !== null
+          ? `The least P0 that makes this pair feasible is ${minP0.toFixed(3)}.`
+          : `This pair needs P0 ≥ ${minP0.toFixed(3)}, above the allowed maximum ${P0_MAX}.`);
+      }
+      showMessage(lines, "error", s);
+      return;
+    }
+    if (Array.isArray(detail)) { // request validation: FastAPI's list of {loc, msg}
+      const lines = ["The service refused the request:"];
+      for (const d of detail.slice(0, 6)) {
+        const loc = Array.isArray(d.loc) ? d.loc.filter((x) => x !== "body").join(".") : "";
+        lines.push(`${loc || "request"}: ${d.msg ?? JSON.stringify(d)}`);
+      }
+      showMessage(lines);
+      return;
+    }
+    showMessage(["The service refused the request.", JSON.stringify(detail)]);
+  }
+
+  // ---------- planning ----------
+  async function plan() {
+    if (state.busy) return;
+    hideMessage();
+    const s = readPoint(el.sx, el.sy, "Start");
+    const g = readPoint(el.gx, el.gy, "Goal");
+    const p = readP0();
+    const errors = [...(s.errors || []), ...(g.errors || []), ...(p.errors || [])];
+    if (errors.length) {
+      showMessage(["Not sent: please fix the highlighted fields.", ...errors]);
+      (s.first || g.first || p.first).focus();
+      return;
+    }
+    state.start = s.value; state.goal = g.value;
+    draw();
+    const body = { start: s.value, goal: g.value, p0: p.value, mode: el.mode.value, seed: 0 };
+    state.busy = true;
+    el.plan.disabled = true;
+    el.plan.textContent = "Planning…";
+    el.canvas.dataset.planning = "1";
+    try {
+      const resp = await fetch("plan", {
+        method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+      });
+      let json = null;
+      try { json = await resp.json(); } catch { json = null; }
+      if (resp.ok && json && Array.isArray(json.waypoints)) {
+        state.path = json.waypoints;
+        state.pathModel = json.model ?? null;
+        showResult(json);
+      } else if (resp.status === 422 && json) {
+        state.path = null; state.pathModel = null; el.result.hidden = true;
+        explain422(json.detail, p.value);
+      } else {
+        state.path = null; el.result.hidden = true;
+        showMessage([`The planning service answered HTTP ${resp.status}.`, json ? JSON.stringify(json.detail ?? json) : ""]);
+      }
+    } catch (err) {
+      showMessage(["Could not reach the planning service.", String(err)]);
+    } finally {
+      state.busy = false;
+      el.plan.disabled = false;
+      el.plan.textContent = "Plan";
+      el.canvas.dataset.planning = "0";
+      draw();
+    }
+  }
+
+  // ---------- model and map loading ----------
+  async function loadMap() {
+    const resp = await fetch(`map?step_m=${MAP_STEP_M}`);
+    if (!resp.ok) throw new Error(`GET /map answered HTTP ${resp.status}`);
+    const g = normaliseMap(await resp.json());
+    state.grid = g;
+    document.querySelectorAll(".area-w").forEach((n) => { n.textContent = fmtKm(g.w); });
+    document.querySelectorAll(".area-l").forEach((n) => { n.textContent = fmtKm(g.l); });
+    baseImage = null;
+  }
+
+  function setStatus(stateName, text) { el.status.dataset.state = stateName; el.status.textContent = text; }
+
+  async function poll() {
+    try {
+      const resp = await fetch("model", { cache: "no-store" });
+      if (!resp.ok) throw new Error(`GET /model answered HTTP ${resp.status}`);
+      const meta = await resp.json();
+      if (meta.version !== state.modelVersion || !state.grid) {
+        await loadMap();
+        state.modelVersion = meta.version;
+        el.version.textContent = meta.version ?? "?";
+        el.round.textContent = String(meta.round ?? "?");
+        el.created.textContent = fmtCreated(meta.created_at);
+        el.canvas.dataset.version = meta.version ?? "";
+        updateResultModel();
+        draw();
+      }
+      setStatus("ok", "service ok");
+    } catch (err) {
+      setStatus("error", `service unreachable (${err.message ?? err})`);
+    } finally {
+      setTimeout(poll, POLL_MS);
+    }
+  }
+
+  // ---------- events ----------
+  function setClickTarget(which) {
+    state.next = which;
+    el.hint.textContent = which;
+  }
+
+  el.canvas.addEventListener("click", (ev) => {
+    const r = el.canvas.getBoundingClientRect();
+    const pr = plotRect();
+    const [x, y] = fromPx(pr, ev.clientX - r.left, ev.clientY - r.top);
+    const a = area();
+    if (x < 0 || y < 0 || x > a.w || y > a.l) return; // clicks on the axes or colour bar
+    const p = [Math.round(x), Math.round(y)]; // metre precision is plenty for a 25 m step
+    if (state.next === "start") {
+      state.start = p; setPointInputs("start", p); setClickTarget("goal");
+    } else {
+      state.goal = p; setPointInputs("goal", p); setClickTarget("start");
+    }
+    state.path = null; el.result.hidden = true; hideMessage();
+    draw();
+  });
+
+  el.canvas.addEventListener("mousemove", (ev) => {
+    const r = el.canvas.getBoundingClientRect();
+    const [x, y] = fromPx(plotRect(), ev.clientX - r.left, ev.clientY - r.top);
+    const a = area();
+    if (x < 0 || y < 0 || x > a.w || y > a.l) { el.hover.textContent = ""; return; }
+    const p = outageAt(x, y);
+    el.hover.textContent = `x ${(x / 1000).toFixed(2)} km, y ${(y / 1000).toFixed(2)} km` +
+      (p === null ? "" : `, predicted outage ${p.toFixed(2)}`);
+  });
+  el.canvas.addEventListener("mouseleave", () => { el.hover.textContent = ""; });
+
+  // Typed coordinates move the markers as soon as they parse; errors are reported on Plan.
+  for (const [which, xIn, yIn] of [["start", el.sx, el.sy], ["goal", el.gx, el.gy]]) {
+    const update = () => {
+      const a = area();
+      const px = parseCoord(xIn.value, "x", a.w), py = parseCoord(yIn.value, "y", a.l);
+      state[which] = px.error || py.error ? null : [px.value, py.value];
+      state.path = null;
+      draw();
+    };
+    xIn.addEventListener("change", update);
+    yIn.addEventListener("change", update);
+  }
+
+  function setP0(value, from) {
+    if (from !== el.p0) el.p0.value = fmtP(value);
+    if (from !== el.p0r) el.p0r.value = String(value);
+    draw();
+  }
+  el.p0r.addEventListener("input", () => setP0(Number(el.p0r.value), el.p0r));
+  el.p0.addEventListener("input", () => {
+    const p = currentP0();
+    if (p !== null) setP0(p, el.p0);
+  });
+
+  el.form.addEventListener("submit", (ev) => { ev.preventDefault(); plan(); });
+  el.useP0.addEventListener("click", () => {
+    if (state.suggestedP0 === null) return;
+    setP0(state.suggestedP0, null);
+    plan();
+  });
+  el.clear.addEventListener("click", () => {
+    state.start = state.goal = state.path = state.pathModel = null;
+    setPointInputs("start", null); setPointInputs("goal", null);
+    el.result.hidden = true; hideMessage(); setClickTarget("start");
+    draw();
+    el.sx.focus();
+  });
+
+  if (window.ResizeObserver) new ResizeObserver(() => draw()).observe(el.canvas.parentElement);
+  window.addEventListener("resize", draw);
+
+  draw();
+  poll();
+})();
