@@ -91,9 +91,7 @@ def outage_monte_carlo(
     return out, stderr
 
 
-def outage_closed_form(
-    scn: Scenario, xy: np.ndarray, gamma_th: float | None = None
-) -> np.ndarray:
+def outage_closed_form(scn: Scenario, xy: np.ndarray, gamma_th: float | None = None) -> np.ndarray:
     """Exact outage for T >= 1 (at most one GBS can exceed T), Dhillon et al. JSAC 2012.
 
     P_cov = sum_j exp(-T sigma / S_j) prod_{k != j} 1 / (1 + T S_k / S_j); outage = 1 - P_cov.

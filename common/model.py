@@ -102,7 +102,9 @@ def set_weights(model: OutageNet, weights: dict[str, np.ndarray]) -> None:
     for k, v in weights.items():
         if tuple(v.shape) != tuple(own[k].shape):
             raise ValueError(f"weight {k}: shape {tuple(v.shape)} != {tuple(own[k].shape)}")
-    model.load_state_dict({k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in weights.items()})
+    model.load_state_dict(
+        {k: torch.tensor(np.asarray(v, dtype=np.float32)) for k, v in weights.items()}
+    )
 
 
 @torch.no_grad()

@@ -134,7 +134,9 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.nda
     try:
         header = _read_header(data)
         if header.get("format") != FORMAT:
-            raise ModelFileError(f"foreign file: format is {header.get('format')!r}, not {FORMAT!r}")
+            raise ModelFileError(
+                f"foreign file: format is {header.get('format')!r}, not {FORMAT!r}"
+            )
         if header.get("format_version") != FORMAT_VERSION:
             raise ModelFileError(
                 f"unsupported format_version {header.get('format_version')!r} "

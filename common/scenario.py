@@ -179,7 +179,9 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
             raise ScenarioError(f"{where}: must be a table")
         bad = set(entry) - _GBS_KEYS
         if bad:
-            raise ScenarioError(f"{where}: unknown key(s) {sorted(bad)}; allowed {sorted(_GBS_KEYS)}")
+            raise ScenarioError(
+                f"{where}: unknown key(s) {sorted(bad)}; allowed {sorted(_GBS_KEYS)}"
+            )
         for req in ("x_m", "y_m"):
             if req not in entry:
                 raise ScenarioError(f"{where}: missing key '{req}'")

@@ -1,0 +1,74 @@
+"""The UAV ClientApp: a thin Flower front for the UAV's long-running worker process.
+
+Flower 1.42 starts a fresh ClientApp process for every message. This module therefore imports
+only flwr and numpy and forwards the round to the UAV worker named in the node config
+(`data-dir`), which keeps the flight, the data log and a warm torch trainer. Without a worker
+(Flower's simulation runtime) the same UAV logic runs in-process, one warm UAV per partition.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
+from flwr.clientapp import ClientApp
+
+app = ClientApp()
+
+_WARM: dict[str, Any] = {}  # simulation runtime: per-actor warm objects
+
+
+def _train_in_process(
+    context: Context, cfg: dict[str, Any], weights: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    from client.uav import UAV
+    from common.runconfig import RoundConfig, RunSettings
+    from common.scenario import load_scenario
+
+    rs = RunSettings.from_mapping(context.run_config)
+    uav_id = int(context.node_config["partition-id"])
+    num = int(context.node_config["num-partitions"])
+    data_dir = Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
+    # Actors may serve different partitions over time, so the UAV state is always read from
+    # its data folder; only the (expensive to warm) trainer is kept in the actor.
+    if "trainer" not in _WARM:
+        from client.trainer import Trainer
+
+        _WARM["trainer"] = Trainer()
+    uav = UAV(load_scenario(rs.scenario or None), uav_id, num, data_dir, rs.seed, _WARM["trainer"])
+    rc = RoundConfig.from_mapping(cfg)
+    res = uav.train_round(rc.spec, weights, rc.train, rc.measurements_per_round)
+    header = {
+        "uav_id": uav_id,
+        "num_examples": res.num_examples,
+        "train_loss": res.train_loss,
+        "new_measurements": res.new_measurements,
+    }
+    return header, res.weights
+
+
+@app.train()
+def train(msg: Message, context: Context) -> Message:
+    """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
+    arrays = msg.content["arrays"]
+    weights = {k: v.numpy() for k, v in arrays.items()}
+    cfg = dict(msg.content["config"])
+    data_dir = context.node_config.get("data-dir")
+    if data_dir:
+        from client import wire
+
+        header, new_weights = wire.call(str(data_dir), {"op": "train", "config": cfg}, weights)
+    else:
+        header, new_weights = _train_in_process(context, cfg, weights)
+    metrics = MetricRecord(
+        {
+            "num-examples": int(header["num_examples"]),
+            "train-loss": float(header["train_loss"]),
+            "uav-id": int(header["uav_id"]),
+            "new-measurements": int(header["new_measurements"]),
+        }
+    )
+    out = ArrayRecord({k: Array(np.asarray(new_weights[k])) for k in weights})
+    return Message(RecordDict({"arrays": out, "metrics": metrics}), reply_to=msg)

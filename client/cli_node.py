@@ -1,0 +1,151 @@
+"""`uavfl node`: one UAV — its worker (flight, data, warm trainer) and its Flower SuperNode."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(sub: Any, name: str, help_text: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=help_text,
+        description="Run one UAV: a long-running worker process that flies the UAV's mission, "
+        "keeps its own measurement log and a warm trainer, plus the Flower SuperNode that "
+        "connects it to the SuperLink. Stays in the foreground; exits non-zero if either dies.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--superlink", required=True, help="SuperLink address HOST:PORT")
+    p.add_argument("--uav-id", type=int, required=True, help="this UAV's index in [0, num-uavs)")
+    p.add_argument("--num-uavs", type=int, required=True, help="number of UAVs sharing the area")
+    p.add_argument("--data-dir", type=Path, required=True, help="this UAV's own data folder")
+    p.add_argument("--port", type=int, default=9094, help="SuperNode's local Runtime API port")
+    p.add_argument("--seed", type=int, default=0, help="seed of the flight and fading draws")
+    p.add_argument("--scenario", default="", help="scenario TOML (default: embedded paper-18)")
+    p.add_argument(
+        "--root-certificates",
+        default=None,
+        help="CA certificate for TLS to the SuperLink (omit for --insecure)",
+    )
+    p.add_argument(
+        "--auth-supernode-private-key",
+        default=None,
+        help="private key for SuperNode authentication (needs TLS)",
+    )
+    p.add_argument(
+        "--keep-updates",
+        action="store_true",
+        help="save every weight update this UAV sends (audit/testing)",
+    )
+    p.add_argument(
+        "--worker-only",
+        action="store_true",
+        help="run only the UAV worker (the SuperNode is started separately)",
+    )
+    p.set_defaults(func=run)
+
+
+def supernode_command(args: argparse.Namespace) -> list[str]:
+    exe = Path(sys.executable).with_name("flower-supernode")
+    node_config = (
+        f"uav-id={args.uav_id} num-uavs={args.num_uavs} "
+        f"data-dir={_toml_str(str(Path(args.data_dir).resolve()))}"
+    )
+    cmd = [
+        str(exe) if exe.exists() else "flower-supernode",
+        "--superlink",
+        args.superlink,
+        "--port",
+        str(args.port),
+        "--node-config",
+        node_config,
+    ]
+    if args.root_certificates:
+        cmd += ["--root-certificates", args.root_certificates]
+        if args.auth_supernode_private_key:
+            cmd += ["--auth-supernode-private-key", args.auth_supernode_private_key]
+    else:
+        cmd.append("--insecure")
+    return cmd
+
+
+def _toml_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def run(args: argparse.Namespace) -> int:
+    from client.dataset import DataLogError
+    from client.worker import serve
+    from common.cli import UserError
+    from common.scenario import ScenarioError, load_scenario
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if not 0 <= args.uav_id < args.num_uavs:
+        raise UserError(f"--uav-id {args.uav_id} must be in [0, {args.num_uavs})")
+    if args.auth_supernode_private_key and not args.root_certificates:
+        raise UserError("--auth-supernode-private-key needs TLS: give --root-certificates too")
+    try:
+        scn = load_scenario(args.scenario or None)
+    except ScenarioError as err:
+        raise UserError(str(err)) from None
+    data_dir = Path(args.data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    ready = data_dir / "worker.ready"
+    ready.unlink(missing_ok=True)
+    node: subprocess.Popen[bytes] | None = None
+    failure: list[str] = []
+
+    def start_node_when_ready() -> None:
+        nonlocal node
+        deadline = time.monotonic() + 300
+        while not ready.exists():
+            if time.monotonic() > deadline:
+                failure.append("the UAV worker did not become ready within 300 s")
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            time.sleep(0.05)
+        cmd = supernode_command(args)
+        logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
+        node = subprocess.Popen(cmd)
+        code = node.wait()
+        if not stopping.is_set():
+            failure.append(f"the SuperNode exited with code {code}")
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    stopping = threading.Event()
+    if not args.worker_only:
+        threading.Thread(target=start_node_when_ready, daemon=True).start()
+    try:
+        serve(
+            scn,
+            args.uav_id,
+            args.num_uavs,
+            data_dir,
+            seed=args.seed,
+            ready_file=ready,
+            keep_updates=args.keep_updates,
+        )
+    except DataLogError as err:
+        raise UserError(str(err)) from None
+    finally:
+        stopping.set()
+        ready.unlink(missing_ok=True)
+        if node is not None and node.poll() is None:
+            node.terminate()
+            try:
+                node.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                node.kill()
+    if failure:
+        print(f"uavfl node {args.uav_id}: {failure[0]}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,57 @@
+"""Local training: H mini-batch steps of the outage model on a UAV's own data."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.model import ModelSpec, OutageNet, build_model, get_weights, set_weights
+from common.runconfig import TrainConfig
+
+
+class Trainer:
+    """Keeps one network per model spec warm in memory (one torch thread: 2-core machine)."""
+
+    def __init__(self) -> None:
+        torch.set_num_threads(1)
+        self._models: dict[ModelSpec, OutageNet] = {}
+        self._loss = nn.CrossEntropyLoss()
+
+    def model(self, spec: ModelSpec) -> OutageNet:
+        if spec not in self._models:
+            self._models[spec] = build_model(spec)
+        return self._models[spec]
+
+    def train(
+        self,
+        spec: ModelSpec,
+        weights: dict[str, np.ndarray],
+        xy: np.ndarray,
+        labels: np.ndarray,
+        cfg: TrainConfig,
+        rng: np.random.Generator,
+    ) -> tuple[dict[str, np.ndarray], float]:
+        """Start from the global weights, run H steps; returns the new weights and mean loss."""
+        model = self.model(spec)
+        set_weights(model, weights)
+        model.train()
+        params = list(model.parameters())
+        opt: torch.optim.Optimizer
+        if cfg.optimizer == "adam":
+            opt = torch.optim.Adam(params, lr=cfg.learning_rate)
+        else:
+            momentum = cfg.momentum if cfg.optimizer == "momentum" else 0.0
+            opt = torch.optim.SGD(params, lr=cfg.learning_rate, momentum=momentum)
+        x_all = torch.from_numpy(np.asarray(xy, dtype=np.float32))
+        y_all = torch.from_numpy(np.asarray(labels, dtype=np.int64))
+        n = x_all.shape[0]
+        losses = []
+        for _ in range(cfg.local_steps):
+            idx = torch.from_numpy(rng.integers(0, n, size=min(cfg.batch_size, n)))
+            opt.zero_grad(set_to_none=True)
+            loss = self._loss(model(x_all[idx]), y_all[idx])
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        return get_weights(model), float(np.mean(losses))

@@ -1,0 +1,93 @@
+"""One UAV: its flight over its own mission area, its data log and its local trainer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from client.dataset import DataLog
+from client.trainer import TrainConfig, Trainer
+from common.channel import sample_labels
+from common.flight import Flight
+from common.model import ModelSpec
+from common.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class RoundResult:
+    weights: dict[str, np.ndarray]
+    num_examples: int
+    train_loss: float
+    new_measurements: int
+
+
+class UAV:
+    """Flies, measures (one fading draw per point), logs, trains — deterministic per seed."""
+
+    def __init__(
+        self,
+        scn: Scenario,
+        uav_id: int,
+        num_uavs: int,
+        data_dir: str | Path,
+        seed: int = 0,
+        trainer: Trainer | None = None,
+    ) -> None:
+        self.scn = scn
+        self.uav_id = uav_id
+        identity = {
+            "uav_id": uav_id,
+            "num_uavs": num_uavs,
+            "seed": seed,
+            "scenario_sha256": scn.sha256,
+        }
+        self.log = DataLog(data_dir, identity)
+        st = self.log.state
+        if "flight" in st:
+            self.flight = Flight.from_state(scn, st["flight"])
+            self.fading = np.random.default_rng()
+            self.fading.bit_generator.state = st["fading"]
+            self.sampler = np.random.default_rng()
+            self.sampler.bit_generator.state = st["sampler"]
+        else:
+            self.flight = Flight.start(scn, uav_id, num_uavs, seed)
+            self.fading = np.random.default_rng([seed, uav_id, 0xFAD])
+            self.sampler = np.random.default_rng([seed, uav_id, 0x5A3])
+        self.trainer = trainer or Trainer()
+
+    def measure(self, n: int) -> int:
+        """Fly n more measurement steps and append them to the log."""
+        if n <= 0:
+            return 0
+        xy = self.flight.fly(n)
+        labels = sample_labels(self.scn, xy, self.fading)
+        self.log.append(xy, labels, self._rng_state())
+        return n
+
+    def _rng_state(self) -> dict[str, Any]:
+        return {
+            "flight": self.flight.state(),
+            "fading": self.fading.bit_generator.state,
+            "sampler": self.sampler.bit_generator.state,
+        }
+
+    def train_round(
+        self,
+        spec: ModelSpec,
+        weights: dict[str, np.ndarray],
+        cfg: TrainConfig,
+        new_measurements: int,
+    ) -> RoundResult:
+        """Algorithm 1, UAV side: collect new data, set theta, run H steps on F_u."""
+        added = self.measure(new_measurements)
+        if len(self.log) == 0:
+            raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
+        new_w, loss = self.trainer.train(
+            spec, weights, self.log.xy, self.log.labels, cfg, self.sampler
+        )
+        # Persist the sampler too, so a restarted UAV continues the same random stream.
+        self.log.append(np.empty((0, 2)), np.empty(0), self._rng_state())
+        return RoundResult(new_w, len(self.log), loss, added)

@@ -1,0 +1,123 @@
+"""The long-running UAV worker process: keeps its flight, data log and a warm trainer."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from multiprocessing.connection import Listener
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from client import wire
+from client.uav import UAV
+from common.runconfig import RoundConfig
+from common.scenario import Scenario
+
+log = logging.getLogger("uavfl.worker")
+
+
+def handle(
+    uav: UAV, header: dict[str, Any], arrays: dict[str, np.ndarray], keep_updates: bool = False
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Serve one request: `ping` or `train`."""
+    op = header.get("op")
+    if op == "ping":
+        return {"ok": True, "uav_id": uav.uav_id, "num_examples": len(uav.log)}, {}
+    if op == "train":
+        rc = RoundConfig.from_mapping(header["config"])
+        res = uav.train_round(rc.spec, arrays, rc.train, rc.measurements_per_round)
+        reply = {
+            "ok": True,
+            "uav_id": uav.uav_id,
+            "num_examples": res.num_examples,
+            "train_loss": res.train_loss,
+            "new_measurements": res.new_measurements,
+        }
+        if keep_updates:  # audit trail: exactly what this UAV sent, with its m_u
+            _save_update(uav, int(header["config"].get("server-round", 0)), res.weights, reply)
+        return reply, res.weights
+    return {"ok": False, "error": f"unknown op {op!r}"}, {}
+
+
+def serve(
+    scn: Scenario,
+    uav_id: int,
+    num_uavs: int,
+    data_dir: str | Path,
+    seed: int = 0,
+    ready_file: Path | None = None,
+    keep_updates: bool = False,
+) -> None:
+    """Listen on data_dir/uav.sock until SIGTERM/SIGINT; one request at a time."""
+    folder = Path(data_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    uav = UAV(scn, uav_id, num_uavs, folder, seed=seed)
+    _warm_up(uav)
+    sock = folder / wire.SOCKET_NAME
+    sock.unlink(missing_ok=True)
+    key = wire.make_key(folder)
+    stopping = False
+
+    def _stop(signum: int, _frame: Any) -> None:
+        nonlocal stopping
+        stopping = True
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _stop)
+    with Listener(str(sock), family="AF_UNIX", authkey=key) as listener:
+        log.info("UAV %d/%d ready at %s (%d measurements)", uav_id, num_uavs, sock, len(uav.log))
+        if ready_file is not None:
+            ready_file.write_text(str(time.time()))
+        try:
+            while not stopping:
+                try:
+                    conn = listener.accept()
+                except (OSError, EOFError) as err:  # e.g. a client with the wrong key
+                    log.warning("refused a connection: %s", err)
+                    continue
+                with conn:
+                    try:
+                        header, arrays = wire.recv(conn)
+                        reply, out = handle(uav, header, arrays, keep_updates)
+                    except Exception as err:  # report to the ClientApp, keep serving
+                        log.exception("request failed")
+                        reply, out = {"ok": False, "error": f"{type(err).__name__}: {err}"}, {}
+                    try:
+                        wire.send(conn, reply, out)
+                    except OSError as err:
+                        log.warning("could not reply: %s", err)
+        except KeyboardInterrupt:
+            pass
+    sock.unlink(missing_ok=True)
+    log.info("UAV %d stopped with %d measurements", uav_id, len(uav.log))
+
+
+def _warm_up(uav: UAV) -> None:
+    """Pay torch's first-use cost (kernels, allocator) before the first round arrives."""
+    from common.model import ModelSpec, build_model, get_weights
+    from common.runconfig import TrainConfig
+
+    spec = ModelSpec(width_m=uav.scn.width_m, length_m=uav.scn.length_m)
+    w = get_weights(build_model(spec))
+    xy = np.random.default_rng(0).uniform(0, 1000, size=(64, 2))
+    uav.trainer.train(
+        spec,
+        w,
+        xy,
+        np.zeros(64, dtype=np.int64),
+        TrainConfig(local_steps=1),
+        np.random.default_rng(0),
+    )
+
+
+def _save_update(uav: UAV, server_round: int, weights: dict[str, np.ndarray], reply: dict) -> None:
+    from safetensors.numpy import save
+
+    from common.modelfile import atomic_write_bytes
+
+    meta = {k: str(v) for k, v in reply.items()}
+    path = uav.log.folder / "updates" / f"round-{server_round:04d}.safetensors"
+    atomic_write_bytes(path, save(weights, metadata=meta))

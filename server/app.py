@@ -1,0 +1,163 @@
+"""The GBS side as a Flower ServerApp: FedAvg weighted by m_u / M, one model file per round.
+
+The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled every
+50 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s between pulls;
+aggregation is Flower's own FedAvg.aggregate_train (weighted by the "num-examples" metric).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
+from flwr.serverapp import Grid, ServerApp
+from flwr.serverapp.strategy import FedAvg
+
+from common.model import build_model, get_weights
+from common.modelfile import ModelMeta
+from common.runconfig import RoundConfig, RunSettings
+from common.scenario import load_scenario
+from server.evaluate import Evaluator
+from server.output import OutputFolder
+
+log = logging.getLogger("uavfl.server")
+POLL_S = 0.05
+
+app = ServerApp()
+
+
+class RoundFailed(RuntimeError):
+    """Too few UAVs answered a round; the last good model stays in place."""
+
+
+def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> list[int]:
+    """Wait until `wanted` nodes are connected, or `timeout` with at least `minimum`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        nodes = sorted(grid.get_node_ids())
+        if len(nodes) >= wanted:
+            return nodes
+        if time.monotonic() > deadline:
+            if len(nodes) >= minimum:
+                return nodes
+            raise RoundFailed(
+                f"only {len(nodes)} UAV node(s) connected after {timeout:.0f} s; "
+                f"need at least {minimum}"
+            )
+        time.sleep(0.2)
+
+
+def run_round(
+    grid: Grid, nodes: list[int], record: RecordDict, server_round: int, timeout: float
+) -> list[Message]:
+    """Send one train message per node and collect the replies that arrive in time."""
+    msgs = [
+        Message(
+            content=record,
+            dst_node_id=n,
+            message_type=MessageType.TRAIN,
+            group_id=str(server_round),
+        )
+        for n in nodes
+    ]
+    pending = {mid for mid in grid.push_messages(msgs) if mid}
+    replies: list[Message] = []
+    deadline = time.monotonic() + timeout
+    while pending and time.monotonic() < deadline:
+        for reply in grid.pull_messages(list(pending)):
+            replies.append(reply)
+            pending.discard(reply.metadata.reply_to_message_id)
+        if pending:
+            time.sleep(POLL_S)
+    return replies
+
+
+@app.main()
+def main(grid: Grid, context: Context) -> None:
+    """Algorithm 1, GBS side, for num-server-rounds rounds."""
+    rs = RunSettings.from_mapping(context.run_config)
+    scn = load_scenario(rs.scenario or None)
+    out = OutputFolder(rs.out_dir)
+    out.write_run_info(
+        {"run_config": rs.to_run_config(), "scenario": scn.to_dict(), "scenario_sha256": scn.sha256}
+    )
+    evaluator = Evaluator(scn, rs.eval_grid, rs.eval_draws)
+    first = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
+    weights = get_weights(build_model(first.spec, init_seed=rs.seed))
+    strategy = FedAvg(min_train_nodes=rs.min_uavs, min_available_nodes=rs.min_uavs)
+    known: dict[int, int] = {}  # node id -> uav id, learnt from replies
+    t_start = time.monotonic()
+    nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
+    for server_round in range(1, rs.num_server_rounds + 1):
+        t_round = time.monotonic()
+        nodes = sorted(grid.get_node_ids()) or nodes
+        rc = RoundConfig.build(rs, scn.width_m, scn.length_m, server_round)
+        cfg: dict[str, Any] = {**rc.to_mapping(), "server-round": server_round}
+        record = RecordDict(
+            {
+                "arrays": ArrayRecord({k: _array(v) for k, v in weights.items()}),
+                "config": ConfigRecord(cfg),
+            }
+        )
+        replies = run_round(grid, nodes, record, server_round, rs.round_timeout)
+        valid = [m for m in replies if not m.has_error()]
+        answered = {m.metadata.src_node_id: int(m.content["metrics"]["uav-id"]) for m in valid}
+        known.update(answered)
+        lost = sorted(uav for node, uav in known.items() if node not in answered)
+        if len(valid) < rs.min_uavs:
+            raise RoundFailed(
+                f"round {server_round}: {len(valid)} UAV(s) answered, min-uavs is {rs.min_uavs}"
+                f" (lost: {lost}); the model of round {server_round - 1} is kept"
+            )
+        arrays, metrics = strategy.aggregate_train(server_round, valid)
+        assert arrays is not None and metrics is not None
+        new_weights = {k: np.asarray(v.numpy(), dtype=np.float32) for k, v in arrays.items()}
+        errors = evaluator.errors(first.spec, new_weights)
+        examples = {
+            answered[m.metadata.src_node_id]: int(m.content["metrics"]["num-examples"])
+            for m in valid
+        }
+        row: dict[str, Any] = {
+            "round": server_round,
+            "train_loss": float(metrics["train-loss"]),  # m_u-weighted mean (FedAvg's aggregate)
+            **errors,
+            "num_examples": sum(examples.values()),
+            "uav_examples": {str(k): v for k, v in sorted(examples.items())},
+            "uavs_answered": len(valid),
+            "lost_uavs": lost,
+            "learning_rate": rc.train.learning_rate,
+            "round_s": time.monotonic() - t_round,
+            "elapsed_s": time.monotonic() - t_start,
+        }
+        meta = ModelMeta(
+            round=server_round,
+            scenario_name=scn.name,
+            scenario_sha256=scn.sha256,
+            spec=first.spec,
+            metrics={
+                k: float(row[k]) for k in ("train_loss", "mae", "max_err", "brier", "cross_entropy")
+            },
+        )
+        keep = server_round % rs.save_every == 0 or server_round == rs.num_server_rounds
+        meta = out.save_round(new_weights, meta, keep_round_file=keep)  # raises on NaN weights
+        weights = new_weights
+        row["model_version"] = meta.version
+        out.append_metrics(row)
+        log.info(
+            "round %d/%d loss %.4f mae %.4f (%d UAVs, %.2f s)",
+            server_round,
+            rs.num_server_rounds,
+            row["train_loss"],
+            row["mae"],
+            len(valid),
+            row["round_s"],
+        )
+
+
+def _array(v: np.ndarray) -> Any:
+    from flwr.app import Array
+
+    return Array(np.ascontiguousarray(v))
