@@ -7,7 +7,9 @@
   const P0_MIN = 0.01;
   const P0_MAX = 0.99;
   // Plot margins in CSS pixels: room for the km axes (left, bottom) and the colour bar (right).
-  const M = { left: 50, right: 96, top: 12, bottom: 42 };
+  // On a narrow window the colour bar loses its rotated title (the legend below names it).
+  const WIDE_RIGHT = 96, NARROW_RIGHT = 72;
+  const M = { left: 50, right: WIDE_RIGHT, top: 12, bottom: 42 };
   const PATH_COLOUR = "#ff2d55";
 
   const REASONS = {
@@ -209,9 +211,14 @@
   function sizeCanvas() {
     const c = el.canvas;
     const wrapW = c.parentElement.clientWidth;
-    const docTop = c.getBoundingClientRect().top + window.scrollY;
-    const byHeight = window.innerHeight - docTop - 64; // room for the hint and legend lines
-    const plot = Math.max(240, Math.min(wrapW - M.left - M.right, byHeight - M.top - M.bottom));
+    M.right = wrapW < 520 ? NARROW_RIGHT : WIDE_RIGHT;
+    let plot = wrapW - M.left - M.right;
+    if (window.innerWidth > 900) { // side-by-side layout: keep the whole map in the window
+      const docTop = c.getBoundingClientRect().top + window.scrollY;
+      const byHeight = window.innerHeight - docTop - 64; // room for the hint and legend lines
+      plot = Math.max(240, Math.min(plot, byHeight - M.top - M.bottom));
+    }
+    plot = Math.max(120, plot);
     const w = `${Math.floor(plot + M.left + M.right)}px`, h = `${Math.floor(plot + M.top + M.bottom)}px`;
     if (c.style.width !== w) c.style.width = w;
     if (c.style.height !== h) c.style.height = h;
@@ -249,6 +256,9 @@
     drawPath(ctx, pr);
     drawMarker(ctx, pr, state.start, "#1a7f37", "S");
     drawMarker(ctx, pr, state.goal, "#cf222e", "G");
+    // Plot geometry in CSS pixels for whoever needs to map area metres to the canvas (tests).
+    c.dataset.plot = [pr.x, pr.y, pr.w, pr.h].map((v) => v.toFixed(2)).join(",");
+    c.dataset.area = `${area().w},${area().l}`;
     c.dataset.ready = g ? "1" : "0";
     c.dataset.pathPoints = state.path ? String(state.path.length) : "0";
   }
@@ -315,11 +325,13 @@
       ctx.fillStyle = "#000"; ctx.textAlign = "right"; ctx.font = "bold 10px system-ui, 'DejaVu Sans', sans-serif";
       ctx.fillText("P0", x - 4, py);
     }
-    ctx.save();
-    ctx.translate(x + w + 50, y + h / 2); ctx.rotate(-Math.PI / 2);
-    ctx.textAlign = "center"; ctx.fillStyle = "#222";
-    ctx.fillText("predicted outage probability", 0, 0);
-    ctx.restore();
+    if (M.right === WIDE_RIGHT) {
+      ctx.save();
+      ctx.translate(x + w + 50, y + h / 2); ctx.rotate(-Math.PI / 2);
+      ctx.textAlign = "center"; ctx.fillStyle = "#222";
+      ctx.fillText("predicted outage probability", 0, 0);
+      ctx.restore();
+    }
   }
 
   function drawPath(ctx, pr) {

@@ -1,0 +1,582 @@
+"""End-to-end tests of the planning console in real headless Chromium against a real uvicorn."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+INSTALL = REPO / "scripts" / "install-browser.sh"
+CHROME_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+]
+PATH_RGB = (255, 45, 85)  # PATH_COLOUR in planner/static/app.js
+WAIT_S = 30.0  # upper bound for any single wait in the page
+
+
+# ---------------------------------------------------------------- browser availability
+
+
+def _browser_ready() -> bool:
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return False
+    return CHROMIUM.is_file() and CHROMEDRIVER.is_file()
+
+
+@pytest.fixture(scope="module")
+def browser_installed() -> None:
+    """Install chromium, chromedriver and selenium if missing; skip only if that fails."""
+    if _browser_ready():
+        return
+    try:
+        proc = subprocess.run(
+            ["bash", str(INSTALL), sys.executable],
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        out = (proc.stdout + proc.stderr)[-1500:]
+    except (OSError, subprocess.TimeoutExpired) as err:
+        out = repr(err)
+    if not _browser_ready():
+        pytest.skip(f"chromium could not be installed by {INSTALL.name}: {out}")
+
+
+# ---------------------------------------------------------------- a small trained model
+
+
+def _train_small_model(path: Path) -> None:
+    """Fit an OutageNet centrally on the paper scenario's 50x50 truth grid and save it."""
+    import torch
+
+    from common.model import ModelSpec, build_model, get_weights, predict_outage
+    from common.modelfile import ModelMeta, save_model
+    from common.scenario import load_scenario
+    from common.truth import truth_grid
+
+    scn = load_scenario()
+    truth = truth_grid(scn, n=50, draws=500)
+    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
+    model = build_model(spec, init_seed=0)
+    x = torch.tensor(truth.points, dtype=torch.float32)
+    y = torch.tensor(truth.outage.ravel(), dtype=torch.float32)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(150):  # a few seconds on an idle core; mean abs error ~0.002
+            logp = torch.log_softmax(model(x), dim=-1)
+            loss = -(y * logp[:, 0] + (1 - y) * logp[:, 1]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    mae = float(np.abs(predict_outage(model, truth.points) - truth.outage.ravel()).mean())
+    meta = ModelMeta(
+        round=1,
+        scenario_name=scn.name,
+        scenario_sha256=scn.sha256,
+        spec=spec,
+        metrics={"mae": mae},
+    )
+    save_model(path, get_weights(model), meta)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder holding global_model.safetensors; the trained file is cached between runs."""
+    from common.modelfile import ModelFileError, load_model
+    from common.truth import cache_dir
+
+    cached = cache_dir() / "console-test-model-v1.safetensors"
+    try:
+        load_model(cached)
+    except ModelFileError:
+        _train_small_model(cached)
+    out = tmp_path_factory.mktemp("console-model")
+    shutil.copyfile(cached, out / "global_model.safetensors")
+    return out
+
+
+# ---------------------------------------------------------------- the real service
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# Started exactly as an operator would: the service's own app factory under uvicorn.
+LAUNCH = """
+import sys, uvicorn
+from planner.service import create_app
+from planner.settings import Settings
+settings = Settings(model_path=sys.argv[1], host="127.0.0.1", port=int(sys.argv[2]))
+uvicorn.run(create_app(settings), host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
+"""
+
+
+@dataclass
+class Service:
+    base: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+
+@pytest.fixture(scope="module")
+def service(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    port = _free_port()
+    log = tmp_path_factory.mktemp("console-service") / "uvicorn.log"
+    with log.open("wb") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", LAUNCH, str(model_dir), str(port)],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+        )
+    base = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"service exited with {proc.returncode}: {log.read_text()[-2000:]}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(base + "model", timeout=2).status_code == 200:
+                    break
+            if time.monotonic() > deadline:
+                pytest.fail(f"service did not answer in 120 s: {log.read_text()[-2000:]}")
+            time.sleep(0.2)
+        yield Service(base, proc, log)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def grid(service: Service) -> dict[str, Any]:
+    """The same map the page draws, as numpy arrays."""
+    j = httpx.get(service.base + "map", params={"step_m": 100}, timeout=30).json()
+    return _grid_arrays(j)
+
+
+def _grid_arrays(j: dict[str, Any]) -> dict[str, Any]:
+    out = np.asarray(j["outage"], dtype=float)
+    return {"xs": np.asarray(j["xs"], float), "ys": np.asarray(j["ys"], float), "outage": out}
+
+
+# ---------------------------------------------------------------- the browser
+
+
+@dataclass
+class Browser:
+    driver: Any
+    base: str
+    requests: list[dict[str, Any]] = field(default_factory=list)
+
+    def drain(self) -> list[dict[str, Any]]:
+        """Requests the page sent since the last call (from Chromium's DevTools log)."""
+        new = []
+        for entry in self.driver.get_log("performance"):
+            msg = json.loads(entry["message"])["message"]
+            if msg.get("method") == "Network.requestWillBeSent":
+                req = msg["params"]["request"]
+                new.append(
+                    {
+                        "url": req["url"],
+                        "method": req["method"],
+                        "body": req.get("postData"),
+                        "document": msg["params"].get("documentURL", ""),
+                    }
+                )
+        self.requests += new
+        return new
+
+    def by_id(self, ident: str) -> Any:
+        from selenium.webdriver.common.by import By
+
+        return self.driver.find_element(By.ID, ident)
+
+    def js(self, script: str, *args: Any) -> Any:
+        return self.driver.execute_script(script, *args)
+
+    def wait(self, cond: Any, what: str, timeout: float = WAIT_S) -> Any:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            val = cond()
+            if val:
+                return val
+            time.sleep(0.05)
+        pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+    def open(self, width: int = 1280, height: int = 800) -> None:
+        """Load the console with the given viewport and wait until the map is drawn."""
+        self.driver.get(self.base)
+        iw, ih = self.js("return [window.innerWidth, window.innerHeight]")
+        if (iw, ih) != (width, height):  # the window has chrome around the viewport
+            win = self.driver.get_window_size()
+            self.driver.set_window_size(win["width"] + width - iw, win["height"] + height - ih)
+            self.driver.get(self.base)
+        self.wait(lambda: self.by_id("map").get_attribute("data-ready") == "1", "the map")
+
+    def type_into(self, ident: str, text: str) -> None:
+        el = self.by_id(ident)
+        el.clear()
+        el.send_keys(text)
+
+    def canvas_stats(self) -> dict[str, int]:
+        """Distinct colours, painted and path-coloured pixels in the canvas's plot area."""
+        return self.js(
+            """
+            const c = document.getElementById('map');
+            // Only the plot area (the map itself), in device pixels.
+            const [px, py, pw, ph] = c.dataset.plot.split(',').map(Number);
+            const s = c.width / c.getBoundingClientRect().width;
+            const d = c.getContext('2d').getImageData(
+              Math.ceil(px * s), Math.ceil(py * s), Math.floor(pw * s), Math.floor(ph * s)).data;
+            const seen = new Set(); let path = 0, painted = 0;
+            for (let k = 0; k < d.length; k += 4) {
+              const [r, g, b] = [d[k], d[k + 1], d[k + 2]];
+              if (d[k + 3] > 0) painted++;
+              if (seen.size < 5000) seen.add((r << 16) | (g << 8) | b);
+              if (Math.abs(r - arguments[0]) < 12 && Math.abs(g - arguments[1]) < 25
+                  && Math.abs(b - arguments[2]) < 25) path++;
+            }
+            return {colours: seen.size, path: path, painted: painted, total: d.length / 4};
+            """,
+            *PATH_RGB,
+        )
+
+    def click_area(self, x_m: float, y_m: float) -> None:
+        """Click the map at area coordinates (metres)."""
+        from selenium.webdriver.common.action_chains import ActionChains
+
+        canvas = self.by_id("map")
+        px, py, pw, ph = (float(v) for v in canvas.get_attribute("data-plot").split(","))
+        aw, al = (float(v) for v in canvas.get_attribute("data-area").split(","))
+        rect = canvas.rect
+        cx = px + x_m / aw * pw - rect["width"] / 2  # W3C offsets are from the element's centre
+        cy = py + (1 - y_m / al) * ph - rect["height"] / 2
+        ActionChains(self.driver).move_to_element_with_offset(
+            canvas, round(cx), round(cy)
+        ).click().perform()
+
+
+@pytest.fixture(scope="module")
+def browser(browser_installed: None, service: Service) -> Iterator[Browser]:
+    os.environ["SE_OFFLINE"] = "true"  # Selenium Manager must never try to fetch a driver
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service as DriverService
+
+    profile = tempfile.mkdtemp(prefix="uavfl-chromium-")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = str(CHROMIUM)
+    for flag in [*CHROME_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,800"]:
+        opts.add_argument(flag)
+    opts.set_capability("goog:loggingPrefs", {"performance": "ALL", "browser": "ALL"})
+    driver = webdriver.Chrome(options=opts, service=DriverService(str(CHROMEDRIVER)))
+    try:
+        driver.set_script_timeout(30)
+        yield Browser(driver, service.base)
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture
+def page(browser: Browser) -> Browser:
+    browser.open()
+    browser.drain()
+    return browser
+
+
+# ---------------------------------------------------------------- choosing test points
+
+
+def _components(g: dict[str, Any], p0: float) -> tuple[np.ndarray, int]:
+    from scipy import ndimage
+
+    free = g["outage"] <= p0
+    # Cells well inside the connected region only: a click is off by a pixel (~20 m) and the
+    # service checks the model at 25 m resolution, so points near the boundary could disagree.
+    core = ndimage.binary_erosion(free, iterations=2) & (g["outage"] <= p0 - 0.1)
+    labels, n = ndimage.label(free, structure=np.ones((3, 3)))
+    return np.where(core, labels, 0), n
+
+
+def _far_pair(cells: np.ndarray, g: dict[str, Any]) -> tuple[list[float], list[float]]:
+    pts = np.column_stack([g["xs"][cells[:, 1]], g["ys"][cells[:, 0]]])
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1) if len(pts) < 3000 else None
+    if d is None:  # subsample big regions
+        idx = np.random.default_rng(0).choice(len(pts), 3000, replace=False)
+        pts = pts[idx]
+        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    return pts[i].tolist(), pts[j].tolist()
+
+
+def feasible_pair(g: dict[str, Any], p0: float) -> tuple[list[float], list[float]]:
+    """Two far-apart interior points of the largest connected region at p0."""
+    core, n = _components(g, p0)
+    sizes = np.bincount(core.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    cells = np.argwhere(core == int(np.argmax(sizes)))
+    return _far_pair(cells, g)
+
+
+def infeasible_pair(g: dict[str, Any], p0: float) -> tuple[list[float], list[float]] | None:
+    """Interior points of the two largest connected regions at p0, or None if only one."""
+    core, n = _components(g, p0)
+    sizes = np.bincount(core.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    order = np.argsort(sizes)[::-1]
+    if sizes[order[1]] < 5:
+        return None
+    a = np.argwhere(core == order[0])
+    b = np.argwhere(core == order[1])
+    # The most interior-looking choice: each component's cell closest to its own centroid.
+    pick = [c[np.argmin(np.linalg.norm(c - c.mean(axis=0), axis=1))] for c in (a, b)]
+    return (
+        [float(g["xs"][pick[0][1]]), float(g["ys"][pick[0][0]])],
+        [float(g["xs"][pick[1][1]]), float(g["ys"][pick[1][0]])],
+    )
+
+
+def km(v: float) -> str:
+    return f"{v / 1000:.3f}"
+
+
+def plan_requests(reqs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in reqs if r["method"] == "POST" and r["url"].rstrip("/").endswith("/plan")]
+
+
+def wait_for_outcome(page: Browser) -> str:
+    """Wait until the page shows a result or a message after pressing Plan."""
+
+    def done() -> str | None:
+        if page.by_id("map").get_attribute("data-planning") == "1":
+            return None
+        if page.by_id("result").is_displayed():
+            return "result"
+        if page.by_id("message").is_displayed():
+            return "message"
+        return None
+
+    return page.wait(done, "a planning outcome", timeout=60)
+
+
+# ---------------------------------------------------------------- the tests
+
+
+def test_map_renders_with_model_info(page: Browser, service: Service) -> None:
+    stats = page.canvas_stats()
+    # A drawn colour map has many distinct colours; a blank or failed canvas has one or two.
+    assert stats["colours"] > 200, stats
+    assert stats["painted"] > 0.99 * stats["total"], stats
+    assert stats["path"] < 20, "no path is drawn before planning"
+    meta = httpx.get(service.base + "model", timeout=10).json()
+    assert page.by_id("model-version").text == meta["version"]
+    assert page.by_id("model-round").text == str(meta["round"])
+    assert page.by_id("model-created").text.startswith(meta["created_at"][:10])
+    assert page.by_id("service-status").text == "service ok"
+
+
+def test_click_start_goal_and_plan_draws_path(
+    page: Browser, service: Service, grid: dict[str, Any]
+) -> None:
+    p0 = 0.3
+    start, goal = feasible_pair(grid, p0)
+    page.type_into("p0", f"{p0}")
+    page.click_area(*start)
+    page.click_area(*goal)
+    # The clicks landed where intended (one CSS pixel is ~20 m on a 500 px plot).
+    got = [float(page.by_id(k).get_attribute("value")) * 1000 for k in ("start-x", "start-y")]
+    assert math.dist(got, start) < 60, (got, start)
+    got = [float(page.by_id(k).get_attribute("value")) * 1000 for k in ("goal-x", "goal-y")]
+    assert math.dist(got, goal) < 60, (got, goal)
+    before = page.canvas_stats()["path"]
+
+    page.by_id("plan-btn").click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+
+    sent = plan_requests(page.drain())
+    assert len(sent) == 1
+    body = json.loads(sent[0]["body"])
+    assert body["p0"] == pytest.approx(p0)
+    # The same request straight to the service (deterministic per seed) gives the shown numbers.
+    ref = httpx.post(service.base + "plan", json=body, timeout=60).json()
+    assert page.by_id("r-waypoints").text == str(len(ref["waypoints"]))
+    assert f"{round(ref['length_m']):,} m" in page.by_id("r-length").text
+    assert f"{round(ref['flight_time_s']):,} s" in page.by_id("r-time").text
+    assert page.by_id("r-outage").text.startswith(f"{ref['max_outage']:.3f}")
+    assert re.fullmatch(r"\d+ ms", page.by_id("r-planning").text)
+    assert page.by_id("map").get_attribute("data-path-points") == str(len(ref["waypoints"]))
+    after = page.canvas_stats()["path"]
+    # The path line is 2.5 CSS px wide: it covers at least ~1 device pixel per pixel of length.
+    plot_w = float(page.by_id("map").get_attribute("data-plot").split(",")[2])
+    area_w = float(page.by_id("map").get_attribute("data-area").split(",")[0])
+    length_px = ref["length_m"] / area_w * plot_w * page.js("return window.devicePixelRatio")
+    assert after - before > 0.8 * length_px, (before, after, length_px)
+
+
+def test_infeasible_pair_shows_reason_and_use_p0(
+    page: Browser, service: Service, grid: dict[str, Any]
+) -> None:
+    for p0 in (0.1, 0.2, 0.3, 0.4):
+        pair = infeasible_pair(grid, p0)
+        if pair is None:
+            continue
+        body = {"start": pair[0], "goal": pair[1], "p0": p0, "mode": "fast", "seed": 0}
+        ref = httpx.post(service.base + "plan", json=body, timeout=60)
+        if ref.status_code == 422 and ref.json()["detail"].get("reason") == "infeasible":
+            break
+    else:
+        pytest.fail("the test model has no pair that the service calls infeasible at P0 <= 0.4")
+    detail = ref.json()["detail"]
+    min_p0 = detail["min_feasible_p0"]
+    assert isinstance(min_p0, float) and p0 < min_p0 < 0.99, detail
+
+    # Keyboard only: typed coordinates, Enter in the last field sends the form.
+    from selenium.webdriver.common.keys import Keys
+
+    page.type_into("start-x", km(pair[0][0]))
+    page.type_into("start-y", km(pair[0][1]))
+    page.type_into("goal-x", km(pair[1][0]))
+    page.type_into("p0", f"{p0}")
+    page.type_into("goal-y", km(pair[1][1]) + Keys.ENTER)
+    assert wait_for_outcome(page) == "message"
+    text = page.by_id("message").text
+    assert "different connected regions" in text, text
+    assert f"{min_p0:.3f}" in text, text
+    button = page.by_id("use-p0-btn")
+    suggested = math.ceil(min_p0 * 100 - 1e-9) / 100
+    assert button.is_displayed() and button.text == f"Use P0 = {suggested:.2f}"
+    assert not page.by_id("result").is_displayed()
+
+    page.drain()
+    button.click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+    assert page.by_id("p0").get_attribute("value") == f"{suggested:.2f}"
+    sent = plan_requests(page.drain())
+    assert len(sent) == 1 and json.loads(sent[0]["body"])["p0"] == pytest.approx(suggested)
+    assert float(page.by_id("r-outage").text.split()[0]) <= suggested
+    assert int(page.by_id("map").get_attribute("data-path-points")) >= 2
+
+
+@pytest.mark.parametrize(
+    ("field_id", "text", "expected"),
+    [
+        ("start-x", "abc", "is not a number"),
+        ("start-y", "", "is empty"),
+        ("goal-x", "12", "outside the area"),
+        ("goal-y", "-0.5", "outside the area"),
+        ("goal-y", "20000 m", "outside the area"),
+        ("start-x", "NaN", "is not a number"),
+    ],
+)
+def test_bad_typed_coordinates_are_refused(
+    page: Browser, grid: dict[str, Any], field_id: str, text: str, expected: str
+) -> None:
+    start, goal = feasible_pair(grid, 0.3)
+    for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
+        page.type_into(ident, km(val))
+    page.type_into(field_id, text)
+    page.drain()
+    page.by_id("plan-btn").click()
+    msg = page.wait(lambda: page.by_id("message").is_displayed() and page.by_id("message"), "msg")
+    assert "Not sent" in msg.text and expected in msg.text, msg.text
+    assert page.by_id(field_id).get_attribute("aria-invalid") == "true"
+    assert page.js("return document.activeElement.id") == field_id
+    time.sleep(0.3)  # a request, if the page wrongly sent one, would have started by now
+    assert plan_requests(page.drain()) == []
+    assert not page.by_id("result").is_displayed()
+
+
+def test_keyboard_focus_order(page: Browser) -> None:
+    from selenium.webdriver.common.keys import Keys
+
+    page.by_id("start-x").click()
+    order = ["start-x"]
+    for _ in range(8):
+        page.driver.switch_to.active_element.send_keys(Keys.TAB)
+        order.append(page.js("return document.activeElement.id"))
+    assert order == [
+        "start-x",
+        "start-y",
+        "goal-x",
+        "goal-y",
+        "p0-range",
+        "p0",
+        "mode",
+        "plan-btn",
+        "clear-btn",
+    ]
+    # Every form control has an accessible name.
+    unnamed = page.js(
+        """
+        return [...document.querySelectorAll('input, select, button')]
+          .filter(e => !e.hidden && !(e.labels && e.labels.length) && !e.getAttribute('aria-label')
+                       && !e.textContent.trim())
+          .map(e => e.id);
+        """
+    )
+    assert unnamed == []
+
+
+def test_narrow_window_has_no_horizontal_scroll(browser: Browser) -> None:
+    try:
+        browser.open(width=400, height=800)
+        dims = browser.js(
+            "const c = document.getElementById('map').getBoundingClientRect();"
+            "return [document.documentElement.scrollWidth, window.innerWidth, c.right];"
+        )
+        assert dims[0] <= dims[1] and dims[2] <= dims[1], dims
+        assert browser.canvas_stats()["colours"] > 200
+        plan = browser.by_id("plan-btn")
+        browser.js("arguments[0].scrollIntoView()", plan)
+        assert plan.is_displayed()
+    finally:
+        browser.open()
+
+
+def test_page_requests_only_the_service(page: Browser) -> None:
+    """Runs last in this module: every request the page made in any test went to the service."""
+    page.drain()
+    # Everything the console's documents asked for: only the service's own URLs (or data:).
+    mine = {r["url"] for r in page.requests if r["document"].startswith(page.base)}
+    assert any(u.endswith("/model") for u in mine) and any("/map?" in u for u in mine)
+    assert any(u.endswith("/app.js") for u in mine) and any(u.endswith("/style.css") for u in mine)
+    foreign = [u for u in mine if not (u.startswith(page.base) or u.startswith("data:"))]
+    assert foreign == [], foreign
+    # And nothing at all in this browser went over the network to any other host.
+    net = {r["url"] for r in page.requests if re.match(r"(https?|wss?|ftp)://", r["url"])}
+    assert [u for u in net if not u.startswith(page.base)] == []
