@@ -215,7 +215,7 @@
     let plot = wrapW - M.left - M.right;
     if (window.innerWidth > 900) { // side-by-side layout: keep the whole map in the window
       const docTop = c.getBoundingClientRect().top + window.scrollY;
-      const byHeight = window.innerHeight - docTop - 64; // room for the hint and legend lines
+      const byHeight = window.innerHeight - docTop - 84; // room for the hint and legend lines
       plot = Math.max(240, Math.min(plot, byHeight - M.top - M.bottom));
     }
     plot = Math.max(120, plot);

@@ -14,7 +14,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -568,6 +568,26 @@ def test_narrow_window_has_no_horizontal_scroll(browser: Browser) -> None:
         browser.open()
 
 
+def test_page_follows_a_newer_model(page: Browser, service: Service, model_dir: Path) -> None:
+    """Runs late in this module: swaps the served model, so later tests must not need the map."""
+    from common.model import get_weights
+    from common.modelfile import load_model, save_model
+
+    old = page.by_id("model-version").text
+    model, meta = load_model(model_dir / "global_model.safetensors")
+    newer = replace(meta, round=meta.round + 1, metrics={"mae": 0.0})
+    written = save_model(model_dir / "global_model.safetensors", get_weights(model), newer)
+    assert written.version != old
+    # The service notices the new file, then the page's next /model poll (every 5 s) sees it.
+    page.wait(
+        lambda: page.by_id("model-version").text == written.version, "the new model", timeout=45
+    )
+    assert page.by_id("model-round").text == str(newer.round)
+    assert page.by_id("map").get_attribute("data-version") == written.version
+    assert any("/map?" in r["url"] for r in page.drain()), "the map was fetched again"
+    assert page.canvas_stats()["colours"] > 200
+
+
 def test_page_requests_only_the_service(page: Browser) -> None:
     """Runs last in this module: every request the page made in any test went to the service."""
     page.drain()
@@ -580,3 +600,6 @@ def test_page_requests_only_the_service(page: Browser) -> None:
     # And nothing at all in this browser went over the network to any other host.
     net = {r["url"] for r in page.requests if re.match(r"(https?|wss?|ftp)://", r["url"])}
     assert [u for u in net if not u.startswith(page.base)] == []
+    # No script errors either (a refused plan shows up as a "network" entry for its 422).
+    errors = [e for e in page.driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert [e for e in errors if e.get("source") != "network"] == [], errors
