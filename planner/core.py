@@ -1,0 +1,291 @@
+"""One planning request end to end: instant infeasibility answers, RRT*, exact verification."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from planner.connectivity import Connectivity
+from planner.geometry import max_step, path_length, point_free, resample, segment_free
+from planner.graph_search import hop_path
+from planner.outage_map import OutageMap
+from planner.rrt import MODES, RRTConfig, refine, run_rrt
+
+REASONS = ("start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted")
+
+
+class PlanFailure(Exception):
+    """A domain failure: the API answers it with 422 and these three fields."""
+
+    def __init__(self, reason: str, message: str, min_feasible_p0: float | None = None) -> None:
+        super().__init__(message)
+        assert reason in REASONS
+        self.reason = reason
+        self.message = message
+        self.min_feasible_p0 = min_feasible_p0
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "reason": self.reason,
+            "message": self.message,
+            "min_feasible_p0": self.min_feasible_p0,
+        }
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A verified path: every waypoint checked through the exact outage function."""
+
+    waypoints: np.ndarray
+    outage: np.ndarray
+    length_m: float
+    max_step_m: float
+    max_outage: float
+    mode: str
+    iterations: int
+    planning_ms: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _round_up(p: float) -> float:
+    # Reported P0s are rounded up (1e-4) so that asking for exactly that value succeeds.
+    return min(1.0, math.ceil(p * 1e4 - 1e-9) / 1e4)
+
+
+class Planner:
+    """Plans over one outage map with its connectivity structure (both immutable, thread-safe)."""
+
+    def __init__(
+        self,
+        omap: OutageMap,
+        step_m: float,
+        conn: Connectivity | None = None,
+        cfg: RRTConfig | None = None,
+        verify_retries: int = 6,
+    ) -> None:
+        self.omap = omap
+        self.step_m = float(step_m)
+        self.conn = conn if conn is not None else Connectivity(omap, step_m)
+        self.cfg = cfg or RRTConfig()
+        self.verify_retries = verify_retries
+
+    @property
+    def cell(self) -> tuple[float, float]:
+        return (self.omap.cell_x, self.omap.cell_y)
+
+    def min_feasible_p0(
+        self, start: tuple[float, float], goal: tuple[float, float]
+    ) -> float | None:
+        """Least P0 joining the pair (exact endpoint outage, raster bottleneck between)."""
+        ex = self.omap.exact(np.array([start, goal]))
+        bn = self.conn.bottleneck(start, goal)
+        p = max(float(ex[0]), float(ex[1]), bn)
+        return _round_up(p) if math.isfinite(p) and p < 1.0 else None
+
+    def check(
+        self, start: tuple[float, float], goal: tuple[float, float], p0: float
+    ) -> float | None:
+        """Raise PlanFailure for the instantly decidable failures; returns min_feasible_p0."""
+        for name, pt in (("start", start), ("goal", goal)):
+            if not bool(self.omap.contains(np.array(pt))):
+                raise PlanFailure(
+                    "out_of_area",
+                    f"{name} ({pt[0]:g}, {pt[1]:g}) is outside the area "
+                    f"[0, {self.omap.width_m:g}] x [0, {self.omap.length_m:g}] m",
+                )
+        ex = self.omap.exact(np.array([start, goal]))
+        mfp = self.min_feasible_p0(start, goal)
+        hint = (
+            f"; the pair becomes feasible from p0 = {mfp:g}"
+            if mfp is not None
+            else "; no p0 below 1 joins them on this map"
+        )
+        if ex[0] > p0:
+            raise PlanFailure(
+                "start_in_outage",
+                f"start is in outage: predicted outage {ex[0]:.4f} > p0 = {p0:g}{hint}",
+                mfp,
+            )
+        if ex[1] > p0:
+            raise PlanFailure(
+                "goal_in_outage",
+                f"goal is in outage: predicted outage {ex[1]:.4f} > p0 = {p0:g}{hint}",
+                mfp,
+            )
+        if mfp is None or mfp > p0:
+            raise PlanFailure(
+                "infeasible",
+                f"start and goal lie in different connected regions at p0 = {p0:g}{hint}",
+                mfp,
+            )
+        return mfp
+
+    def _free(
+        self, p0: float, start: tuple[float, float], goal: tuple[float, float], erode: int
+    ) -> np.ndarray:
+        free = self.omap.free_mask(p0)
+        if erode > 0:
+            free = ndimage.binary_erosion(free, structure=np.ones((3, 3), bool), iterations=erode)
+        iy, ix = self.omap.cell_index(np.array([start, goal]))
+        free[iy, ix] = True  # the endpoints were checked exactly
+        return np.ascontiguousarray(free)
+
+    def _verify(
+        self, wp: np.ndarray, start: tuple[float, float], goal: tuple[float, float], p0: float
+    ) -> tuple[bool, np.ndarray]:
+        out = self.omap.exact(wp)
+        ok = (
+            wp.shape[0] >= 2
+            and bool(np.all(self.omap.contains(wp)))
+            and bool(np.all(out <= p0))
+            and max_step(wp) <= self.step_m
+            and np.array_equal(wp[0], np.asarray(start, dtype=np.float64))
+            and np.array_equal(wp[-1], np.asarray(goal, dtype=np.float64))
+        )
+        return ok, out
+
+    def plan(
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        p0: float,
+        mode: str = "fast",
+        seed: int = 0,
+        budget_s: float = 2.0,
+    ) -> PlanResult:
+        """A verified path or PlanFailure; deterministic in seed unless the budget cuts it short."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}")
+        t0 = time.perf_counter()
+        deadline = t0 + budget_s
+        start = (float(start[0]), float(start[1]))
+        goal = (float(goal[0]), float(goal[1]))
+        mfp = self.check(start, goal, p0)
+        notes: list[str] = []
+        iterations = 0
+        timed_out = False
+        free = self._free(p0, start, goal, 0)
+        end_cells = self.omap.cell_index(np.array([start, goal]))
+        raw: np.ndarray | None = None
+        for attempt in range(self.verify_retries + 1):
+            if raw is None or not path_valid(free, self.cell, raw, self.step_m):
+                raw, its, cut = self._search(free, start, goal, mode, seed, deadline, notes)
+                iterations += its
+                timed_out = timed_out or cut
+                if raw is None:
+                    if timed_out or mode == "paper":
+                        raise PlanFailure(
+                            "budget_exhausted",
+                            f"no path found within the budget ({budget_s:g} s, {iterations} "
+                            f"iterations, mode {mode}); the pair is feasible at this p0 - "
+                            "retry with a larger time_budget_s or mode 'fast'",
+                            mfp,
+                        )
+                    break
+            path = raw
+            if mode == "fast":
+                path = refine(free, self.cell, raw, self.step_m, self.cfg.refine_passes)
+            wp = resample(path, self.step_m)
+            ok, out = self._verify(wp, start, goal, p0)
+            if ok:
+                return PlanResult(
+                    waypoints=wp,
+                    outage=out,
+                    length_m=path_length(wp),
+                    max_step_m=max_step(wp),
+                    max_outage=float(out.max()),
+                    mode=mode,
+                    iterations=iterations,
+                    planning_ms=(time.perf_counter() - t0) * 1e3,
+                    notes=notes,
+                )
+            bad = out > p0
+            notes.append(f"attempt {attempt}: {int(bad.sum())} waypoint(s) failed the exact check")
+            # The raster called those cells connected but the model does not: block them (and,
+            # after a few rounds, shrink the whole region by a cell) and plan again.
+            iy, ix = self.omap.cell_index(wp[bad])
+            free[iy, ix] = False
+            if attempt >= self.verify_retries // 2:
+                free = ndimage.binary_erosion(free, structure=np.ones((3, 3), bool))
+            free[end_cells] = True
+            if time.perf_counter() > deadline:
+                break
+        raise PlanFailure(
+            "budget_exhausted" if time.perf_counter() > deadline else "infeasible",
+            "no path passed the exact check of every waypoint against the model "
+            f"({'; '.join(notes) or 'no candidate'}); the connected corridor is too narrow at "
+            f"p0 = {p0:g} - try a slightly larger p0",
+            mfp,
+        )
+
+    def _search(
+        self,
+        free: np.ndarray,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        mode: str,
+        seed: int,
+        deadline: float,
+        notes: list[str],
+    ) -> tuple[np.ndarray | None, int, bool]:
+        """A raw path (edges in free cells or hops) from the RRT*, with the exact fallback."""
+        if math.hypot(goal[0] - start[0], goal[1] - start[1]) <= self.step_m:
+            return np.array([start, goal]), 0, False
+        res = run_rrt(
+            mode,
+            free,
+            self.cell,
+            (self.omap.width_m, self.omap.length_m),
+            start,
+            goal,
+            self.step_m,
+            seed,
+            deadline,
+            self.cfg,
+        )
+        path = res.path
+        if path is None and mode == "fast":
+            # Joined only through hops over gaps narrower than a step, or cut short: the hop
+            # graph search always finds what the connectivity structure promised.
+            path = hop_path(free, self.cell, self.conn.offsets, start, goal, self.step_m)
+            if path is not None:
+                notes.append("hop-graph fallback")
+        return path, res.iterations, res.timed_out
+
+
+def path_valid(
+    free: np.ndarray, cell: tuple[float, float], path: np.ndarray, step_m: float
+) -> bool:
+    """Every vertex in a free cell and every edge inside free cells or a hop <= step_m."""
+    hop = step_m * (1.0 - 1e-9)
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        if not point_free(free, cell[0], cell[1], float(a[0]), float(a[1])):
+            return False
+        if math.hypot(*(b - a)) <= hop:
+            continue
+        if not segment_free(
+            free, cell[0], cell[1], float(a[0]), float(a[1]), float(b[0]), float(b[1])
+        ):
+            return False
+    return bool(point_free(free, cell[0], cell[1], float(path[-1][0]), float(path[-1][1])))
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel once, so no request pays for it."""
+    from planner.outage_map import build_map, disks_outage_fn
+
+    omap = build_map(
+        disks_outage_fn([(100.0, 100.0, 60.0), (200.0, 200.0, 90.0)]), 300.0, 300.0, 10.0
+    )
+    pl = Planner(omap, 25.0)
+    for mode in MODES:
+        pl.plan((100.0, 100.0), (230.0, 230.0), 0.5, mode=mode, seed=1, budget_s=5.0)
+    free = omap.free_mask(0.5)
+    hop_path(free, pl.cell, pl.conn.offsets, (100.0, 100.0), (230.0, 230.0), 25.0)
+    from planner.reference import reference_path
+
+    reference_path(free, pl.cell, (100.0, 100.0), (230.0, 230.0))
