@@ -240,16 +240,18 @@ def cut_corners(
 def resample(pts: np.ndarray, step_m: float) -> np.ndarray:
     """Cut every edge into equal pieces no longer than step_m (vertices are kept)."""
     pts = np.asarray(pts, dtype=np.float64)
-    # A hair below the bound so float rounding can never push a piece above it.
-    bound = step_m * (1.0 - 1e-9)
     out = [pts[:1]]
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         d = float(np.hypot(*(b - a)))
-        k = max(1, math.ceil(d / bound))
-        t = (np.arange(1, k + 1) / k)[:, None]
-        seg = a + t * (b - a)
-        seg[-1] = b
-        out.append(seg)
+        k = max(1, math.ceil(d / step_m - 1e-12))
+        for _ in range(4):  # float rounding may leave a piece a hair above the bound
+            t = (np.arange(1, k + 1) / k)[:, None]
+            seg = np.vstack([a, a + t * (b - a)])
+            seg[-1] = b
+            if max_step(seg) <= step_m:
+                break
+            k += 1
+        out.append(seg[1:])
     return np.vstack(out)
 
 

@@ -1,0 +1,114 @@
+"""Raster kernels against brute force: segment tests, resampling, bottleneck connectivity."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from planner.connectivity import Connectivity, hop_offsets
+from planner.geometry import max_step, resample, segment_free
+from planner.outage_map import OutageMap, build_map, disks_outage_fn
+
+
+def _touched_cells_dense(free: np.ndarray, c: float, a: np.ndarray, b: np.ndarray) -> bool:
+    """All cells hit by 20 000 points along the segment are free (brute force)."""
+    t = np.linspace(0.0, 1.0, 20_000)[:, None]
+    pts = a + t * (b - a)
+    ix = np.clip(np.floor(pts[:, 0] / c).astype(int), 0, free.shape[1] - 1)
+    iy = np.clip(np.floor(pts[:, 1] / c).astype(int), 0, free.shape[0] - 1)
+    return bool(free[iy, ix].all())
+
+
+def test_segment_free_is_sound_and_tight_against_dense_sampling() -> None:
+    rng = np.random.default_rng(0)
+    free = rng.random((40, 50)) > 0.08
+    c = 10.0
+    agree = 0
+    for _ in range(400):
+        a = rng.uniform([0, 0], [500, 400])
+        b = rng.uniform([0, 0], [500, 400])
+        exact = segment_free(free, c, c, a[0], a[1], b[0], b[1])
+        dense = _touched_cells_dense(free, c, a, b)
+        if exact:
+            assert dense, f"segment {a} -> {b} called free but crosses a blocked cell"
+        agree += exact == dense
+    # Dense sampling can only miss corner clips; anything else is a bug.
+    assert agree >= 390
+
+
+def test_segment_through_a_cell_corner_needs_both_side_cells() -> None:
+    free = np.ones((2, 2), dtype=bool)
+    free[0, 1] = False  # one side cell of the corner at (10, 10)
+    assert not segment_free(free, 10.0, 10.0, 5.0, 5.0, 15.0, 15.0)
+    free[0, 1] = True
+    assert segment_free(free, 10.0, 10.0, 5.0, 5.0, 15.0, 15.0)
+
+
+def test_resample_bounds_every_step_and_keeps_vertices() -> None:
+    pts = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 0.5], [137.3, 91.1]])
+    out = resample(pts, 25.0)
+    assert max_step(out) <= 25.0
+    for p in pts:
+        assert np.min(np.hypot(*(out - p).T)) == 0.0
+    assert out[0].tolist() == pts[0].tolist() and out[-1].tolist() == pts[-1].tolist()
+    exact = resample(np.array([[0.0, 0.0], [50.0, 0.0]]), 25.0)
+    assert max_step(exact) <= 25.0 and len(exact) == 3
+
+
+def test_hop_offsets_are_within_one_step() -> None:
+    offs = hop_offsets(10.0, 10.0, 25.0)
+    d = np.hypot(offs[:, 0] * 10.0, offs[:, 1] * 10.0)
+    assert d.max() <= 25.0 and len(offs) == 20  # 8 neighbours + (2,0), (2,1) families
+    coarse = hop_offsets(50.0, 50.0, 25.0)
+    assert sorted(map(tuple, coarse.tolist())) == [(-1, 0), (0, -1), (0, 1), (1, 0)]
+
+
+def _brute_bottleneck(
+    values: np.ndarray, offs: np.ndarray, a: tuple[int, int], b: tuple[int, int]
+) -> float:
+    """Smallest threshold in the sorted values at which BFS joins a and b."""
+    ny, nx = values.shape
+    for t in np.unique(values):
+        if values[a] > t or values[b] > t:
+            continue
+        seen = {a}
+        q = deque([a])
+        while q:
+            y, x = q.popleft()
+            if (y, x) == b:
+                return float(t)
+            for dy, dx in offs:
+                yy, xx = y + dy, x + dx
+                if 0 <= yy < ny and 0 <= xx < nx and (yy, xx) not in seen and values[yy, xx] <= t:
+                    seen.add((yy, xx))
+                    q.append((yy, xx))
+    return math.inf
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bottleneck_matches_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    vals = np.round(rng.random((12, 15)), 2)
+    omap = OutageMap(150.0, 120.0, vals, vals, lambda xy: np.zeros(len(xy)))
+    conn = Connectivity(omap, 25.0)
+    nx = vals.shape[1]
+    for (ay, ax), (by, bx) in itertools.islice(
+        itertools.combinations(
+            [(int(y), int(x)) for y, x in rng.integers(0, 12, (8, 2)) % [12, 15]], 2
+        ),
+        20,
+    ):
+        got = conn.cell_bottleneck(ay * nx + ax, by * nx + bx)
+        assert got == _brute_bottleneck(vals, conn.offsets, (ay, ax), (by, bx))
+
+
+def test_disconnected_regions_have_the_outage_between_as_bottleneck() -> None:
+    # Two disks (outage 0.1) in a background of 0.9: joined only from p0 = 0.9 on.
+    omap = build_map(disks_outage_fn([(200, 200, 100), (700, 200, 100)]), 1000.0, 400.0, 10.0)
+    conn = Connectivity(omap, 25.0)
+    assert conn.bottleneck((200, 200), (230, 210)) == pytest.approx(0.1)
+    assert conn.bottleneck((200, 200), (700, 200)) == pytest.approx(0.9)

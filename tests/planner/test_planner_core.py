@@ -1,0 +1,165 @@
+"""The planner on synthetic maps with known answers: constraints, optimum, infeasibility, seeds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.core import PlanFailure, Planner
+from planner.geometry import path_length
+from planner.outage_map import OutageMap
+from planner.reference import reference_path
+from planner.rrt import RRTConfig
+
+STEP = 25.0
+# Small paper-mode cap so the literal algorithm stays quick in tests (it is slow by design).
+PAPER_CFG = RRTConfig(paper_max_iterations=60_000)
+
+
+def _assert_valid(res, omap: OutageMap, start, goal, p0: float) -> None:  # type: ignore[no-untyped-def]
+    wp = res.waypoints
+    assert wp[0].tolist() == list(start) and wp[-1].tolist() == list(goal)
+    steps = np.hypot(*np.diff(wp, axis=0).T)
+    assert steps.max() <= STEP and res.max_step_m == pytest.approx(steps.max())
+    # Independent of the planner's own check: evaluate the map's function afresh.
+    out = omap.fn(wp)
+    assert np.all(out <= p0) and np.allclose(out, res.outage)
+    assert res.length_m == pytest.approx(steps.sum())
+    assert np.all(omap.contains(wp))
+
+
+def test_fast_around_a_disk_matches_the_analytic_optimum(obstacle_map: OutageMap) -> None:
+    start, goal = (200.0, 1000.0), (1800.0, 1000.0)
+    # Tangent - arc - tangent around a disk of radius 400 seen from 800 m on either side.
+    r, d = 400.0, 800.0
+    analytic = 2 * math.sqrt(d * d - r * r) + r * (math.pi - 2 * math.acos(r / d))
+    pl = Planner(obstacle_map, STEP)
+    ref = reference_path(obstacle_map.free_mask(0.5), pl.cell, start, goal)
+    assert ref is not None
+    ref_len = path_length(ref)
+    res = pl.plan(start, goal, 0.5, mode="fast", seed=0, budget_s=10.0)
+    _assert_valid(res, obstacle_map, start, goal, 0.5)
+    # The raster obstacle is up to a cell larger than the disk; waypoint chords may clip it a hair.
+    assert analytic * 0.998 <= ref_len <= analytic * 1.02
+    assert analytic * 0.998 <= res.length_m <= ref_len * 1.02
+
+
+def test_fast_is_within_two_percent_of_the_reference_on_the_disk_map(disk_map: OutageMap) -> None:
+    pl = Planner(disk_map, STEP)
+    start, goal = (150.0, 420.0), (1300.0, 700.0)
+    ref = reference_path(disk_map.free_mask(0.5), pl.cell, start, goal)
+    assert ref is not None
+    for seed in (0, 1):
+        res = pl.plan(start, goal, 0.5, mode="fast", seed=seed, budget_s=10.0)
+        _assert_valid(res, disk_map, start, goal, 0.5)
+        assert res.length_m <= path_length(ref) * 1.02
+
+
+@pytest.mark.parametrize("mode", ["fast", "paper"])
+def test_constraints_hold_on_every_returned_path(disk_map: OutageMap, mode: str) -> None:
+    pl = Planner(disk_map, STEP, cfg=PAPER_CFG)
+    rng = np.random.default_rng(7)
+    free_pts = [
+        (x, y)
+        for x, y in rng.uniform([0, 0], [2000, 1000], (400, 2))
+        if disk_map.fn(np.array([[x, y]]))[0] <= 0.5
+    ]
+    pairs = [(free_pts[i], free_pts[i + 1]) for i in range(0, 8, 2)]
+    done = 0
+    for start, goal in pairs:
+        try:
+            res = pl.plan(start, goal, 0.5, mode=mode, seed=3, budget_s=10.0)
+        except PlanFailure as err:
+            # Only the island is unreachable on this map, and that is said with its P0.
+            assert err.reason == "infeasible" and err.min_feasible_p0 == pytest.approx(0.9)
+            continue
+        _assert_valid(res, disk_map, start, goal, 0.5)
+        done += 1
+    assert done >= 2
+
+
+@pytest.mark.parametrize("mode", ["fast", "paper"])
+def test_same_seed_same_path(disk_map: OutageMap, mode: str) -> None:
+    pl = Planner(disk_map, STEP, cfg=PAPER_CFG)
+    start, goal = (150.0, 500.0), (1250.0, 650.0)
+    a = pl.plan(start, goal, 0.5, mode=mode, seed=11, budget_s=30.0)
+    b = pl.plan(start, goal, 0.5, mode=mode, seed=11, budget_s=30.0)
+    assert np.array_equal(a.waypoints, b.waypoints) and a.iterations == b.iterations
+    c = pl.plan(start, goal, 0.5, mode=mode, seed=12, budget_s=30.0)
+    _assert_valid(c, disk_map, start, goal, 0.5)
+    if mode == "paper":  # the literal tree differs visibly between seeds
+        assert not np.array_equal(a.waypoints, c.waypoints)
+
+
+def test_infeasible_pairs_are_detected_with_their_least_p0(disk_map: OutageMap) -> None:
+    pl = Planner(disk_map, STEP)
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 500.0), (1700.0, 500.0), 0.5)  # the island
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.9)
+    assert "0.9" in e.value.message
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 950.0), (1100.0, 500.0), 0.5)
+    assert e.value.reason == "start_in_outage" and e.value.min_feasible_p0 == pytest.approx(0.9)
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 500.0), (1990.0, 10.0), 0.5)
+    assert e.value.reason == "goal_in_outage"
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 500.0), (2000.5, 500.0), 0.5)
+    assert e.value.reason == "out_of_area" and "goal" in e.value.message
+    # At the reported P0 the island pair is plannable.
+    res = pl.plan((300.0, 500.0), (1700.0, 500.0), 0.9)
+    _assert_valid(res, disk_map, (300.0, 500.0), (1700.0, 500.0), 0.9)
+
+
+def _banded_map(wall: slice, wall_outage: float) -> OutageMap:
+    """1 km x 500 m, 10 m cells, outage 0.1 except a vertical wall of cells (exact per cell)."""
+    ny, nx = 50, 100
+    vals = np.full((ny, nx), 0.1)
+    vals[:, wall] = wall_outage
+
+    def fn(xy: np.ndarray) -> np.ndarray:
+        ix = np.clip((np.asarray(xy)[:, 0] // 10).astype(int), 0, nx - 1)
+        return vals[0, ix]
+
+    return OutageMap(1000.0, 500.0, vals, vals, fn)
+
+
+def test_a_gap_narrower_than_a_step_is_hopped() -> None:
+    # One 10 m cell of outage: no straight edge crosses it, but a 20 m hop does.
+    omap = _banded_map(slice(50, 51), 0.9)
+    pl = Planner(omap, STEP)
+    res = pl.plan((100.0, 250.0), (900.0, 250.0), 0.5, seed=0)
+    _assert_valid(res, omap, (100.0, 250.0), (900.0, 250.0), 0.5)
+    assert res.length_m <= 800.0 * 1.01
+    # Three cells (30 m) cannot be hopped: infeasible, feasible from the wall's outage on.
+    wide = Planner(_banded_map(slice(50, 53), 0.7), STEP)
+    with pytest.raises(PlanFailure) as e:
+        wide.plan((100.0, 250.0), (900.0, 250.0), 0.5)
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.7)
+
+
+def test_a_tiny_budget_is_reported_as_exhausted(disk_map: OutageMap) -> None:
+    pl = Planner(disk_map, STEP)
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((150.0, 500.0), (1250.0, 650.0), 0.5, mode="paper", seed=0, budget_s=1e-6)
+    assert e.value.reason == "budget_exhausted" and "budget" in e.value.message
+
+
+def test_paths_pass_the_exact_check_even_where_the_raster_is_wrong() -> None:
+    # The raster claims a whole band is connected; the exact function puts thin outage strips in
+    # it. Verification must catch every waypoint that lands in a strip and plan around them.
+    ny, nx = 40, 100
+    vals = np.full((ny, nx), 0.1)
+
+    def fn(xy: np.ndarray) -> np.ndarray:
+        x = np.asarray(xy)[:, 0]
+        y = np.asarray(xy)[:, 1]
+        strip = (np.abs((x % 100.0) - 50.0) < 2.0) & (y < 300.0)
+        return np.where(strip, 0.9, 0.1)
+
+    omap = OutageMap(1000.0, 400.0, vals, vals, fn)
+    pl = Planner(omap, STEP)
+    res = pl.plan((20.0, 100.0), (980.0, 100.0), 0.5, seed=0)
+    _assert_valid(res, omap, (20.0, 100.0), (980.0, 100.0), 0.5)
