@@ -1,0 +1,140 @@
+"""Helpers shared by the planner tests: a small trained model, a real `uavfl serve` process."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model load stays ~1 s
+
+
+def train_model(path: Path, round_: int = 1, steps: int = 150, seed: int = 0) -> None:
+    """Fit an OutageNet to the paper scenario's 50 x 50 truth grid (soft labels, Adam) and save."""
+    import torch
+
+    from common.model import ModelSpec, build_model, get_weights, predict_outage
+    from common.modelfile import ModelMeta, save_model
+    from common.scenario import load_scenario
+    from common.truth import truth_grid
+
+    scn = load_scenario()
+    truth = truth_grid(scn, n=50, draws=500)
+    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
+    model = build_model(spec, init_seed=seed)
+    x = torch.tensor(truth.points, dtype=torch.float32)
+    y = torch.tensor(truth.outage.ravel(), dtype=torch.float32)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(steps):
+            logp = torch.log_softmax(model(x), dim=-1)
+            loss = -(y * logp[:, 0] + (1 - y) * logp[:, 1]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    mae = float(np.abs(predict_outage(model, truth.points) - truth.outage.ravel()).mean())
+    meta = ModelMeta(
+        round=round_,
+        scenario_name=scn.name,
+        scenario_sha256=scn.sha256,
+        spec=spec,
+        metrics={"mae": mae, "train_loss": float(loss.detach())},
+    )
+    save_model(path, get_weights(model), meta)
+
+
+def derive_model(src: Path, dst: Path, round_: int, outage_logit_shift: float) -> None:
+    """A second, different model without a second training: shift the outage logit."""
+    from dataclasses import replace
+
+    from common.model import get_weights
+    from common.modelfile import load_model, save_model
+
+    model, meta = load_model(src)
+    w = get_weights(model)
+    last = sorted(k for k in w if k.endswith(".bias"))[-1]
+    w[last] = w[last] + np.array([outage_logit_shift, -outage_logit_shift], dtype=np.float32)
+    save_model(dst, w, replace(meta, round=round_, version=""))
+
+
+@dataclass(frozen=True)
+class TrainedModels:
+    """Two different trained models of the paper scenario (rounds 1 and 2)."""
+
+    round1: Path
+    round2: Path
+
+
+# ---------------------------------------------------------------- a real uvicorn process
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Server:
+    base: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+    def log_tail(self) -> str:
+        return self.log.read_text(errors="replace")[-3000:]
+
+
+@contextlib.contextmanager
+def run_server(model: Path, log: Path, *extra: str, wait_model: bool = True) -> Iterator[Server]:
+    """`uavfl serve` in a subprocess on a free 127.0.0.1 port; stopped by its PID afterwards."""
+    port = free_port()
+    env = dict(os.environ, UAVFL_RASTER_M=str(TEST_RASTER_M), UAVFL_POLL_S="0.2")
+    cmd = [
+        sys.executable,
+        "-m",
+        "common.cli",
+        "serve",
+        "--model",
+        str(model),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--log-level",
+        "warning",
+        *extra,
+    ]
+    with log.open("wb") as fh:
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+    srv = Server(f"http://127.0.0.1:{port}", proc, log)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            if proc.poll() is not None:
+                raise AssertionError(f"server exited with {proc.returncode}: {srv.log_tail()}")
+            with contextlib.suppress(httpx.HTTPError):
+                r = httpx.get(srv.base + "/healthz", timeout=2)
+                if r.status_code == 200 or (not wait_model and r.status_code == 503):
+                    break
+            if time.monotonic() > deadline:
+                raise AssertionError(f"server not ready in 120 s: {srv.log_tail()}")
+            time.sleep(0.2)
+        yield srv
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=15)
