@@ -11,6 +11,7 @@
   const WIDE_RIGHT = 96, NARROW_RIGHT = 72;
   const M = { left: 50, right: WIDE_RIGHT, top: 12, bottom: 42 };
   const PATH_COLOUR = "#ff2d55";
+  const MIN_DOT_GAP = 9; // px between drawn waypoint dots
 
   const REASONS = {
     start_in_outage: (p0) => `The start is in outage at P0 = ${fmtP(p0)}: its predicted outage probability is above the threshold.`,
@@ -40,9 +41,15 @@
     next: "start",       // what the next map click sets
     busy: false,
     suggestedP0: null,
+    dotEvery: 1,         // waypoint dots drawn: every k-th
   };
 
   // ---------- formatting ----------
+  function ordinal(k) {
+    const t = k % 100, u = k % 10;
+    const suffix = t >= 11 && t <= 13 ? "th" : u === 1 ? "st" : u === 2 ? "nd" : u === 3 ? "rd" : "th";
+    return `${k}${suffix}`;
+  }
   function fmtP(p) { return Number(p).toFixed(2); }
   function fmtKm(m) { return (m / 1000).toFixed(3).replace(/\.?0+$/, "") || "0"; }
   function fmtDuration(s) {
@@ -215,7 +222,7 @@
     let plot = wrapW - M.left - M.right;
     if (window.innerWidth > 900) { // side-by-side layout: keep the whole map in the window
       const docTop = c.getBoundingClientRect().top + window.scrollY;
-      const byHeight = window.innerHeight - docTop - 84; // room for the hint and legend lines
+      const byHeight = window.innerHeight - docTop - 104; // room for the hint, note and legend
       plot = Math.max(240, Math.min(plot, byHeight - M.top - M.bottom));
     }
     plot = Math.max(120, plot);
@@ -261,6 +268,7 @@
     c.dataset.area = `${area().w},${area().l}`;
     c.dataset.ready = g ? "1" : "0";
     c.dataset.pathPoints = state.path ? String(state.path.length) : "0";
+    updateWaypointNote();
   }
 
   function drawContour(ctx, pr, segs) {
@@ -347,12 +355,20 @@
     };
     line("#ffffff", 5);
     line(PATH_COLOUR, 2.5);
-    // Waypoints: every one is drawn; at 25 m spacing they merge into the line when zoomed out.
-    ctx.fillStyle = "#111";
-    for (const [x, y] of pts) {
+    // Waypoints as dots at least MIN_DOT_GAP px apart: at 25 m spacing on a 10 km map every
+    // waypoint would be a dot 1-2 px from the next and hide the line, so then every k-th is shown.
+    const a = area();
+    let len = 0;
+    for (let k = 1; k < pts.length; k++) len += Math.hypot(pts[k][0] - pts[k - 1][0], pts[k][1] - pts[k - 1][1]);
+    const gapPx = (len / (pts.length - 1)) / a.w * pr.w;
+    const every = Math.max(1, Math.ceil(MIN_DOT_GAP / Math.max(gapPx, 1e-6)));
+    ctx.fillStyle = "#111"; ctx.strokeStyle = "#fff"; ctx.lineWidth = 1;
+    pts.forEach(([x, y], k) => {
+      if (k % every !== 0 && k !== pts.length - 1) return;
       const [px, py] = toPx(pr, x, y);
-      ctx.fillRect(px - 1, py - 1, 2, 2);
-    }
+      ctx.beginPath(); ctx.arc(px, py, 2.2, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+    });
+    state.dotEvery = every;
   }
 
   function drawMarker(ctx, pr, p, fill, label) {
@@ -431,6 +447,7 @@
     $("r-length").textContent = `${(res.length_m / 1000).toFixed(2)} km (${Math.round(res.length_m).toLocaleString("en-US")} m)`;
     $("r-time").textContent = fmtDuration(res.flight_time_s);
     $("r-waypoints").textContent = String(res.waypoints.length);
+    updateWaypointNote();
     $("r-outage").textContent = `${Number(res.max_outage).toFixed(3)} (P0 ${fmtP(currentP0() ?? 0)})`;
     $("r-step").textContent = `${Number(res.max_step_m).toFixed(1)} m`;
     $("r-planning").textContent = `${Math.round(res.planning_ms)} ms`;
@@ -438,6 +455,15 @@
     updateResultModel();
     el.result.hidden = false;
   }
+  function updateWaypointNote() {
+    const node = $("path-note");
+    if (!state.path) { node.textContent = ""; return; }
+    const n = state.path.length;
+    node.textContent = state.dotEvery > 1
+      ? `Path: ${n} waypoints; dots mark every ${ordinal(state.dotEvery)} (too dense to show all at this size).`
+      : `Path: ${n} waypoints, each marked by a dot.`;
+  }
+
   function updateResultModel() {
     const node = $("r-model");
     if (!state.pathModel) { node.textContent = "–"; return; }
@@ -516,7 +542,8 @@
         explain422(json.detail, p.value);
       } else {
         state.path = null; el.result.hidden = true;
-        showMessage([`The planning service answered HTTP ${resp.status}.`, json ? JSON.stringify(json.detail ?? json) : ""]);
+        const why = json?.detail?.message ?? (json ? JSON.stringify(json.detail ?? json) : "");
+        showMessage([`The planning service answered HTTP ${resp.status}.`, why]);
       }
     } catch (err) {
       showMessage(["Could not reach the planning service.", String(err)]);
@@ -545,6 +572,12 @@
   async function poll() {
     try {
       const resp = await fetch("model", { cache: "no-store" });
+      if (resp.status === 503) { // the service runs but has no usable model yet
+        let why = "";
+        try { why = (await resp.json()).detail?.message ?? ""; } catch { why = ""; }
+        setStatus("error", `no model loaded${why ? `: ${why}` : ""}`);
+        return;
+      }
       if (!resp.ok) throw new Error(`GET /model answered HTTP ${resp.status}`);
       const meta = await resp.json();
       if (meta.version !== state.modelVersion || !state.grid) {

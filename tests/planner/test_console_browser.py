@@ -137,7 +137,7 @@ LAUNCH = """
 import sys, uvicorn
 from planner.service import create_app
 from planner.settings import Settings
-settings = Settings(model_path=sys.argv[1], host="127.0.0.1", port=int(sys.argv[2]))
+settings = Settings(model=sys.argv[1], host="127.0.0.1", port=int(sys.argv[2]))
 uvicorn.run(create_app(settings), host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
 """
 
@@ -162,7 +162,8 @@ def service(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         )
     base = f"http://127.0.0.1:{port}/"
     try:
-        deadline = time.monotonic() + 120
+        # Start-up compiles the planner kernels and rasters the map: a minute on a busy machine.
+        deadline = time.monotonic() + 300
         while True:
             if proc.poll() is not None:
                 pytest.fail(f"service exited with {proc.returncode}: {log.read_text()[-2000:]}")
@@ -170,7 +171,7 @@ def service(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterat
                 if httpx.get(base + "model", timeout=2).status_code == 200:
                     break
             if time.monotonic() > deadline:
-                pytest.fail(f"service did not answer in 120 s: {log.read_text()[-2000:]}")
+                pytest.fail(f"service did not answer in 300 s: {log.read_text()[-2000:]}")
             time.sleep(0.2)
         yield Service(base, proc, log)
     finally:
@@ -441,11 +442,12 @@ def test_click_start_goal_and_plan_draws_path(
     assert re.fullmatch(r"\d+ ms", page.by_id("r-planning").text)
     assert page.by_id("map").get_attribute("data-path-points") == str(len(ref["waypoints"]))
     after = page.canvas_stats()["path"]
-    # The path line is 2.5 CSS px wide: it covers at least ~1 device pixel per pixel of length.
+    # The path line is 2.5 CSS px wide: even with waypoint dots drawn over it and anti-aliased
+    # edges it leaves well over half a path-coloured device pixel per pixel of its length.
     plot_w = float(page.by_id("map").get_attribute("data-plot").split(",")[2])
     area_w = float(page.by_id("map").get_attribute("data-area").split(",")[0])
     length_px = ref["length_m"] / area_w * plot_w * page.js("return window.devicePixelRatio")
-    assert after - before > 0.8 * length_px, (before, after, length_px)
+    assert after - before > 0.5 * length_px, (before, after, length_px)
 
 
 def test_infeasible_pair_shows_reason_and_use_p0(
