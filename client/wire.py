@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Client, Connection
 from pathlib import Path
 from typing import Any
@@ -67,7 +68,7 @@ def call(
         with Client(str(folder / SOCKET_NAME), family="AF_UNIX", authkey=key) as conn:
             send(conn, header, arrays)
             reply, out = recv(conn)
-    except (OSError, EOFError, ValueError) as err:
+    except (OSError, EOFError, ValueError, AuthenticationError) as err:
         raise WireError(f"UAV worker at {folder} is not reachable: {err}") from err
     if not reply.get("ok"):
         raise WireError(f"UAV worker at {folder} failed: {reply.get('error')}")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import logging
 import signal
+import threading
 import time
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Listener
 from pathlib import Path
 from typing import Any
@@ -66,7 +68,8 @@ def serve(
         stopping = True
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, _stop)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _stop)
     with Listener(str(sock), family="AF_UNIX", authkey=key) as listener:
         log.info("UAV %d/%d ready at %s (%d measurements)", uav_id, num_uavs, sock, len(uav.log))
         if ready_file is not None:
@@ -75,7 +78,7 @@ def serve(
             while not stopping:
                 try:
                     conn = listener.accept()
-                except (OSError, EOFError) as err:  # e.g. a client with the wrong key
+                except (OSError, EOFError, AuthenticationError) as err:  # e.g. a wrong key
                     log.warning("refused a connection: %s", err)
                     continue
                 with conn:

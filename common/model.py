@@ -29,7 +29,7 @@ class ModelSpec:
     length_m: float = 10_000.0
     encoding: str = "fourier"
     fourier_features: int = 64
-    fourier_scale: float = 6.0
+    fourier_scale: float = 1.5
     encoding_seed: int = 0
 
     def __post_init__(self) -> None:

@@ -46,7 +46,7 @@ class RunSettings:
     momentum: float = 0.9
     encoding: str = "fourier"
     fourier_features: int = 64
-    fourier_scale: float = 6.0
+    fourier_scale: float = 1.5
     measurements_per_round: int = 500
     seed: int = 0
     scenario: str = ""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 from dataclasses import dataclass
@@ -56,10 +57,8 @@ def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345
     grid = TruthGrid(xs, ys, out.reshape(n, n), se.reshape(n, n))
     buf = io.BytesIO()
     np.savez(buf, xs=xs, ys=ys, outage=grid.outage, stderr=grid.stderr)
-    try:
+    with contextlib.suppress(OSError):  # a read-only cache only costs time
         atomic_write_bytes(path, buf.getvalue())
-    except OSError:
-        pass  # a read-only cache only costs time
     return grid
 
 

@@ -51,9 +51,19 @@ def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> lis
 
 
 def run_round(
-    grid: Grid, nodes: list[int], record: RecordDict, server_round: int, timeout: float
+    grid: Grid,
+    nodes: list[int],
+    record: RecordDict,
+    server_round: int,
+    timeout: float,
+    suspects: set[int],
 ) -> list[Message]:
-    """Send one train message per node and collect the replies that arrive in time."""
+    """Send one train message per node and collect the replies that arrive in time.
+
+    Nodes that missed the previous round (`suspects`, e.g. a UAV whose process died but whose
+    heartbeat has not expired on the SuperLink yet) still get the message, but the round does
+    not wait the full timeout for them again: it ends once every other node has answered.
+    """
     msgs = [
         Message(
             content=record,
@@ -63,13 +73,16 @@ def run_round(
         )
         for n in nodes
     ]
-    pending = {mid for mid in grid.push_messages(msgs) if mid}
+    ids = list(grid.push_messages(msgs))
+    pending = {mid: n for mid, n in zip(ids, nodes, strict=True) if mid}
     replies: list[Message] = []
     deadline = time.monotonic() + timeout
     while pending and time.monotonic() < deadline:
         for reply in grid.pull_messages(list(pending)):
             replies.append(reply)
-            pending.discard(reply.metadata.reply_to_message_id)
+            pending.pop(reply.metadata.reply_to_message_id, None)
+        if pending and set(pending.values()) <= suspects and replies:
+            break
         if pending:
             time.sleep(POLL_S)
     return replies
@@ -89,6 +102,7 @@ def main(grid: Grid, context: Context) -> None:
     weights = get_weights(build_model(first.spec, init_seed=rs.seed))
     strategy = FedAvg(min_train_nodes=rs.min_uavs, min_available_nodes=rs.min_uavs)
     known: dict[int, int] = {}  # node id -> uav id, learnt from replies
+    suspects: set[int] = set()  # nodes that did not answer the last round
     t_start = time.monotonic()
     nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
     for server_round in range(1, rs.num_server_rounds + 1):
@@ -102,8 +116,9 @@ def main(grid: Grid, context: Context) -> None:
                 "config": ConfigRecord(cfg),
             }
         )
-        replies = run_round(grid, nodes, record, server_round, rs.round_timeout)
+        replies = run_round(grid, nodes, record, server_round, rs.round_timeout, suspects)
         valid = [m for m in replies if not m.has_error()]
+        suspects = set(nodes) - {m.metadata.src_node_id for m in valid}
         answered = {m.metadata.src_node_id: int(m.content["metrics"]["uav-id"]) for m in valid}
         known.update(answered)
         lost = sorted(uav for node, uav in known.items() if node not in answered)

@@ -185,9 +185,14 @@ class LocalFederation:
         return [p for p in self.procs if p.uav_id is not None]
 
     def close(self) -> None:
-        """Stop UAV nodes first (SIGTERM, then SIGKILL to the group), then the SuperLink."""
+        """Stop UAV nodes first (SIGTERM, then SIGKILL to the group), then the SuperLink.
+
+        Descendants are collected by PID before signalling: Flower's SuperExec and ClientApp
+        processes may leave the process group, and must not outlive the federation.
+        """
         groups = [self.uav_procs(), [p for p in self.procs if p.uav_id is None]]
         for group in groups:
+            tree = {d for p in group for d in _descendants(p.popen.pid)}
             for p in group:
                 _signal_group(p, signal.SIGTERM)
             deadline = time.monotonic() + 15.0
@@ -199,7 +204,42 @@ class LocalFederation:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     p.popen.wait(timeout=5.0)
                 p.log_file.close()
+            _kill_and_reap(tree)
         self.procs.clear()
+
+
+def _descendants(pid: int) -> set[int]:
+    """All live descendants of pid, from /proc (children first found by parent PID)."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+    found: set[int] = set()
+    frontier = {pid}
+    while frontier:
+        frontier = {c for c, p in parent.items() if p in frontier and c not in found}
+        found |= frontier
+    return found
+
+
+def _kill_and_reap(pids: set[int], timeout: float = 10.0) -> None:
+    """SIGKILL the given PIDs (if still alive) and wait until they are gone."""
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + timeout
+    for pid in pids:
+        while time.monotonic() < deadline and _alive(pid):
+            time.sleep(0.05)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
 
 
 def _signal_group(p: Proc, sig: int) -> None:
@@ -215,6 +255,7 @@ def train_local(
     keep_updates: bool = False,
     superlink_port: int = 0,
     timeout_s: float | None = None,
+    on_started: Callable[[LocalFederation], None] | None = None,
 ) -> TrainResult:
     """Run a whole training locally with real Flower processes; raises LaunchError on failure."""
     if engine not in ENGINES:
@@ -231,6 +272,8 @@ def train_local(
         fed.start_superlink(superlink_port, simulation=engine == "simulation")
         if engine == "deployment":
             fed.start_uavs(settings, keep_updates)
+        if on_started:
+            on_started(fed)
         home = FlwrHome(
             fed.flwr_root / "cli",
             fed.address,

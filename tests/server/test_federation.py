@@ -1,0 +1,199 @@
+"""End-to-end federation: a real SuperLink and real SuperNode processes on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from safetensors import safe_open
+
+from common.modelfile import load_model
+from common.runconfig import RunSettings
+from server.launcher import LaunchError, LocalFederation, train_local
+
+pytestmark = pytest.mark.federation
+
+SMALL = dict(
+    local_steps=3,
+    measurements_per_round=200,
+    eval_grid=16,
+    eval_draws=200,
+    round_timeout=60.0,
+    node_wait_timeout=60.0,
+)
+
+
+def _updates(out: Path, r: int) -> list[tuple[int, dict[str, np.ndarray]]]:
+    found = []
+    for path in sorted(out.glob(f"uavs/uav-*/updates/round-{r:04d}.safetensors")):
+        with safe_open(str(path), framework="numpy") as f:
+            m_u = int(f.metadata()["num_examples"])
+            found.append((m_u, {k: f.get_tensor(k) for k in f.keys()}))  # noqa: SIM118
+    return found
+
+
+@pytest.fixture(scope="module")
+def deployment_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    out = tmp_path_factory.mktemp("fed") / "run"
+    rs = RunSettings(num_uavs=3, num_server_rounds=2, out_dir=str(out), seed=3, **SMALL)
+    events: list[str] = []
+    res = train_local(rs, "deployment", keep_updates=True, on_event=events.append)
+    return res, rs, events
+
+
+def test_a_model_file_per_round(deployment_run: Any) -> None:
+    res, rs, _ = deployment_run
+    assert [r["round"] for r in res.rows] == [1, 2]
+    for r in (1, 2):
+        _, meta = load_model(res.out_dir / "models" / f"round-{r:04d}.safetensors")
+        assert meta.round == r and meta.scenario_name == "paper-18"
+    _, latest = load_model(res.out_dir / "global_model.safetensors")
+    assert latest.round == 2 and latest.version == res.rows[-1]["model_version"]
+    for row in res.rows:
+        assert 0 < row["mae"] < 1 and 0 < row["brier"] < 1 and row["cross_entropy"] > 0
+        assert row["uavs_answered"] == 3 and row["lost_uavs"] == []
+
+
+def test_each_uav_data_set_grew_between_rounds(deployment_run: Any) -> None:
+    res, rs, _ = deployment_run
+    per_round = [row["uav_examples"] for row in res.rows]
+    assert set(per_round[0]) == {"0", "1", "2"}
+    for uav in ("0", "1", "2"):
+        assert per_round[0][uav] == 200 and per_round[1][uav] == 400
+    for i in range(3):  # on each UAV's own storage, not only in what it reported
+        rows = (res.out_dir / "uavs" / f"uav-{i:02d}" / "measurements.bin").stat().st_size // 12
+        assert rows == 400
+
+
+def test_global_model_is_the_m_u_weighted_mean(deployment_run: Any) -> None:
+    res, _, _ = deployment_run
+    for r in (1, 2):
+        updates = _updates(res.out_dir, r)
+        assert len(updates) == 3
+        total = sum(m for m, _ in updates)
+        model, _ = load_model(res.out_dir / "models" / f"round-{r:04d}.safetensors")
+        got = {k: v.detach().numpy() for k, v in model.state_dict().items()}
+        for k, v in got.items():
+            want = sum(m / total * w[k].astype(np.float64) for m, w in updates)
+            plain = sum(w[k].astype(np.float64) for _, w in updates) / len(updates)
+            assert np.allclose(v, want, atol=1e-6), k
+            if k == "mlp.0.weight" and r == 2:  # weighting is visible: m_u differ per round?
+                assert np.allclose(v, plain, atol=1e-6) == bool(len({m for m, _ in updates}) == 1)
+
+
+def test_no_process_left_behind(deployment_run: Any, leftover_processes: Any) -> None:
+    res, _, events = deployment_run
+    assert events[-1] == "all federation processes stopped"
+    assert leftover_processes(str(res.out_dir)) == []
+
+
+def test_simulation_runtime_gives_the_same_model(
+    deployment_run: Any, tmp_path: Path, leftover_processes: Any
+) -> None:
+    res, rs, _ = deployment_run
+    out = tmp_path / "sim"
+    sim = train_local(RunSettings(**{**rs.__dict__, "out_dir": str(out)}), "simulation")
+    assert [r["round"] for r in sim.rows] == [1, 2]
+    for a, b in zip(res.rows, sim.rows, strict=True):
+        assert a["uav_examples"] == b["uav_examples"]
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
+        assert a["mae"] == pytest.approx(b["mae"], rel=1e-5)
+    assert leftover_processes(str(out)) == []
+
+
+def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: Any) -> None:
+    out = tmp_path / "lost"
+    rs = RunSettings(
+        num_uavs=3,
+        num_server_rounds=4,
+        min_uavs=2,
+        out_dir=str(out),
+        **{**SMALL, "round_timeout": 15.0},
+    )
+    events: list[str] = []
+    feds: list[LocalFederation] = []
+
+    def kill_uav_2(row: dict[str, Any]) -> None:
+        if row["round"] == 1:
+            victim = next(p for p in feds[0].uav_procs() if p.uav_id == 2)
+            os.killpg(victim.popen.pid, signal.SIGKILL)
+
+    res = train_local(rs, on_round=kill_uav_2, on_event=events.append, on_started=feds.append)
+    assert [r["round"] for r in res.rows] == [1, 2, 3, 4]
+    assert res.rows[0]["uavs_answered"] == 3
+    assert res.rows[-1]["uavs_answered"] == 2 and res.rows[-1]["lost_uavs"] == [2]
+    assert res.lost_uavs == [2]
+    assert any("UAV 2 was lost" in e for e in events)
+    assert leftover_processes(str(out)) == []
+
+
+def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
+    tmp_path: Path, leftover_processes: Any
+) -> None:
+    out = tmp_path / "fail"
+    rs = RunSettings(
+        num_uavs=2,
+        num_server_rounds=3,
+        min_uavs=2,
+        out_dir=str(out),
+        **{**SMALL, "round_timeout": 10.0},
+    )
+    feds: list[LocalFederation] = []
+
+    def kill_all(row: dict[str, Any]) -> None:
+        if row["round"] == 1:
+            for p in feds[0].uav_procs():
+                os.killpg(p.popen.pid, signal.SIGKILL)
+
+    with pytest.raises(LaunchError, match="min-uavs is 2"):
+        train_local(rs, on_round=kill_all, on_started=feds.append)
+    _, meta = load_model(out / "global_model.safetensors")
+    assert meta.round == 1
+    assert leftover_processes(str(out)) == []
+
+
+def test_port_taken_is_a_clear_error(tmp_path: Path, leftover_processes: Any) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        rs = RunSettings(num_uavs=1, num_server_rounds=1, out_dir=str(tmp_path / "p"), **SMALL)
+        with pytest.raises(LaunchError, match=f"port {port} on 127.0.0.1 is taken"):
+            train_local(rs, superlink_port=port)
+    assert leftover_processes(str(tmp_path / "p")) == []
+
+
+def test_cli_train_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
+    out = tmp_path / "cli"
+    cmd = [
+        sys.executable,
+        "-m",
+        "common.cli",
+        "train",
+        "--uavs",
+        "2",
+        "--rounds",
+        "1",
+        "--local-steps",
+        "2",
+        "--measurements",
+        "100",
+        "--eval-grid",
+        "10",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "done 1 rounds" in proc.stderr and "MAE" in proc.stderr
+    assert (out / "global_model.safetensors").is_file()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "already holds a training run" in again.stderr
+    assert leftover_processes(str(out)) == []
