@@ -25,7 +25,8 @@
   const el = {
     canvas: $("map"), hint: $("click-target"), hover: $("hover-readout"),
     form: $("plan-form"), sx: $("start-x"), sy: $("start-y"), gx: $("goal-x"), gy: $("goal-y"),
-    p0: $("p0"), p0r: $("p0-range"), mode: $("mode"), plan: $("plan-btn"), clear: $("clear-btn"),
+    p0: $("p0"), p0r: $("p0-range"), mode: $("mode"), budget: $("budget"),
+    plan: $("plan-btn"), clear: $("clear-btn"),
     msg: $("message"), msgText: $("message-text"), useP0: $("use-p0-btn"),
     result: $("result"), version: $("model-version"), round: $("model-round"),
     created: $("model-created"), status: $("service-status"),
@@ -42,6 +43,7 @@
     busy: false,
     suggestedP0: null,
     dotEvery: 1,         // waypoint dots drawn: every k-th
+    maxBudget: null,     // the service's cap on time_budget_s (GET /model planner.max_budget_s)
   };
 
   // ---------- formatting ----------
@@ -415,6 +417,19 @@
     return ok ? { value: p } : { errors: [`P0 must be a number from ${P0_MIN} to ${P0_MAX}.`], first: el.p0 };
   }
 
+  // Optional: empty means the service's default; otherwise 0 < budget <= the service's cap.
+  function readBudget() {
+    const s = String(el.budget.value).trim().replace(",", ".");
+    if (s === "") { el.budget.setAttribute("aria-invalid", "false"); return { value: null }; }
+    const b = /^(?:\d+\.?\d*|\.\d+)$/.test(s) ? Number(s) : NaN;
+    const cap = state.maxBudget ?? Infinity;
+    const ok = Number.isFinite(b) && b > 0 && b <= cap;
+    el.budget.setAttribute("aria-invalid", ok ? "false" : "true");
+    if (ok) return { value: b };
+    const range = Number.isFinite(cap) ? `above 0 and at most ${cap} s` : "above 0";
+    return { errors: [`Time budget "${el.budget.value}" must be a number of seconds ${range}.`], first: el.budget };
+  }
+
   function setPointInputs(which, p) {
     const [xIn, yIn] = which === "start" ? [el.sx, el.sy] : [el.gx, el.gy];
     xIn.value = p ? fmtKm(p[0]) : ""; yIn.value = p ? fmtKm(p[1]) : "";
@@ -514,15 +529,17 @@
     const s = readPoint(el.sx, el.sy, "Start");
     const g = readPoint(el.gx, el.gy, "Goal");
     const p = readP0();
-    const errors = [...(s.errors || []), ...(g.errors || []), ...(p.errors || [])];
+    const b = readBudget();
+    const errors = [s, g, p, b].flatMap((r) => r.errors || []);
     if (errors.length) {
       showMessage(["Not sent: please fix the highlighted fields.", ...errors]);
-      (s.first || g.first || p.first).focus();
+      (s.first || g.first || p.first || b.first).focus();
       return;
     }
     state.start = s.value; state.goal = g.value;
     draw();
     const body = { start: s.value, goal: g.value, p0: p.value, mode: el.mode.value, seed: 0 };
+    if (b.value !== null) body.time_budget_s = b.value;
     state.busy = true;
     el.plan.disabled = true;
     el.plan.textContent = "Planning…";
@@ -586,6 +603,10 @@
         el.version.textContent = meta.version ?? "?";
         el.round.textContent = String(meta.round ?? "?");
         el.created.textContent = fmtCreated(meta.created_at);
+        el.created.title = `scenario ${meta.scenario_name ?? "?"} (${(meta.scenario_sha256 ?? "").slice(0, 12)})`;
+        state.maxBudget = meta.planner?.max_budget_s ?? null;
+        $("budget-default").textContent = String(meta.planner?.default_budget_s ?? "–");
+        $("budget-max").textContent = String(meta.planner?.max_budget_s ?? "–");
         el.canvas.dataset.version = meta.version ?? "";
         updateResultModel();
         draw();

@@ -503,6 +503,8 @@ def test_infeasible_pair_shows_reason_and_use_p0(
         ("goal-y", "-0.5", "outside the area"),
         ("goal-y", "20000 m", "outside the area"),
         ("start-x", "NaN", "is not a number"),
+        ("budget", "-1", "must be a number of seconds"),
+        ("budget", "1e9", "must be a number of seconds above 0 and at most"),
     ],
 )
 def test_bad_typed_coordinates_are_refused(
@@ -528,7 +530,7 @@ def test_keyboard_focus_order(page: Browser) -> None:
 
     page.by_id("start-x").click()
     order = ["start-x"]
-    for _ in range(8):
+    for _ in range(9):
         page.driver.switch_to.active_element.send_keys(Keys.TAB)
         order.append(page.js("return document.activeElement.id"))
     assert order == [
@@ -539,6 +541,7 @@ def test_keyboard_focus_order(page: Browser) -> None:
         "p0-range",
         "p0",
         "mode",
+        "budget",
         "plan-btn",
         "clear-btn",
     ]
