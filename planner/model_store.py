@@ -79,9 +79,9 @@ class ModelStore:
     def status_message(self) -> str:
         if self._current is not None:
             return f"serving {self._current.meta.version} (round {self._current.meta.round})"
-        if self.warming_up:
-            return "starting: compiling the planner"
         msg = f"no model loaded yet: waiting for {self.target}"
+        if self.warming_up:
+            msg = f"no model loaded yet: compiling the planner, then loading {self.target}"
         return msg + (f" (last file refused: {self.last_error})" if self.last_error else "")
 
     def poll(self) -> bool:

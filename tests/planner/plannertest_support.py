@@ -11,11 +11,15 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
+# The `uavfl` entry point exactly as the console script runs it (`python -m common.cli` would
+# make common.cli.UserError a different class from the one the subcommands raise).
+UAVFL = [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())"]
 TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model load stays ~1 s
 
 
@@ -101,9 +105,7 @@ def run_server(model: Path, log: Path, *extra: str, wait_model: bool = True) -> 
     port = free_port()
     env = dict(os.environ, UAVFL_RASTER_M=str(TEST_RASTER_M), UAVFL_POLL_S="0.2")
     cmd = [
-        sys.executable,
-        "-m",
-        "common.cli",
+        *UAVFL,
         "serve",
         "--model",
         str(model),
@@ -138,3 +140,43 @@ def run_server(model: Path, log: Path, *extra: str, wait_model: bool = True) -> 
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=15)
+
+
+# ---------------------------------------------------------------- bad inputs (both API test files)
+
+GOOD = {"start": [1000.0, 1000.0], "goal": [2000.0, 2000.0], "p0": 0.5}
+BAD_PLAN: list[tuple[dict[str, Any], str]] = [
+    ({k: v for k, v in GOOD.items() if k != "p0"}, "p0"),
+    ({**GOOD, "p0": 0.0}, "p0"),
+    ({**GOOD, "p0": 1.0}, "p0"),
+    ({**GOOD, "p0": -0.2}, "p0"),
+    ({**GOOD, "p0": "0.3"}, "p0"),
+    ({**GOOD, "p0": True}, "p0"),
+    ({**GOOD, "start": [1.0]}, "start"),
+    ({**GOOD, "start": [1.0, 2.0, 3.0]}, "start"),
+    ({**GOOD, "start": "1,2"}, "start"),
+    ({**GOOD, "goal": [1.0, "x"]}, "goal.1"),
+    ({**GOOD, "goal": [None, 1.0]}, "goal.0"),
+    ({**GOOD, "mode": "slow"}, "mode"),
+    ({**GOOD, "seed": -1}, "seed"),
+    ({**GOOD, "seed": 1.5}, "seed"),
+    ({**GOOD, "seed": "3"}, "seed"),
+    ({**GOOD, "time_budget_s": -1.0}, "time_budget_s"),
+    ({**GOOD, "time_budget_s": 0}, "time_budget_s"),
+    ({**GOOD, "time_budget_s": 11.0}, "time_budget_s"),  # above the 10 s cap
+    ({**GOOD, "time_budget_s": "2"}, "time_budget_s"),
+    ({**GOOD, "speed": 3}, "speed"),
+]
+RAW_PLAN: list[tuple[str, str]] = [
+    ('{"start": [NaN, 1000], "goal": [2000, 2000], "p0": 0.5}', "start.0"),
+    ('{"start": [1000, 1000], "goal": [Infinity, 2000], "p0": 0.5}', "goal.0"),
+    ('{"start": [1000, 1000], "goal": [2000, -Infinity], "p0": 0.5}', "goal.1"),
+    ('{"start": [1000, 1000], "goal": [2000, 2000], "p0": NaN}', "p0"),
+    (
+        '{"start": [1000, 1000], "goal": [2000, 2000], "time_budget_s": Infinity, "p0": 0.5}',
+        "time_budget_s",
+    ),
+    ('{"start": [1000, 1000], "goal": ', ""),
+    ("[1, 2]", ""),
+    ("", ""),
+]

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from plannertest_support import TEST_RASTER_M, TrainedModels
+from plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
 
 from common.model import predict_outage
 from common.modelfile import load_model
@@ -155,44 +155,6 @@ def test_budget_exhausted_is_reported(api: Api) -> None:
     r = _plan(api, mode="paper", time_budget_s=1e-6)
     assert r.status_code == 422
     assert r.json()["detail"]["reason"] == "budget_exhausted"
-
-
-GOOD = {"start": [1000.0, 1000.0], "goal": [2000.0, 2000.0], "p0": 0.5}
-BAD_PLAN: list[tuple[dict[str, Any], str]] = [
-    ({k: v for k, v in GOOD.items() if k != "p0"}, "p0"),
-    ({**GOOD, "p0": 0.0}, "p0"),
-    ({**GOOD, "p0": 1.0}, "p0"),
-    ({**GOOD, "p0": -0.2}, "p0"),
-    ({**GOOD, "p0": "0.3"}, "p0"),
-    ({**GOOD, "p0": True}, "p0"),
-    ({**GOOD, "start": [1.0]}, "start"),
-    ({**GOOD, "start": [1.0, 2.0, 3.0]}, "start"),
-    ({**GOOD, "start": "1,2"}, "start"),
-    ({**GOOD, "goal": [1.0, "x"]}, "goal.1"),
-    ({**GOOD, "goal": [None, 1.0]}, "goal.0"),
-    ({**GOOD, "mode": "slow"}, "mode"),
-    ({**GOOD, "seed": -1}, "seed"),
-    ({**GOOD, "seed": 1.5}, "seed"),
-    ({**GOOD, "seed": "3"}, "seed"),
-    ({**GOOD, "time_budget_s": -1.0}, "time_budget_s"),
-    ({**GOOD, "time_budget_s": 0}, "time_budget_s"),
-    ({**GOOD, "time_budget_s": 11.0}, "time_budget_s"),  # above the 10 s cap
-    ({**GOOD, "time_budget_s": "2"}, "time_budget_s"),
-    ({**GOOD, "speed": 3}, "speed"),
-]
-RAW_PLAN: list[tuple[str, str]] = [
-    ('{"start": [NaN, 1000], "goal": [2000, 2000], "p0": 0.5}', "start.0"),
-    ('{"start": [1000, 1000], "goal": [Infinity, 2000], "p0": 0.5}', "goal.0"),
-    ('{"start": [1000, 1000], "goal": [2000, -Infinity], "p0": 0.5}', "goal.1"),
-    ('{"start": [1000, 1000], "goal": [2000, 2000], "p0": NaN}', "p0"),
-    (
-        '{"start": [1000, 1000], "goal": [2000, 2000], "time_budget_s": Infinity, "p0": 0.5}',
-        "time_budget_s",
-    ),
-    ('{"start": [1000, 1000], "goal": ', ""),
-    ("[1, 2]", ""),
-    ("", ""),
-]
 
 
 def _fields(r: Any) -> list[str]:

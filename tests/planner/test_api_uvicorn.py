@@ -1,0 +1,241 @@
+"""The API over real HTTP: `uavfl serve` in a subprocess, started before any model exists."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from plannertest_support import (
+    BAD_PLAN,
+    RAW_PLAN,
+    REPO,
+    UAVFL,
+    Server,
+    TrainedModels,
+    free_port,
+    run_server,
+)
+
+from common.model import predict_outage
+from common.modelfile import load_model
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("serve") / "OUT"  # created later, as a training run would
+
+
+@pytest.fixture(scope="module")
+def server(folder: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    log = tmp_path_factory.mktemp("serve-log") / "serve.log"
+    with run_server(folder, log, "--max-batch", "50", wait_model=False) as srv:
+        yield srv
+
+
+def _wait(cond: Any, what: str, srv: Server, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}: {srv.log_tail()}")
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def pair(server: Server, folder: Path, trained: TrainedModels) -> dict[str, Any]:
+    """Phase 1 (no model yet) -> the model appears -> a feasible cross-map query."""
+    h = httpx.get(server.base + "/healthz", timeout=10)
+    assert h.status_code == 503 and h.json()["status"] == "no_model"
+    body = {"start": [1000.0, 1000.0], "goal": [9000.0, 9000.0], "p0": 0.5}
+    r = httpx.post(server.base + "/plan", json=body, timeout=10)
+    assert r.status_code == 503 and "no model loaded yet" in r.json()["detail"]["message"]
+    folder.mkdir(parents=True)
+    shutil.copyfile(trained.round1, folder / ".tmp")
+    (folder / ".tmp").replace(folder / "global_model.safetensors")
+    _wait(
+        lambda: httpx.get(server.base + "/healthz", timeout=10).status_code == 200, "model", server
+    )
+    grid = httpx.get(server.base + "/map", params={"step_m": 250}, timeout=30).json()
+    out = np.asarray(grid["outage"])
+    lo = np.unravel_index(np.argmin(out[:16, :16]), (16, 16))
+    hi = np.unravel_index(np.argmin(out[24:, 24:]), (16, 16))
+    start = [grid["xs"][lo[1]], grid["ys"][lo[0]]]
+    goal = [grid["xs"][24 + hi[1]], grid["ys"][24 + hi[0]]]
+    p0 = 0.5
+    r = httpx.post(server.base + "/plan", json={"start": start, "goal": goal, "p0": p0}, timeout=30)
+    if r.status_code == 422:
+        # The service says from which P0 on the pair works: that value must then work.
+        p0 = r.json()["detail"]["min_feasible_p0"]
+        assert p0 is not None, r.text
+    return {"start": start, "goal": goal, "p0": p0}
+
+
+def test_plan_over_http_is_verified_against_the_model(
+    server: Server, pair: dict[str, Any], trained: TrainedModels
+) -> None:
+    r = httpx.post(server.base + "/plan", json=pair, timeout=30)
+    assert r.status_code == 200, r.text
+    d = r.json()
+    wp = np.asarray(d["waypoints"])
+    assert wp[0].tolist() == pair["start"] and wp[-1].tolist() == pair["goal"]
+    assert np.hypot(*np.diff(wp, axis=0).T).max() <= 25.0
+    model, meta = load_model(trained.round1)
+    assert np.all(predict_outage(model, wp) <= pair["p0"])
+    assert d["model"]["version"] == meta.version
+    again = httpx.post(server.base + "/plan", json=pair, timeout=30).json()
+    assert again["waypoints"] == d["waypoints"]
+
+
+def test_outage_map_model_metrics_docs_over_http(server: Server, pair: dict[str, Any]) -> None:
+    b = server.base
+    o = httpx.post(b + "/outage", json={"points": [pair["start"], pair["goal"]]}, timeout=10).json()
+    assert len(o["outage"]) == 2 and max(o["outage"]) <= pair["p0"]
+    m = httpx.get(b + "/map", params={"step_m": 1000}, timeout=10).json()
+    assert len(m["outage"]) == 10 and len(m["outage"][0]) == 10
+    png = httpx.get(b + "/map", params={"step_m": 500, "format": "png"}, timeout=30)
+    assert png.content.startswith(b"\x89PNG")
+    info = httpx.get(b + "/model", timeout=10).json()
+    assert info["round"] == 1 and info["scenario_name"] and info["planner"]["max_batch"] == 50
+    text = httpx.get(b + "/metrics", timeout=10).text
+    assert 'route="/plan",status="200"' in text and "uavfl_plans_total" in text
+    assert httpx.get(b + "/docs", timeout=10).status_code == 200
+
+
+@pytest.mark.parametrize(("body", "field"), BAD_PLAN)
+def test_bad_plan_bodies_over_http(
+    server: Server, pair: dict[str, Any], body: dict[str, Any], field: str
+) -> None:
+    r = httpx.post(server.base + "/plan", json=body, timeout=10)
+    assert r.status_code == 422, r.text
+    assert any(
+        e["field"] == field or e["field"].startswith(field + ".") for e in r.json()["detail"]
+    )
+
+
+@pytest.mark.parametrize(("raw", "field"), RAW_PLAN)
+def test_raw_bodies_over_http(server: Server, pair: dict[str, Any], raw: str, field: str) -> None:
+    r = httpx.post(
+        server.base + "/plan", content=raw, headers={"content-type": "application/json"}, timeout=10
+    )
+    assert r.status_code == 422, r.text
+    assert not field or field in [e["field"] for e in r.json()["detail"]]
+
+
+def test_other_bad_inputs_over_http(server: Server, pair: dict[str, Any]) -> None:
+    b = server.base
+    big = httpx.post(b + "/outage", json={"points": [[1.0, 1.0]] * 51}, timeout=10)
+    assert big.status_code == 422 and big.json()["detail"][0]["field"] == "points"
+    out = httpx.post(b + "/outage", json={"points": [[1.0, 1.0e6]]}, timeout=10)
+    assert out.status_code == 422 and out.json()["detail"]["reason"] == "out_of_area"
+    far = httpx.post(b + "/plan", json={**pair, "goal": [-5.0, 3.0]}, timeout=10)
+    assert far.status_code == 422 and far.json()["detail"]["reason"] == "out_of_area"
+    assert httpx.get(b + "/map", params={"step_m": "-1"}, timeout=10).status_code == 422
+    text = httpx.get(b + "/metrics", timeout=10).text
+    assert 'status="500"' not in text
+
+
+def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> None:
+    base = [*UAVFL, "plan", "--url", server.base]
+    q = [
+        "--start",
+        *map(str, pair["start"]),
+        "--goal",
+        *map(str, pair["goal"]),
+        "--p0",
+        str(pair["p0"]),
+    ]
+    r = subprocess.run(base + q, capture_output=True, text=True, timeout=120, cwd=REPO, check=False)
+    assert r.returncode == 0, r.stderr
+    assert "length" in r.stdout and "flight time" in r.stdout and "max outage" in r.stdout
+    j = subprocess.run(
+        base + q + ["--json"], capture_output=True, text=True, timeout=120, cwd=REPO, check=False
+    )
+    import json
+
+    assert j.returncode == 0 and json.loads(j.stdout)["max_step_m"] <= 25.0
+    bad = subprocess.run(
+        base + ["--start", "1", "1", "--goal", "2", "2", "--p0", "1.5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert bad.returncode == 2 and "p0" in bad.stderr and "Traceback" not in bad.stderr
+    dead = subprocess.run(
+        [
+            *UAVFL,
+            "plan",
+            "--url",
+            f"http://127.0.0.1:{free_port()}",
+            *q,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert dead.returncode == 2 and "cannot reach" in dead.stderr and "Traceback" not in dead.stderr
+
+
+def test_model_swap_while_requests_run(
+    server: Server, pair: dict[str, Any], folder: Path, trained: TrainedModels
+) -> None:
+    """Atomically replace the served file during a stream of requests: none may fail."""
+    results: list[tuple[int, int | None]] = []
+    errors: list[str] = []
+    stop = threading.Event()
+
+    def hammer() -> None:
+        with httpx.Client(timeout=30) as c:
+            while not stop.is_set() and len(results) < 2000:
+                try:
+                    r = c.post(server.base + "/plan", json=pair)
+                    d = r.json()
+                    results.append((r.status_code, d.get("model", {}).get("round")))
+                except (httpx.HTTPError, ValueError) as err:
+                    errors.append(repr(err))
+
+    threads = [threading.Thread(target=hammer) for _ in range(2)]
+    for t in threads:
+        t.start()
+    try:
+        time.sleep(1.0)
+        shutil.copyfile(trained.round2, folder / ".tmp")
+        (folder / ".tmp").replace(folder / "global_model.safetensors")
+        _wait(
+            lambda: httpx.get(server.base + "/model", timeout=10).json()["round"] == 2,
+            "swap",
+            server,
+        )
+        time.sleep(1.0)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=60)
+    assert not errors, errors[:3]
+    assert results and all(code in (200, 422) for code, _ in results), results[:5]
+    rounds = {rnd for code, rnd in results if code == 200}
+    assert 1 in rounds or 2 in rounds
+    # A corrupt newer file is refused; round 2 keeps serving.
+    blob = bytearray((folder / "global_model.safetensors").read_bytes())
+    blob[-100] ^= 0xFF
+    (folder / ".tmp").write_bytes(bytes(blob))
+    (folder / ".tmp").replace(folder / "global_model.safetensors")
+    _wait(
+        lambda: httpx.get(server.base + "/healthz", timeout=10).json()["last_error"],
+        "refusal",
+        server,
+    )
+    h = httpx.get(server.base + "/healthz", timeout=10).json()
+    assert h["status"] == "ok" and h["model"]["round"] == 2
+    assert httpx.get(server.base + "/model", timeout=10).json()["round"] == 2
+    assert server.proc.poll() is None
