@@ -409,6 +409,17 @@ def test_map_renders_with_model_info(page: Browser, service: Service) -> None:
     assert page.by_id("model-round").text == str(meta["round"])
     assert page.by_id("model-created").text.startswith(meta["created_at"][:10])
     assert page.by_id("service-status").text == "service ok"
+    # At 1280x800 the whole map and the Plan button are on screen without scrolling.
+    fits = page.js(
+        """
+        const h = window.innerHeight, w = window.innerWidth;
+        const c = document.getElementById('map').getBoundingClientRect();
+        const b = document.getElementById('plan-btn').getBoundingClientRect();
+        return [c.bottom <= h, c.right <= w, b.bottom <= h, b.right <= w,
+                document.documentElement.scrollWidth <= w, c.width >= 500];
+        """
+    )
+    assert fits == [True] * 6, fits
 
 
 def test_click_start_goal_and_plan_draws_path(
