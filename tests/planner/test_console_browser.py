@@ -2,25 +2,24 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
+from plannertest_support import TrainedModels, run_server
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -69,118 +68,25 @@ def browser_installed() -> None:
         pytest.skip(f"chromium could not be installed by {INSTALL.name}: {out}")
 
 
-# ---------------------------------------------------------------- a small trained model
-
-
-def _train_small_model(path: Path) -> None:
-    """Fit an OutageNet centrally on the paper scenario's 50x50 truth grid and save it."""
-    import torch
-
-    from common.model import ModelSpec, build_model, get_weights, predict_outage
-    from common.modelfile import ModelMeta, save_model
-    from common.scenario import load_scenario
-    from common.truth import truth_grid
-
-    scn = load_scenario()
-    truth = truth_grid(scn, n=50, draws=500)
-    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
-    model = build_model(spec, init_seed=0)
-    x = torch.tensor(truth.points, dtype=torch.float32)
-    y = torch.tensor(truth.outage.ravel(), dtype=torch.float32)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(0)
-        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-        for _ in range(150):  # a few seconds on an idle core; mean abs error ~0.002
-            logp = torch.log_softmax(model(x), dim=-1)
-            loss = -(y * logp[:, 0] + (1 - y) * logp[:, 1]).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-    mae = float(np.abs(predict_outage(model, truth.points) - truth.outage.ravel()).mean())
-    meta = ModelMeta(
-        round=1,
-        scenario_name=scn.name,
-        scenario_sha256=scn.sha256,
-        spec=spec,
-        metrics={"mae": mae},
-    )
-    save_model(path, get_weights(model), meta)
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A folder holding global_model.safetensors; the trained file is cached between runs."""
-    from common.modelfile import ModelFileError, load_model
-    from common.truth import cache_dir
-
-    cached = cache_dir() / "console-test-model-v1.safetensors"
-    try:
-        load_model(cached)
-    except ModelFileError:
-        _train_small_model(cached)
-    out = tmp_path_factory.mktemp("console-model")
-    shutil.copyfile(cached, out / "global_model.safetensors")
-    return out
-
-
 # ---------------------------------------------------------------- the real service
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-# Started exactly as an operator would: the service's own app factory under uvicorn.
-LAUNCH = """
-import sys, uvicorn
-from planner.service import create_app
-from planner.settings import Settings
-settings = Settings(model=sys.argv[1], host="127.0.0.1", port=int(sys.argv[2]))
-uvicorn.run(create_app(settings), host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
-"""
 
 
 @dataclass
 class Service:
-    base: str
-    proc: subprocess.Popen[bytes]
-    log: Path
+    base: str  # with a trailing slash, as the page's own URLs
+    model_dir: Path
+    round2: Path  # a different trained model, for the swap test
 
 
 @pytest.fixture(scope="module")
-def service(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    port = _free_port()
-    log = tmp_path_factory.mktemp("console-service") / "uvicorn.log"
-    with log.open("wb") as fh:
-        proc = subprocess.Popen(
-            [sys.executable, "-c", LAUNCH, str(model_dir), str(port)],
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            cwd=REPO,
-        )
-    base = f"http://127.0.0.1:{port}/"
-    try:
-        # Start-up compiles the planner kernels and rasters the map: a minute on a busy machine.
-        deadline = time.monotonic() + 300
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"service exited with {proc.returncode}: {log.read_text()[-2000:]}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(base + "model", timeout=2).status_code == 200:
-                    break
-            if time.monotonic() > deadline:
-                pytest.fail(f"service did not answer in 300 s: {log.read_text()[-2000:]}")
-            time.sleep(0.2)
-        yield Service(base, proc, log)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+def service(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """`uavfl serve` on a free 127.0.0.1 port following a training output folder."""
+    model_dir = tmp_path_factory.mktemp("console-model")
+    shutil.copyfile(trained.round1, model_dir / "global_model.safetensors")
+    log = tmp_path_factory.mktemp("console-service") / "serve.log"
+    # run_server stops the process by its PID when this fixture is torn down, even on failure.
+    with run_server(model_dir, log) as srv:
+        yield Service(srv.base.rstrip("/") + "/", model_dir, trained.round2)
 
 
 @pytest.fixture(scope="module")
@@ -584,24 +490,26 @@ def test_narrow_window_has_no_horizontal_scroll(browser: Browser) -> None:
         browser.open()
 
 
-def test_page_follows_a_newer_model(page: Browser, service: Service, model_dir: Path) -> None:
+def test_page_follows_a_newer_model(page: Browser, service: Service) -> None:
     """Runs late in this module: swaps the served model, so later tests must not need the map."""
-    from common.model import get_weights
-    from common.modelfile import load_model, save_model
+    from common.modelfile import atomic_write_bytes, load_model
 
     old = page.by_id("model-version").text
-    model, meta = load_model(model_dir / "global_model.safetensors")
-    newer = replace(meta, round=meta.round + 1, metrics={"mae": 0.0})
-    written = save_model(model_dir / "global_model.safetensors", get_weights(model), newer)
-    assert written.version != old
+    old_pixels = page.js("return document.getElementById('map').toDataURL()")
+    _, newer = load_model(service.round2)
+    assert newer.version != old
+    # As a training run does: the new round atomically replaces global_model.safetensors.
+    atomic_write_bytes(service.model_dir / "global_model.safetensors", service.round2.read_bytes())
     # The service notices the new file, then the page's next /model poll (every 5 s) sees it.
-    page.wait(
-        lambda: page.by_id("model-version").text == written.version, "the new model", timeout=45
-    )
+    page.wait(lambda: page.by_id("model-version").text == newer.version, "the new model", 45)
     assert page.by_id("model-round").text == str(newer.round)
-    assert page.by_id("map").get_attribute("data-version") == written.version
+    page.wait(
+        lambda: page.by_id("map").get_attribute("data-version") == newer.version, "the new map", 10
+    )
     assert any("/map?" in r["url"] for r in page.drain()), "the map was fetched again"
     assert page.canvas_stats()["colours"] > 200
+    # round 2 has a shifted outage logit: the redrawn map differs from the old one.
+    assert page.js("return document.getElementById('map').toDataURL()") != old_pixels
 
 
 def test_page_requests_only_the_service(page: Browser) -> None:
