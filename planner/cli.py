@@ -13,32 +13,35 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
         description=help_text,
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument(
+    from planner.settings import Settings
+
+    fields = Settings.model_fields
+
+    def opt(flag: str, setting: str, kind: type, what: str) -> None:
+        # Unset flags stay out of the namespace so UAVFL_* environment variables still apply.
+        p.add_argument(
+            flag,
+            type=kind,
+            default=argparse.SUPPRESS,
+            dest=setting,
+            help=f"{what} (default: {fields[setting].default!r}; env UAVFL_{setting.upper()})",
+        )
+
+    opt(
         "--model",
-        default=None,
-        help="model file, or training output folder (its global_model.safetensors is served and "
-        "followed; the service starts even before the first model exists). Env: UAVFL_MODEL",
+        "model",
+        str,
+        "model file, or training output folder whose "
+        "global_model.safetensors is served and followed (the service starts before it exists)",
     )
-    p.add_argument(
-        "--host", default=None, help="address to bind (env UAVFL_HOST; 127.0.0.1 if unset)"
-    )
-    p.add_argument("--port", type=int, default=None, help="port (env UAVFL_PORT; 8000 if unset)")
-    p.add_argument(
-        "--budget", type=float, default=None, help="default planning time budget in seconds"
-    )
-    p.add_argument(
-        "--max-budget", type=float, default=None, help="largest time budget a request may ask for"
-    )
-    p.add_argument("--max-batch", type=int, default=None, help="most points per POST /outage")
-    p.add_argument(
-        "--raster-m", type=float, default=None, help="raster cell size of the search in metres"
-    )
-    p.add_argument(
-        "--poll", type=float, default=None, help="seconds between checks for a newer model file"
-    )
-    p.add_argument(
-        "--scenario", default=None, help="scenario TOML (step bound, speed); default: the paper's"
-    )
+    opt("--host", "host", str, "address to bind")
+    opt("--port", "port", int, "port")
+    opt("--budget", "default_budget_s", float, "default planning time budget in seconds")
+    opt("--max-budget", "max_budget_s", float, "largest time budget a request may ask for")
+    opt("--max-batch", "max_batch", int, "most points per POST /outage")
+    opt("--raster-m", "raster_m", float, "raster cell size of the search in metres")
+    opt("--poll", "poll_s", float, "seconds between checks for a newer model file")
+    opt("--scenario", "scenario", str, "scenario TOML for the step bound and speed ('' = paper)")
     p.add_argument(
         "--log-level",
         default="info",
@@ -54,27 +57,27 @@ def run(args: argparse.Namespace) -> int:
     from common.cli import UserError
     from common.scenario import ScenarioError
 
-    overrides = {
-        k: v
-        for k, v in {
-            "model": args.model,
-            "host": args.host,
-            "port": args.port,
-            "default_budget_s": args.budget,
-            "max_budget_s": args.max_budget,
-            "max_batch": args.max_batch,
-            "raster_m": args.raster_m,
-            "poll_s": args.poll,
-            "scenario": args.scenario,
-        }.items()
-        if v is not None
-    }
+    names = (
+        "model",
+        "host",
+        "port",
+        "default_budget_s",
+        "max_budget_s",
+        "max_batch",
+        "raster_m",
+        "poll_s",
+        "scenario",
+    )
+    overrides = {k: getattr(args, k) for k in names if hasattr(args, k)}
     from planner.settings import Settings
 
     try:
         settings = Settings(**overrides)
     except ValidationError as err:
-        msgs = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        msgs = "; ".join(
+            (f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "") + e["msg"]
+            for e in err.errors()
+        )
         raise UserError(f"bad setting: {msgs}") from None
     import logging
 

@@ -1,0 +1,363 @@
+"""Bench: planning time and length/reference of `fast`, `paper`, OMPL RRT*; infeasible latency.
+
+Run: python bench/planner.py [--model PATH] [--seeds 5] [--budget 2]
+Maps: a synthetic 10 km union-of-disks raster (10 m cells, ~50% connected) and a trained model
+of the paper scenario (--model FILE or training output folder; default: a model fitted centrally
+to the truth grid, cached). The reference optimum is Theta* (any-angle) over the same raster.
+OMPL (PyPI `ompl`, the `bench` extra) gets the same free cells; its column is skipped if missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planner.core import PlanFailure, Planner, warm_up  # noqa: E402
+from planner.geometry import path_length  # noqa: E402
+from planner.outage_map import OutageMap, build_map, disks_outage_fn, model_outage_fn  # noqa: E402
+from planner.reference import reference_path  # noqa: E402
+
+STEP = 25.0
+
+
+@dataclass
+class Query:
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    p0: float
+
+
+@dataclass
+class Stats:
+    times: list[float] = field(default_factory=list)
+    ratios: list[float] = field(default_factory=list)
+    failures: int = 0
+    violations: int = 0
+
+
+def synthetic(seed: int) -> tuple[OutageMap, list[Query]]:
+    """Random disks (outage 0.1 inside, 0.9 outside); queries join the largest connected region's
+    points nearest to opposite corners."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    disks = [(rng.uniform(0, 1e4), rng.uniform(0, 1e4), rng.uniform(250, 700)) for _ in range(70)]
+    # Two meandering chains of overlapping disks join opposite corners (so the long queries
+    # exist) without a straight line between them.
+    for a, c in (((300.0, 300.0), (9700.0, 9700.0)), ((300.0, 9700.0), (9700.0, 300.0))):
+        ctrl = [np.array(a)]
+        for t in (0.25, 0.5, 0.75):
+            mid = np.array(a) + t * (np.array(c) - np.array(a))
+            ctrl.append(mid + rng.uniform(-1500, 1500, 2))
+        ctrl.append(np.array(c))
+        for p, q in zip(ctrl[:-1], ctrl[1:], strict=True):
+            n = int(np.linalg.norm(q - p) // 350) + 1
+            for t in np.linspace(0, 1, n, endpoint=False):
+                x, y = np.clip(p + t * (q - p), 0, 1e4)
+                disks.append((float(x), float(y), float(rng.uniform(300, 450))))
+    disks.append((9700.0, 9700.0, 400.0))
+    disks.append((9700.0, 300.0, 400.0))
+    omap = build_map(disks_outage_fn(disks), 1e4, 1e4, 10.0)
+    free = omap.free_mask(0.5)
+    lab, _ = ndimage.label(free)
+    big = np.argmax(np.bincount(lab.ravel())[1:]) + 1
+    iy, ix = np.nonzero(lab == big)
+    cxs, cys = (ix + 0.5) * omap.cell_x, (iy + 0.5) * omap.cell_y
+    pts = []
+    for x, y in [(0.0, 0.0), (1e4, 1e4), (0.0, 1e4), (1e4, 0.0)]:
+        k = int(np.argmin(np.hypot(cxs - x, cys - y)))
+        pts.append((float(cxs[k]), float(cys[k])))
+    print(
+        f"synthetic map: seed {seed}, {free.mean():.0%} connected, "
+        f"largest region {len(iy) / free.size:.0%} of the area",
+        flush=True,
+    )
+    qs = [
+        Query(pts[0], pts[1], 0.5),
+        Query(pts[2], pts[3], 0.5),
+        Query(pts[1], pts[0], 0.5),
+        Query(pts[3], pts[2], 0.5),
+    ]
+    return omap, qs
+
+
+def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
+    from common.modelfile import load_model
+    from planner.model_store import resolve_target
+
+    if model_arg:
+        path = resolve_target(model_arg)
+    else:
+        from common.truth import cache_dir
+
+        path = cache_dir() / "bench-planner-model-v1.safetensors"
+        if not path.is_file():
+            print("fitting a model centrally to the truth grid (once, cached) ...", flush=True)
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "planner"))
+            from plannertest_support import train_model
+
+            train_model(path, round_=1, steps=300)
+    model, meta = load_model(path)
+    omap = build_map(model_outage_fn(model), meta.spec.width_m, meta.spec.length_m, raster_m)
+    return omap, f"{meta.version} ({path})"
+
+
+def trained_queries(pl: Planner) -> list[Query]:
+    """Best-connected points near the four corners, diagonal pairs, P0 from tight to loose."""
+    om = pl.omap
+    ny, nx = om.shape
+    b = max(1, int(2000.0 / om.cell_x))
+    pts = []
+    for ys, xs in [
+        (slice(0, b), slice(0, b)),
+        (slice(ny - b, ny), slice(nx - b, nx)),
+        (slice(ny - b, ny), slice(0, b)),
+        (slice(0, b), slice(nx - b, nx)),
+    ]:
+        block = om.upper[ys, xs]
+        iy, ix = np.unravel_index(np.argmin(block), block.shape)
+        pts.append(om.cell_center(ys.start + int(iy), xs.start + int(ix)))
+    qs = []
+    for a, c in [(pts[0], pts[1]), (pts[2], pts[3])]:
+        mfp = pl.min_feasible_p0(a, c)
+        if mfp is None:
+            continue
+        for extra in (0.02, 0.1, 0.2):
+            if mfp + extra < 1.0:
+                qs.append(Query(a, c, round(mfp + extra, 4)))
+    return qs
+
+
+def ompl_plan(pl: Planner, q: Query, time_s: float) -> tuple[np.ndarray | None, float]:
+    from ompl import base as ob
+    from ompl import geometric as og
+
+    om = pl.omap
+    free = om.free_mask(q.p0)
+    iy, ix = om.cell_index(np.array([q.start, q.goal]))
+    free[iy, ix] = True
+    cx, cy = om.cell_x, om.cell_y
+    ny, nx = free.shape
+
+    def valid(s) -> bool:  # type: ignore[no-untyped-def]
+        return bool(free[min(int(s[1] / cy), ny - 1), min(int(s[0] / cx), nx - 1)])
+
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, 0.0)
+    bounds.setHigh(0, om.width_m)
+    bounds.setLow(1, 0.0)
+    bounds.setHigh(1, om.length_m)
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(valid)
+    si.setStateValidityCheckingResolution(5.0 / math.hypot(om.width_m, om.length_m))
+    si.setup()
+    st, gl = space.allocState(), space.allocState()
+    st[0], st[1] = q.start
+    gl[0], gl[1] = q.goal
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(st, gl, 1.0)
+    pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    planner = og.RRTstar(si)
+    planner.setRange(STEP)
+    planner.setGoalBias(0.05)
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+    t0 = time.perf_counter()
+    planner.solve(time_s)
+    dt = time.perf_counter() - t0
+    if not pdef.hasExactSolution():
+        return None, dt
+    path = pdef.getSolutionPath()
+    pts = np.array(
+        [[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())]
+    )
+    return pts, dt
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(xs, q)) if xs else math.nan
+
+
+def bench_map(  # type: ignore[type-arg]
+    name: str, pl: Planner, queries: list[Query], args: argparse.Namespace, has_ompl: bool
+) -> list[tuple]:
+    refs = []
+    for q in queries:
+        free = pl.omap.free_mask(q.p0)
+        iy, ix = pl.omap.cell_index(np.array([q.start, q.goal]))
+        free[iy, ix] = True
+        t0 = time.perf_counter()
+        ref_path = reference_path(free, pl.cell, q.start, q.goal)
+        refs.append(path_length(ref_path) if ref_path is not None else math.nan)
+        print(
+            f"  reference {q.start} -> {q.goal} p0={q.p0}: {refs[-1]:.0f} m "
+            f"({time.perf_counter() - t0:.2f} s)",
+            flush=True,
+        )
+    stats = {"fast": Stats(), "paper": Stats(), "ompl RRT*": Stats()}
+    for q, ref in zip(queries, refs, strict=True):
+        for mode, seeds in (("fast", args.seeds), ("paper", args.paper_seeds)):
+            for seed in range(seeds):
+                t0 = time.perf_counter()
+                try:
+                    res = pl.plan(q.start, q.goal, q.p0, mode=mode, seed=seed, budget_s=args.budget)
+                except PlanFailure:
+                    stats[mode].failures += 1
+                    continue
+                stats[mode].times.append(time.perf_counter() - t0)
+                stats[mode].ratios.append(res.length_m / ref)
+        if has_ompl:
+            for _ in range(args.paper_seeds):
+                pts, dt = ompl_plan(pl, q, args.ompl_time)
+                st = stats["ompl RRT*"]
+                if pts is None:
+                    st.failures += 1
+                    continue
+                st.times.append(dt)
+                st.ratios.append(path_length(pts) / ref)
+                bad = pl.omap.exact(pts) > q.p0
+                st.violations += int(bad.sum())
+    rows = []
+    base = pct(stats["fast"].times, 50)
+    for method, st in stats.items():
+        if method.startswith("ompl") and not has_ompl:
+            skip = "skipped: pip install 'uavfl[bench]' (ompl)"
+            rows.append((name, method, skip, "", "", "", "", "", ""))
+            continue
+        n = len(st.times) + st.failures
+        rows.append(
+            (
+                name,
+                method,
+                f"{len(st.times)}/{n}",
+                f"{pct(st.times, 50):.3f}",
+                f"{pct(st.times, 99):.3f}",
+                f"{pct(st.times, 50) / base:.1f}x",
+                f"{pct(st.ratios, 50):.4f}",
+                f"{max(st.ratios) if st.ratios else math.nan:.4f}",
+                str(st.violations) if method.startswith("ompl") else "0",
+            )
+        )
+    return rows
+
+
+def infeasible_latency(
+    pl: Planner, n: int, rng: np.random.Generator
+) -> tuple[float, float, dict[str, int]]:
+    om = pl.omap
+    times = []
+    reasons: dict[str, int] = {}
+    pts = rng.uniform([0, 0], [om.width_m, om.length_m], (4 * n, 2))
+    out = om.exact(pts)
+    for i in range(n):
+        a, b = tuple(pts[2 * i]), tuple(pts[2 * i + 1])
+        p0 = max(0.01, float(min(out[2 * i], out[2 * i + 1])) - 0.01)  # at least one end fails
+        if i % 2 == 0:
+            mfp = pl.min_feasible_p0(a, b)
+            ends = max(out[2 * i], out[2 * i + 1])
+            if mfp is not None and mfp - 0.005 > ends:
+                p0 = float(ends) + 0.5 * (mfp - ends)  # ends connected, regions split
+        t0 = time.perf_counter()
+        try:
+            pl.plan(a, b, p0)
+        except PlanFailure as err:
+            times.append(time.perf_counter() - t0)
+            reasons[err.reason] = reasons.get(err.reason, 0) + 1
+    return pct(times, 50), pct(times, 99), reasons
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--model", default=None, help="model file or training output folder")
+    ap.add_argument("--raster-m", type=float, default=10.0, help="raster cell of the trained map")
+    ap.add_argument("--seeds", type=int, default=5, help="fast-mode seeds per query")
+    ap.add_argument("--paper-seeds", type=int, default=2, help="paper / OMPL runs per query")
+    ap.add_argument(
+        "--budget", type=float, default=2.0, help="time budget per request (service default)"
+    )
+    ap.add_argument("--ompl-time", type=float, default=2.0, help="OMPL time limit per query")
+    ap.add_argument("--infeasible", type=int, default=200, help="infeasible queries per map")
+    args = ap.parse_args(argv)
+    try:
+        import ompl  # noqa: F401
+
+        has_ompl = True
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        ou.RNG.setSeed(1)
+    except ImportError:
+        has_ompl = False
+        print("OMPL not installed: its column is skipped (pip install 'uavfl[bench]')", flush=True)
+    warm_up()
+    rows: list[tuple] = []  # type: ignore[type-arg]
+    lat = []
+    for name, make in (("synthetic", lambda: synthetic(1)), ("trained", None)):
+        t0 = time.perf_counter()
+        if make is not None:
+            omap, queries = make()
+            label = "synthetic union of disks, 10 m raster"
+        else:
+            omap, label = trained(args.model, args.raster_m)
+        t_map = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pl = Planner(omap, STEP)
+        t_conn = time.perf_counter() - t0
+        if make is None:
+            queries = trained_queries(pl)
+        dist = np.mean([math.dist(q.start, q.goal) for q in queries])
+        print(
+            f"{name}: {label}; raster {t_map:.1f} s, connectivity {t_conn:.2f} s; "
+            f"{len(queries)} queries, mean straight distance {dist / 1000:.1f} km",
+            flush=True,
+        )
+        rows += bench_map(name, pl, queries, args, has_ompl)
+        p50, p99, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
+        lat.append((name, p50, p99, reasons))
+    head = (
+        "map",
+        "method",
+        "solved",
+        "p50 s",
+        "p99 s",
+        "p50/fast",
+        "len/ref p50",
+        "len/ref max",
+        "viol.",
+    )
+    w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    print()
+    print("| " + " | ".join(h.ljust(w[i]) for i, h in enumerate(head)) + " |")
+    print("|" + "|".join("-" * (x + 2) for x in w) + "|")
+    for r in rows:
+        print("| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |")
+    print()
+    print("| map | infeasible queries: p50 ms | p99 ms | reasons |")
+    print("|---|---|---|---|")
+    for name, p50, p99, reasons in lat:
+        print(f"| {name} | {p50 * 1e3:.2f} | {p99 * 1e3:.2f} | {reasons} |")
+    print(
+        f"\nbudget {args.budget} s per request; OMPL time limit {args.ompl_time} s; "
+        "targets: fast <= 1.01 x reference, p50 <= 0.2 s, p99 <= 1 s, infeasible <= 10 ms"
+    )
+    sys.stdout.flush()
+    if has_ompl:
+        os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
