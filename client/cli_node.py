@@ -42,6 +42,13 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         help="private key for SuperNode authentication (needs TLS)",
     )
     p.add_argument(
+        "--exec-poll-interval",
+        type=float,
+        default=0.1,
+        help="seconds between the SuperExec's checks for a new task (Flower's "
+        "FLWR_SUPEREXEC_TASK_POLL_INTERVAL, whose default is 1.0)",
+    )
+    p.add_argument(
         "--keep-updates",
         action="store_true",
         help="save every weight update this UAV sends (audit/testing)",
@@ -105,6 +112,13 @@ def run(args: argparse.Namespace) -> int:
     failure: list[str] = []
 
     def start_node_when_ready() -> None:
+        try:
+            run_supernode()
+        except Exception as err:  # a crash here must end the node, not leave a lone worker
+            failure.append(f"could not run the SuperNode: {type(err).__name__}: {err}")
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def run_supernode() -> None:
         nonlocal node
         deadline = time.monotonic() + 300
         while not ready.exists():
@@ -115,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.05)
         cmd = supernode_command(args)
         logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
-        node = subprocess.Popen(cmd)
+        env = {**os.environ, "FLWR_SUPEREXEC_TASK_POLL_INTERVAL": str(args.exec_poll_interval)}
+        node = subprocess.Popen(cmd, env=env)
         code = node.wait()
         if not stopping.is_set():
             failure.append(f"the SuperNode exited with code {code}")

@@ -84,7 +84,9 @@ def serve(
                 with conn:
                     try:
                         header, arrays = wire.recv(conn)
+                        t0 = time.perf_counter()
                         reply, out = handle(uav, header, arrays, keep_updates)
+                        log.info("%s handled in %.3f s", header.get("op"), time.perf_counter() - t0)
                     except Exception as err:  # report to the ClientApp, keep serving
                         log.exception("request failed")
                         reply, out = {"ok": False, "error": f"{type(err).__name__}: {err}"}, {}

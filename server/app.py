@@ -116,7 +116,9 @@ def main(grid: Grid, context: Context) -> None:
                 "config": ConfigRecord(cfg),
             }
         )
+        t_send = time.monotonic()
         replies = run_round(grid, nodes, record, server_round, rs.round_timeout, suspects)
+        t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
         suspects = set(nodes) - {m.metadata.src_node_id for m in valid}
         answered = {m.metadata.src_node_id: int(m.content["metrics"]["uav-id"]) for m in valid}
@@ -130,7 +132,9 @@ def main(grid: Grid, context: Context) -> None:
         arrays, metrics = strategy.aggregate_train(server_round, valid)
         assert arrays is not None and metrics is not None
         new_weights = {k: np.asarray(v.numpy(), dtype=np.float32) for k, v in arrays.items()}
+        t_agg = time.monotonic()
         errors = evaluator.errors(first.spec, new_weights)
+        t_eval = time.monotonic()
         examples = {
             answered[m.metadata.src_node_id]: int(m.content["metrics"]["num-examples"])
             for m in valid
@@ -145,6 +149,10 @@ def main(grid: Grid, context: Context) -> None:
             "lost_uavs": lost,
             "learning_rate": rc.train.learning_rate,
             "round_s": time.monotonic() - t_round,
+            "prepare_s": t_send - t_round,
+            "clients_s": t_replies - t_send,
+            "aggregate_s": t_agg - t_replies,
+            "evaluate_s": t_eval - t_agg,
             "elapsed_s": time.monotonic() - t_start,
         }
         meta = ModelMeta(

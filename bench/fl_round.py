@@ -1,0 +1,90 @@
+"""Seconds per federated round for U UAVs: compute floor vs deployment engine vs simulation.
+
+Prints one table; the ratios compare each engine with the compute floor measured in the same
+run (the same U x H SGD steps + FedAvg in one warm process with one torch thread), so machine
+noise affects both sides alike. Usage: python bench/fl_round.py [--uavs 10 --rounds 12 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def compute_floor(rs, rounds: int) -> float:  # type: ignore[no-untyped-def]
+    """The same work without any Flower: U UAVs x H steps + weighted mean, one process."""
+    import torch
+
+    from client.uav import UAV
+    from common.model import build_model, get_weights
+    from common.runconfig import RoundConfig
+    from common.scenario import load_scenario
+
+    torch.set_num_threads(1)
+    scn = load_scenario(rs.scenario or None)
+    with tempfile.TemporaryDirectory() as tmp:
+        uavs = [UAV(scn, i, rs.num_uavs, Path(tmp) / f"u{i}", rs.seed) for i in range(rs.num_uavs)]
+        trainer = uavs[0].trainer
+        for u in uavs:
+            u.trainer = trainer
+        rc = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
+        w = get_weights(build_model(rc.spec))
+        times = []
+        for _ in range(rounds):
+            t = time.perf_counter()
+            res = [u.train_round(rc.spec, w, rc.train, rc.measurements_per_round) for u in uavs]
+            m = np.array([r.num_examples for r in res], dtype=np.float64)
+            w = {
+                k: sum(mi / m.sum() * r.weights[k] for mi, r in zip(m, res, strict=True)) for k in w
+            }
+            times.append(time.perf_counter() - t)
+    return statistics.median(times[1:])
+
+
+def engine_round(rs, engine: str) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    from server.launcher import train_local
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = train_local(replace(rs, out_dir=str(Path(tmp) / engine)), engine)
+    per_round = [r["round_s"] for r in res.rows]
+    return statistics.median(per_round[1:]), res.elapsed_s
+
+
+def main() -> None:
+    from common.runconfig import RunSettings
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--uavs", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=12, help="rounds per engine (first excluded)")
+    ap.add_argument("--local-steps", type=int, default=10)
+    ap.add_argument("--engines", default="deployment,simulation")
+    args = ap.parse_args()
+    rs = RunSettings(
+        num_uavs=args.uavs,
+        num_server_rounds=args.rounds,
+        local_steps=args.local_steps,
+        eval_grid=20,
+        eval_draws=200,
+    )
+    floor = compute_floor(rs, args.rounds)
+    rows = [("compute floor (one warm process)", floor, float("nan"))]
+    for engine in args.engines.split(","):
+        med, total = engine_round(rs, engine)
+        rows.append((f"{engine} engine", med, total))
+    print(
+        f"\nU = {args.uavs}, H = {args.local_steps}, batch 500, median of rounds 2..{args.rounds}"
+    )
+    print(f"| {'run':<34} | {'s / round':>9} | {'x floor':>8} | {'whole run s':>11} |")
+    print(f"|{'-' * 36}|{'-' * 11}|{'-' * 10}|{'-' * 13}|")
+    for name, sec, total in rows:
+        print(f"| {name:<34} | {sec:9.3f} | {sec / floor:8.2f} | {total:11.1f} |")
+
+
+if __name__ == "__main__":
+    main()
