@@ -32,13 +32,8 @@ FLAGS = [
     "--disable-component-update",
     "--no-first-run",
 ]
-LAUNCH = """
-import sys, uvicorn
-from planner.service import create_app
-from planner.settings import Settings
-settings = Settings(model_path=sys.argv[1], host="127.0.0.1", port=int(sys.argv[2]))
-uvicorn.run(create_app(settings), host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
-"""
+# `uavfl serve` exactly as the console script runs it.
+UAVFL = [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())"]
 
 
 @contextlib.contextmanager
@@ -47,10 +42,11 @@ def serve(model: str) -> Iterator[str]:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-c", LAUNCH, model, str(port)], cwd=REPO)
+    cmd = [*UAVFL, "serve", "--model", model, "--host", "127.0.0.1", "--port", str(port)]
+    proc = subprocess.Popen(cmd, cwd=REPO)
     base = f"http://127.0.0.1:{port}/"
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # start-up rasters the map and compiles kernels
         while time.monotonic() < deadline and proc.poll() is None:
             with contextlib.suppress(httpx.HTTPError):
                 if httpx.get(base + "model", timeout=2).status_code == 200:
