@@ -1,0 +1,81 @@
+"""`uavfl submit`: submit a training run to a running SuperLink and follow it to the end."""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from server.cli_train import add_training_flags, settings_from_args
+
+
+def add_parser(sub: Any, name: str, help_text: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=help_text,
+        description="Submit the uavfl app to a SuperLink that is already running (e.g. the "
+        "compose stack), print progress per round, and exit 0 when the run completed. "
+        "With --register-key only (no --rounds), register SuperNode public keys and exit.",
+    )
+    add_training_flags(p)
+    p.add_argument("--superlink", required=True, help="SuperLink address HOST:PORT")
+    p.add_argument("--root-certificates", default=None,
+                   help="CA certificate for TLS (omit for an insecure SuperLink)")
+    p.add_argument("--register-key", action="append", default=[], type=Path,
+                   help="SuperNode public key to register first (repeatable; needs TLS)")
+    p.add_argument("--timeout", type=float, default=0.0,
+                   help="give up after this many seconds (0: from rounds x round timeout)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import tomli_w
+    from rich.console import Console
+
+    from common.cli import UserError
+    from server.flwrctl import FlwrHome, write_app_dir
+    from server.output import read_metrics
+
+    console = Console(stderr=True)
+    home_dir = Path(tempfile.mkdtemp(prefix="uavfl-flwr-"))
+    home = FlwrHome(home_dir, args.superlink, insecure=args.root_certificates is None,
+                    root_certificates=args.root_certificates)
+    home.write()
+    for key in args.register_key:
+        res = home.cli("supernode", "register", str(key), "uavfl")
+        if res.returncode != 0:
+            raise UserError(f"could not register {key}: {(res.stdout + res.stderr).strip()}")
+        console.print(f"registered SuperNode key {key}")
+    if args.register_key and args.num_server_rounds is None:
+        return 0
+    rs = settings_from_args(args)
+    app_dir = write_app_dir(home_dir / "app", rs)
+    rc_path = home_dir / "run-config.toml"
+    rc_path.write_text(tomli_w.dumps(rs.to_run_config()))
+    try:
+        run_id = home.submit(app_dir, rc_path)
+    except RuntimeError as err:
+        raise UserError(f"{err}\nIs the SuperLink at {args.superlink} up?") from None
+    console.print(f"run {run_id} submitted to {args.superlink} ({rs.num_server_rounds} rounds)")
+    limit = args.timeout or (rs.node_wait_timeout + 120 + rs.num_server_rounds * rs.round_timeout)
+    deadline = time.monotonic() + limit
+    out = Path(rs.out_dir)
+    seen = 0
+    while time.monotonic() < deadline:
+        status = home.status(run_id)
+        rows = read_metrics(out) if out.is_dir() else []  # visible when the folder is shared
+        for row in rows[seen:]:
+            console.print(f"round {row['round']}/{rs.num_server_rounds}  loss "
+                          f"{row['train_loss']:.4f}  MAE {row['mae']:.4f}  "
+                          f"({row['uavs_answered']} UAVs)")
+        seen = len(rows)
+        if status.startswith("finished"):
+            if status != "finished:completed":
+                raise UserError(f"run {run_id} ended as {status}:\n{home.log(run_id)[-3000:]}")
+            console.print(f"run {run_id} completed")
+            return 0
+        time.sleep(2.0)
+    home.stop(run_id)
+    raise UserError(f"run {run_id} did not finish within {limit:.0f} s; it was stopped")
