@@ -442,6 +442,30 @@ def test_bad_typed_coordinates_are_refused(
     assert not page.by_id("result").is_displayed()
 
 
+def test_paper_mode_with_a_tiny_budget(page: Browser, grid: dict[str, Any]) -> None:
+    """The mode and budget reach the service; a budget it cannot meet is explained in words."""
+    from selenium.webdriver.support.ui import Select
+
+    start, goal = feasible_pair(grid, 0.5)
+    for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
+        page.type_into(ident, km(val))
+    page.type_into("p0", "0.5")
+    Select(page.by_id("mode")).select_by_value("paper")
+    page.type_into("budget", "0.05")
+    page.by_id("plan-btn").click()
+    outcome = wait_for_outcome(page)
+    sent = plan_requests(page.drain())
+    assert len(sent) == 1
+    body = json.loads(sent[0]["body"])
+    assert body["mode"] == "paper" and body["time_budget_s"] == pytest.approx(0.05)
+    if outcome == "message":  # the usual case: 50 ms is far too little for Algorithm 2
+        text = page.by_id("message").text
+        assert "used up its time budget" in text, text
+        assert not page.by_id("use-p0-btn").is_displayed()
+    else:
+        assert page.by_id("r-mode").text.startswith("paper /")
+
+
 def test_keyboard_focus_order(page: Browser) -> None:
     from selenium.webdriver.common.keys import Keys
 
