@@ -95,7 +95,7 @@ services:
   submit:
     command: [uavfl, submit, --superlink, "superlink:8000", --uavs, "3", --min-uavs, "3",
               --rounds, "${UAVFL_ROUNDS:-3}", --local-steps, "${UAVFL_LOCAL_STEPS:-10}",
-              --out, /runs/latest, --root-certificates, /run/uavfl/certs/ca.crt]
+              --out, "/runs/${UAVFL_RUN:-latest}", --root-certificates, /run/uavfl/certs/ca.crt]
     volumes:
       - *ca
 

@@ -7,11 +7,13 @@
 #   docker compose logs -f submit             # training progress; exits 0 when the run completed
 #   curl -s 127.0.0.1:8080/healthz            # 503 until the first global model lands, then 200
 #   curl -s -X POST 127.0.0.1:8080/plan -H 'content-type: application/json' \
-#        -d '{"start": [500, 500], "goal": [9500, 9500], "p0": 0.4}'
+#        -d '{"start": [5050, 5000], "goal": [6750, 5000], "p0": 0.4}'
 #   docker compose down -v                    # stop (UAVs before the SuperLink) and drop volumes
 #
 # TLS + SuperNode authentication: docker-compose.tls.yml (overlay; see its header).
 # Settings from the environment (or an .env file): UAVFL_ROUNDS (3), UAVFL_LOCAL_STEPS (10),
+# UAVFL_RUN (latest: the output folder /runs/NAME; a folder that holds a finished run is not
+# overwritten, so use a new name or `down -v` to train again),
 # UAVFL_PLANNER_PORT (8080, bound on 127.0.0.1 only), UAVFL_IMAGE (uavfl:latest),
 # UAVFL_BASE_IMAGE (python:3.11-slim).
 #
@@ -44,7 +46,7 @@ x-uav: &uav
   depends_on:
     superlink:
       condition: service_healthy
-  restart: on-failure
+  restart: on-failure:5
   stop_grace_period: 30s
   healthcheck:
     # Ready = the worker has its data loaded (worker.ready) and the SuperNode's local API answers.
@@ -95,11 +97,12 @@ services:
     volumes: [uav-2-data:/data]
 
   # Submits the training run once every UAV is ready, streams progress, exits 0 when it completed.
+  # No --root-certificates: insecure (the local default; TLS in docker-compose.tls.yml).
   submit:
     <<: *image
     command: [uavfl, submit, --superlink, "superlink:8000", --uavs, *num-uavs,
               --min-uavs, *num-uavs, --rounds, "${UAVFL_ROUNDS:-3}",
-              --local-steps, "${UAVFL_LOCAL_STEPS:-10}", --out, /runs/latest, --insecure]
+              --local-steps, "${UAVFL_LOCAL_STEPS:-10}", --out, "/runs/${UAVFL_RUN:-latest}"]
     depends_on:
       superlink: {condition: service_healthy}
       uav-0: {condition: service_healthy}
@@ -110,12 +113,12 @@ services:
   # Serves the latest global model; starts before any model exists and follows the folder.
   planner:
     <<: *image
-    command: [uavfl, serve, --model, /runs/latest, --host, 0.0.0.0, --port, "8080"]
+    command: [uavfl, serve, --model, "/runs/${UAVFL_RUN:-latest}", --host, 0.0.0.0, --port, "8080"]
     volumes:
       - runs:/runs:ro
     ports:
       - "127.0.0.1:${UAVFL_PLANNER_PORT:-8080}:8080"
-    restart: unless-stopped
+    restart: on-failure:5
     healthcheck:
       # Healthy = a model is loaded and plans can be made (the API answers 503 before that).
       test: ["CMD-SHELL", "python -c \"import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)\""]

@@ -8,20 +8,13 @@
 ARG BASE_IMAGE=python:3.11-slim
 
 FROM ${BASE_IMAGE} AS build
-# Dependencies first, in their own layer: rebuilt only when the requirements or wheels change.
+# The dependencies only: rebuilt when the requirements or dependency wheels change.
 COPY wheels/requirements.txt wheels/*.whl /wheels/
 RUN set -eu; \
     python3 -m venv /opt/uavfl; \
     /opt/uavfl/bin/pip install --no-cache-dir --no-index --find-links /wheels \
         -r /wheels/requirements.txt; \
     /opt/uavfl/bin/python -c "import torch; assert '+cpu' in torch.__version__, torch.__version__"
-COPY wheels/project/ /wheels/project/
-RUN set -eu; \
-    if ! ls /wheels/project/uavfl-*.whl >/dev/null 2>&1; then \
-        echo "wheels/project has no uavfl wheel: run scripts/build-wheels first" >&2; exit 1; \
-    fi; \
-    /opt/uavfl/bin/pip install --no-cache-dir --no-index --no-deps /wheels/project/uavfl-*.whl; \
-    /opt/uavfl/bin/pip check
 
 FROM ${BASE_IMAGE}
 # Processes run as an unprivileged user; the entrypoint starts as root only to hand mounted
@@ -31,12 +24,23 @@ RUN set -eu; \
     useradd --uid 10001 --gid uavfl --create-home --home-dir /home/uavfl uavfl; \
     mkdir -p /data /runs /state; \
     chown uavfl:uavfl /data /runs /state
+# The dependencies (1.6 GB) as one layer that stays cached while only the project changes.
 COPY --from=build /opt/uavfl /opt/uavfl
+COPY wheels/project/ /tmp/uavfl-project/
+RUN set -eu; \
+    if ! ls /tmp/uavfl-project/uavfl-*.whl >/dev/null 2>&1; then \
+        echo "wheels/project has no uavfl wheel: run scripts/build-wheels first" >&2; exit 1; \
+    fi; \
+    /opt/uavfl/bin/pip install --no-cache-dir --no-index --no-deps /tmp/uavfl-project/uavfl-*.whl; \
+    /opt/uavfl/bin/pip check; \
+    rm -rf /tmp/uavfl-project
 COPY docker/entrypoint.sh /usr/local/bin/uavfl-entrypoint
+# NUMBA_CACHE_DIR: numba's on-disk cache needs a writable folder; site-packages is root's.
 ENV PATH=/opt/uavfl/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
-    UAVFL_CACHE=/home/uavfl/.cache/uavfl
+    UAVFL_CACHE=/home/uavfl/.cache/uavfl \
+    NUMBA_CACHE_DIR=/home/uavfl/.cache/numba
 WORKDIR /home/uavfl
 ENTRYPOINT ["/usr/local/bin/uavfl-entrypoint"]
 CMD ["uavfl", "--help"]

@@ -68,20 +68,18 @@ cmd_compose_bin() {
 }
 
 health_loop() {
-    # Run each running container's healthcheck: containers not yet healthy every second (that is
-    # what depends_on: service_healthy waits for), healthy ones every 10 s.
-    local deadline=$((SECONDS + HEALTH_LOOP_MAX_S)) tick=0 ids
+    # Run the healthchecks of compose-managed containers (label com.docker.compose.project): those
+    # not yet healthy every second (depends_on: service_healthy waits for them), healthy ones
+    # every 10 s. One `podman ps` per tick and the checks in parallel keep it cheap.
+    local deadline=$((SECONDS + HEALTH_LOOP_MAX_S)) tick=0 id status
     while ((SECONDS < deadline)); do
-        if ((tick % 10 == 0)); then
-            ids=$(podman ps -q --filter health=healthy 2>/dev/null || true)
-        else
-            ids=""
-        fi
-        ids="$ids $(podman ps -q --filter health=starting 2>/dev/null || true)"
-        ids="$ids $(podman ps -q --filter health=unhealthy 2>/dev/null || true)"
-        for id in $ids; do
-            podman healthcheck run "$id" >/dev/null 2>&1 || true
-        done
+        while IFS='|' read -r id status; do
+            case $status in
+            *"(starting)"* | *"(unhealthy)"*) podman healthcheck run "$id" >/dev/null 2>&1 & ;;
+            *"(healthy)"*) ((tick % 10 == 0)) && { podman healthcheck run "$id" >/dev/null 2>&1 & } ;;
+            esac
+        done < <(podman ps --filter label=com.docker.compose.project --format '{{.ID}}|{{.Status}}' 2>/dev/null)
+        wait
         tick=$((tick + 1))
         sleep 1
     done

@@ -187,7 +187,8 @@ def test_default_base_image_is_python_slim(compose: Compose) -> None:
 def test_plain_mode_is_insecure_tls_mode_is_not(compose: Compose) -> None:
     plain = model(compose, "plain")["services"]
     assert "--insecure" in plain["superlink"]["command"]
-    assert "--insecure" in plain["submit"]["command"]
+    assert "--root-certificates" not in plain["submit"]["command"]  # no CA: insecure
+    assert all("--root-certificates" not in plain[u]["command"] for u in _uavs(plain))
     tls = model(compose, "tls", "--profile", "auth-check")["services"]
     sl = tls["superlink"]["command"]
     assert "--insecure" not in sl and "--enable-supernode-auth" in sl
