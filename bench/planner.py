@@ -39,6 +39,7 @@ class Query:
 @dataclass
 class Stats:
     times: list[float] = field(default_factory=list)
+    cpu: list[float] = field(default_factory=list)
     ratios: list[float] = field(default_factory=list)
     failures: int = 0
     violations: int = 0
@@ -173,9 +174,10 @@ def ompl_plan(pl: Planner, q: Query, time_s: float) -> tuple[np.ndarray | None, 
     planner.setGoalBias(0.05)
     planner.setProblemDefinition(pdef)
     planner.setup()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     planner.solve(time_s)
     dt = time.perf_counter() - t0
+    ompl_plan.cpu = time.thread_time() - c0  # type: ignore[attr-defined]
     if not pdef.hasExactSolution():
         return None, dt
     path = pdef.getSolutionPath()
@@ -209,13 +211,14 @@ def bench_map(  # type: ignore[type-arg]
     for q, ref in zip(queries, refs, strict=True):
         for mode, seeds in (("fast", args.seeds), ("paper", args.paper_seeds)):
             for seed in range(seeds):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 try:
                     res = pl.plan(q.start, q.goal, q.p0, mode=mode, seed=seed, budget_s=args.budget)
                 except PlanFailure:
                     stats[mode].failures += 1
                     continue
                 stats[mode].times.append(time.perf_counter() - t0)
+                stats[mode].cpu.append(time.thread_time() - c0)
                 stats[mode].ratios.append(res.length_m / ref)
         if has_ompl:
             for _ in range(args.paper_seeds):
@@ -225,6 +228,7 @@ def bench_map(  # type: ignore[type-arg]
                     st.failures += 1
                     continue
                 st.times.append(dt)
+                st.cpu.append(ompl_plan.cpu)  # type: ignore[attr-defined]
                 st.ratios.append(path_length(pts) / ref)
                 bad = pl.omap.exact(pts) > q.p0
                 st.violations += int(bad.sum())
@@ -233,7 +237,7 @@ def bench_map(  # type: ignore[type-arg]
     for method, st in stats.items():
         if method.startswith("ompl") and not has_ompl:
             skip = "skipped: pip install 'uavfl[bench]' (ompl)"
-            rows.append((name, method, skip, "", "", "", "", "", ""))
+            rows.append((name, method, skip, "", "", "", "", "", "", "", ""))
             continue
         n = len(st.times) + st.failures
         rows.append(
@@ -243,6 +247,8 @@ def bench_map(  # type: ignore[type-arg]
                 f"{len(st.times)}/{n}",
                 f"{pct(st.times, 50):.3f}",
                 f"{pct(st.times, 99):.3f}",
+                f"{pct(st.cpu, 50):.3f}",
+                f"{pct(st.cpu, 99):.3f}",
                 f"{pct(st.times, 50) / base:.1f}x",
                 f"{pct(st.ratios, 50):.4f}",
                 f"{max(st.ratios) if st.ratios else math.nan:.4f}",
@@ -254,27 +260,36 @@ def bench_map(  # type: ignore[type-arg]
 
 def infeasible_latency(
     pl: Planner, n: int, rng: np.random.Generator
-) -> tuple[float, float, dict[str, int]]:
+) -> tuple[list[float], list[float], dict[str, int]]:
+    """Half split regions (both ends connected), half an end in outage: wall and CPU seconds."""
     om = pl.omap
-    times = []
+    wall: list[float] = []
+    cpu: list[float] = []
     reasons: dict[str, int] = {}
-    pts = rng.uniform([0, 0], [om.width_m, om.length_m], (4 * n, 2))
+    pts = rng.uniform([0, 0], [om.width_m, om.length_m], (40 * n, 2))
     out = om.exact(pts)
+    k = 0
     for i in range(n):
-        a, b = tuple(pts[2 * i]), tuple(pts[2 * i + 1])
-        p0 = max(0.01, float(min(out[2 * i], out[2 * i + 1])) - 0.01)  # at least one end fails
-        if i % 2 == 0:
+        a, b, p0 = (0.0, 0.0), (0.0, 0.0), 0.5
+        for _ in range(200):  # a pair whose ends are connected at some p0 below the bottleneck
+            a, b = tuple(pts[k % len(pts)]), tuple(pts[(k + 1) % len(pts)])
+            ends = float(max(out[k % len(pts)], out[(k + 1) % len(pts)]))
+            k += 2
+            if i % 2:
+                p0 = max(1e-3, ends - 0.01)  # an end in outage
+                break
             mfp = pl.min_feasible_p0(a, b)
-            ends = max(out[2 * i], out[2 * i + 1])
             if mfp is not None and mfp - 0.005 > ends:
-                p0 = float(ends) + 0.5 * (mfp - ends)  # ends connected, regions split
-        t0 = time.perf_counter()
+                p0 = ends + 0.5 * (mfp - ends)
+                break
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             pl.plan(a, b, p0)
         except PlanFailure as err:
-            times.append(time.perf_counter() - t0)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             reasons[err.reason] = reasons.get(err.reason, 0) + 1
-    return pct(times, 50), pct(times, 99), reasons
+    return wall, cpu, reasons
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -325,8 +340,8 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         rows += bench_map(name, pl, queries, args, has_ompl)
-        p50, p99, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
-        lat.append((name, p50, p99, reasons))
+        wall, cpu, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
+        lat.append((name, wall, cpu, reasons))
     head = (
         "map",
         "method",
@@ -345,12 +360,17 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print("| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |")
     print()
-    print("| map | infeasible queries: p50 ms | p99 ms | reasons |")
-    print("|---|---|---|---|")
-    for name, p50, p99, reasons in lat:
-        print(f"| {name} | {p50 * 1e3:.2f} | {p99 * 1e3:.2f} | {reasons} |")
+    print("| map | infeasible: p50 ms | p99 ms | p50 cpu ms | p99 cpu ms | reasons |")
+    print("|---|---|---|---|---|---|")
+    for name, wall, cpu, reasons in lat:
+        print(
+            f"| {name} | {pct(wall, 50) * 1e3:.2f} | {pct(wall, 99) * 1e3:.2f} | "
+            f"{pct(cpu, 50) * 1e3:.2f} | {pct(cpu, 99) * 1e3:.2f} | {reasons} |"
+        )
     print(
-        f"\nbudget {args.budget} s per request; OMPL time limit {args.ompl_time} s; "
+        f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include "
+        f"waiting for a core; cpu = this thread's CPU time); budget {args.budget} s per request; "
+        f"OMPL time limit {args.ompl_time} s; "
         "targets: fast <= 1.01 x reference, p50 <= 0.2 s, p99 <= 1 s, infeasible <= 10 ms"
     )
     sys.stdout.flush()
