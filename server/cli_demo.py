@@ -1,0 +1,226 @@
+"""`uavfl demo`: the main job end to end — train, serve, plan over HTTP, draw, shut down."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from common.runconfig import RunSettings
+from server.cli_train import add_training_flags, settings_from_args
+
+# A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along
+# the southern chain of cells to GBS 14 (7.0, 1.0 km), ~7 km apart.
+DEFAULT_START = (1000.0, 3400.0)
+DEFAULT_GOAL = (7000.0, 1000.0)
+DEFAULT_P0 = 0.4
+
+# Rounds that give a usable map in about ten minutes here (see README: "What it costs").
+DEMO_SETTINGS = RunSettings(
+    num_uavs=10, num_server_rounds=40, local_steps=10, measurements_per_round=500
+)
+PAPER_SETTINGS = RunSettings(
+    num_uavs=10, num_server_rounds=200, local_steps=10, measurements_per_round=500
+)
+
+
+def add_parser(sub: Any, name: str, help_text: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=help_text,
+        description="Launch a SuperLink and 10 UAV processes locally, train the global model, "
+        "start the planning API, POST a start/goal pair over HTTP, print the answer, draw the "
+        "learned coverage map with the GBSs and the path, and shut everything down.",
+    )
+    add_training_flags(p)
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's full configuration (U=10, R=200, H=10, batch 500)",
+    )
+    p.add_argument(
+        "--engine",
+        choices=("deployment", "simulation"),
+        default="deployment",
+        help="Flower engine for training (default: deployment)",
+    )
+    p.add_argument(
+        "--start",
+        nargs=2,
+        type=float,
+        default=DEFAULT_START,
+        metavar=("X", "Y"),
+        help=f"start in metres (default: {DEFAULT_START})",
+    )
+    p.add_argument(
+        "--goal",
+        nargs=2,
+        type=float,
+        default=DEFAULT_GOAL,
+        metavar=("X", "Y"),
+        help=f"goal in metres (default: {DEFAULT_GOAL})",
+    )
+    p.add_argument(
+        "--p0",
+        type=float,
+        default=DEFAULT_P0,
+        help=f"outage threshold P0 of the path (default: {DEFAULT_P0})",
+    )
+    p.set_defaults(func=run)
+
+
+def free_port() -> int:
+    from server.launcher import free_port as fp
+
+    return fp()
+
+
+@contextlib.contextmanager
+def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) -> Iterator[str]:
+    """Run `uavfl serve` for a training folder on a free 127.0.0.1 port; stop it by PID."""
+    import httpx
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    with open(log_path, "ab") as log:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "common.cli",
+                "serve",
+                "--model",
+                str(model_dir),
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                if proc.poll() is not None:
+                    raise RuntimeError(
+                        f"the planning service exited with code {proc.returncode} (log: {log_path})"
+                    )
+                with contextlib.suppress(httpx.HTTPError):
+                    if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
+                        break
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"the planning service was not healthy within "
+                        f"{timeout:.0f} s (log: {log_path})"
+                    )
+                time.sleep(0.2)
+            yield url
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+
+
+def run(args: argparse.Namespace) -> int:
+    import httpx
+    import numpy as np
+    from rich.table import Table
+
+    from common.cli import UserError
+    from common.model import predict_outage
+    from common.modelfile import load_model
+    from common.scenario import load_scenario
+    from common.truth import grid_axes
+    from server.figures import save_map_with_path
+    from server.launcher import LaunchError, train_local
+    from server.progress import RoundProgress
+
+    base = PAPER_SETTINGS if args.paper else DEMO_SETTINGS
+    rs = settings_from_args(args, base=base)
+    if args.out_dir is None:
+        rs = replace(rs, out_dir=f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    if not 0.0 < args.p0 < 1.0:
+        raise UserError(f"--p0 must be in (0, 1), got {args.p0}")
+    scn = load_scenario(rs.scenario or None)
+    out = Path(rs.out_dir)
+    with RoundProgress(rs.num_server_rounds, f"training ({args.engine})") as progress:
+        progress.event(
+            f"demo: {rs.num_uavs} UAVs, {rs.num_server_rounds} rounds, "
+            f"H = {rs.local_steps}, output {out}"
+        )
+        try:
+            res = train_local(
+                rs, engine=args.engine, on_round=progress.round, on_event=progress.event
+            )
+        except LaunchError as err:
+            raise UserError(f"training failed: {err}\n(logs: {out / 'logs'})") from None
+        last = res.rows[-1]
+        progress.event(
+            f"trained: MAE vs ground truth {last['mae']:.4f} after "
+            f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
+        )
+        body = {"start": list(args.start), "goal": list(args.goal), "p0": args.p0}
+        try:
+            with planning_service(out, out / "logs" / "planner.log") as url:
+                progress.event(f"planning API up at {url} (docs: {url}/docs)")
+                reply = httpx.post(f"{url}/plan", json=body, timeout=60.0)
+        except (RuntimeError, httpx.HTTPError) as err:
+            raise UserError(f"planning service failed: {err}") from None
+        progress.event("planning API stopped")
+    console = progress.console
+    model, meta = load_model(out / "global_model.safetensors")
+    xs, ys = grid_axes(scn, 200)
+    gx, gy = np.meshgrid(xs, ys)
+    coverage = 1 - predict_outage(model, np.column_stack([gx.ravel(), gy.ravel()])).reshape(
+        gy.shape
+    )
+    png = out / "demo_map.png"
+    if reply.status_code == 200:
+        plan = reply.json()
+        table = Table(
+            title=f"POST /plan  start {tuple(args.start)}  goal {tuple(args.goal)}  P0 = {args.p0}"
+        )
+        table.add_column("quantity")
+        table.add_column("value", justify="right")
+        table.add_row("path length", f"{plan['length_m']:.0f} m")
+        table.add_row(
+            "flight time", f"{plan['flight_time_s']:.0f} s ({plan['flight_time_s'] / 60:.1f} min)"
+        )
+        table.add_row("waypoints", str(len(plan["waypoints"])))
+        table.add_row("max predicted outage", f"{plan['max_outage']:.3f}")
+        table.add_row("longest step", f"{plan['max_step_m']:.1f} m")
+        table.add_row("planning time", f"{plan['planning_ms']:.0f} ms")
+        table.add_row("model", f"{plan['model']['version']} (round {plan['model']['round']})")
+        console.print(table)
+        save_map_with_path(
+            png,
+            scn,
+            coverage,
+            np.array(plan["waypoints"]),
+            args.p0,
+            f"learned coverage (round {meta.round}) and path at P0 = {args.p0}",
+        )
+        console.print(f"map with the path: {png}")
+        return 0
+    detail = reply.json().get("detail", reply.text)
+    save_map_with_path(png, scn, coverage, None, args.p0, f"learned coverage (round {meta.round})")
+    console.print(f"map: {png}")
+    if isinstance(detail, dict):
+        hint = (
+            f" The least P0 that connects them is {detail['min_feasible_p0']}: try "
+            f"--p0 {detail['min_feasible_p0']}."
+            if detail.get("min_feasible_p0")
+            else ""
+        )
+        raise UserError(f"no path: {detail.get('reason')}: {detail.get('message')}.{hint}")
+    raise UserError(f"the planner answered {reply.status_code}: {detail}")

@@ -1,0 +1,125 @@
+"""Matplotlib figures: GBS layout, coverage maps, paths, loss curves (PNG, headless)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from common.scenario import Scenario  # noqa: E402
+
+KM = 1000.0
+
+
+def _extent(scn: Scenario) -> tuple[float, float, float, float]:
+    return (0.0, scn.width_m / KM, 0.0, scn.length_m / KM)
+
+
+def _gbs(ax: plt.Axes, scn: Scenario) -> None:
+    xy = scn.gbs_xy / KM
+    ax.scatter(
+        xy[:, 0], xy[:, 1], marker="^", s=60, c="black", edgecolors="white", label="GBS", zorder=5
+    )
+
+
+def _finish(ax: plt.Axes) -> None:
+    ax.set_xlabel("x (km)")
+    ax.set_ylabel("y (km)")
+    ax.set_aspect("equal")
+
+
+def coverage_axes(
+    ax: plt.Axes, scn: Scenario, coverage: np.ndarray, title: str, p0: float | None = None
+) -> matplotlib.image.AxesImage:
+    """Coverage (1 - outage) as an image on a cell-centred grid, GBSs on top."""
+    im = ax.imshow(coverage, origin="lower", extent=_extent(scn), vmin=0, vmax=1, cmap="viridis")
+    if p0 is not None:
+        n_y, n_x = coverage.shape
+        xs = (np.arange(n_x) + 0.5) * scn.width_m / n_x / KM
+        ys = (np.arange(n_y) + 0.5) * scn.length_m / n_y / KM
+        ax.contour(xs, ys, coverage, levels=[1 - p0], colors="white", linewidths=0.8)
+    _gbs(ax, scn)
+    ax.set_title(title)
+    _finish(ax)
+    return im
+
+
+def save_map_with_path(
+    path: Path,
+    scn: Scenario,
+    coverage: np.ndarray,
+    waypoints: np.ndarray | None,
+    p0: float,
+    title: str,
+) -> Path:
+    """One map: the learned coverage, the region connected at P0 outlined, and the path."""
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=110)
+    im = coverage_axes(ax, scn, coverage, title, p0)
+    if waypoints is not None and len(waypoints):
+        w = np.asarray(waypoints) / KM
+        ax.plot(w[:, 0], w[:, 1], "-", c="red", lw=1.8, label="path", zorder=6)
+        ax.plot(*w[0], "o", c="white", mec="red", ms=8, label="start", zorder=7)
+        ax.plot(*w[-1], "*", c="white", mec="red", ms=13, label="goal", zorder=7)
+    fig.colorbar(im, ax=ax, label="coverage probability 1 - P_out")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def save_layout(path: Path, scn: Scenario) -> Path:
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
+    _gbs(ax, scn)
+    for i, g in enumerate(scn.gbs):
+        ax.annotate(
+            str(i), (g.x_m / KM, g.y_m / KM), textcoords="offset points", xytext=(4, 4), fontsize=7
+        )
+    ax.set_xlim(0, scn.width_m / KM)
+    ax.set_ylim(0, scn.length_m / KM)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"Fig. 2a: GBS layout ({scn.name}, {len(scn.gbs)} GBSs)")
+    _finish(ax)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def save_learned_vs_truth(
+    path: Path, scn: Scenario, learned: np.ndarray, truth: np.ndarray
+) -> Path:
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5), dpi=100)
+    im = coverage_axes(axes[0], scn, 1 - learned, "Fig. 2b: learned coverage (FL)")
+    coverage_axes(axes[1], scn, 1 - truth, "ground-truth coverage (Monte Carlo)")
+    fig.colorbar(im, ax=axes[:2], label="1 - P_out", shrink=0.8)
+    diff = axes[2].imshow(
+        learned - truth, origin="lower", extent=_extent(scn), cmap="RdBu_r", vmin=-0.3, vmax=0.3
+    )
+    _gbs(axes[2], scn)
+    axes[2].set_title("predicted - true outage")
+    _finish(axes[2])
+    fig.colorbar(diff, ax=axes[2], shrink=0.8)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def save_curves(path: Path, curves: dict[str, Sequence[float]], title: str, ylabel: str) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for label, ys in curves.items():
+        ax.plot(np.arange(1, len(ys) + 1), ys, label=label)
+    ax.set_xlabel("round")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
