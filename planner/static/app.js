@@ -501,11 +501,15 @@
       const lines = [words];
       if (detail.message) lines.push(`Service: ${detail.message}`);
       const minP0 = detail.min_feasible_p0;
-      const s = suggestion(minP0);
-      if (typeof minP0 === "number") {
+      // A suggestion only where raising P0 is what helps: not for a budget the planner ran out of
+      // on a pair that is already connected at the chosen P0.
+      const s = typeof minP0 === "number" && minP0 > p0 ? suggestion(minP0) : null;
+      if (typeof minP0 === "number" && minP0 > p0) {
         lines.push(s !== null
           ? `The least P0 that makes this pair feasible is ${minP0.toFixed(3)}.`
           : `This pair needs P0 ≥ ${minP0.toFixed(3)}, above the allowed maximum ${P0_MAX}.`);
+      } else if (typeof minP0 === "number") {
+        lines.push(`The pair is connected at this P0 (from P0 = ${minP0.toFixed(3)}): a larger time budget should find a path.`);
       }
       showMessage(lines, "error", s);
       return;
