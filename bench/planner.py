@@ -348,6 +348,8 @@ def main(argv: list[str] | None = None) -> int:
         "solved",
         "p50 s",
         "p99 s",
+        "p50 cpu s",
+        "p99 cpu s",
         "p50/fast",
         "len/ref p50",
         "len/ref max",
