@@ -198,15 +198,18 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
         """The predicted outage on a regular grid of cell centres (JSON, or a PNG picture)."""
         cur = served()
         om = cur.planner.omap
-        nx = max(1, math.ceil(om.width_m / step_m))
-        ny = max(1, math.ceil(om.length_m / step_m))
-        if nx * ny > settings.max_map_points:
+        n_est = max(1.0, om.width_m / step_m) * max(1.0, om.length_m / step_m)
+        nx = ny = 0
+        if math.isfinite(n_est) and n_est <= 4.0 * settings.max_map_points:
+            nx = max(1, math.ceil(om.width_m / step_m))
+            ny = max(1, math.ceil(om.length_m / step_m))
+        if nx * ny == 0 or nx * ny > settings.max_map_points:
             raise RequestValidationError(
                 [
                     {
                         "type": "value_error",
                         "loc": ("query", "step_m"),
-                        "msg": f"step_m = {step_m:g} gives {nx * ny} points; the limit is "
+                        "msg": f"step_m = {step_m:g} gives {n_est:.3g} points; the limit is "
                         f"{settings.max_map_points}: use a larger step_m",
                     }
                 ]

@@ -161,6 +161,7 @@ BAD_PLAN: list[tuple[dict[str, Any], str]] = [
     ({**GOOD, "seed": -1}, "seed"),
     ({**GOOD, "seed": 1.5}, "seed"),
     ({**GOOD, "seed": "3"}, "seed"),
+    ({**GOOD, "seed": 2**32}, "seed"),
     ({**GOOD, "time_budget_s": -1.0}, "time_budget_s"),
     ({**GOOD, "time_budget_s": 0}, "time_budget_s"),
     ({**GOOD, "time_budget_s": 11.0}, "time_budget_s"),  # above the 10 s cap

@@ -237,6 +237,7 @@ def test_map_json_and_png(api: Api, trained: TrainedModels) -> None:
         ({"step_m": "inf"}, "step_m"),
         ({"step_m": "abc"}, "step_m"),
         ({"step_m": 1}, "step_m"),  # 10^8 points: over the limit
+        ({"step_m": 1e-320}, "step_m"),  # would overflow a naive grid size
         ({"format": "gif"}, "format"),
     ],
 )
