@@ -8,12 +8,15 @@ only flwr and numpy and forwards the round to the UAV worker named in the node c
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
+
+_IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds go
 
 app = ClientApp()
 
@@ -52,6 +55,7 @@ def _train_in_process(
 @app.train()
 def train(msg: Message, context: Context) -> Message:
     """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
+    called_at = time.time()
     arrays = msg.content["arrays"]
     weights = {k: v.numpy() for k, v in arrays.items()}
     cfg = dict(msg.content["config"])
@@ -68,6 +72,9 @@ def train(msg: Message, context: Context) -> Message:
             "train-loss": float(header["train_loss"]),
             "uav-id": int(header["uav_id"]),
             "new-measurements": int(header["new_measurements"]),
+            "t-clientapp-imported": _IMPORTED_AT,
+            "t-train-called": called_at,
+            "t-train-done": time.time(),
         }
     )
     out = ArrayRecord({k: Array(np.asarray(new_weights[k])) for k in weights})

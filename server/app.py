@@ -57,6 +57,7 @@ def run_round(
     server_round: int,
     timeout: float,
     suspects: set[int],
+    arrivals: list[float],
 ) -> list[Message]:
     """Send one train message per node and collect the replies that arrive in time.
 
@@ -76,10 +77,12 @@ def run_round(
     ids = list(grid.push_messages(msgs))
     pending = {mid: n for mid, n in zip(ids, nodes, strict=True) if mid}
     replies: list[Message] = []
-    deadline = time.monotonic() + timeout
+    t0 = time.monotonic()
+    deadline = t0 + timeout
     while pending and time.monotonic() < deadline:
         for reply in grid.pull_messages(list(pending)):
             replies.append(reply)
+            arrivals.append(time.monotonic() - t0)
             pending.pop(reply.metadata.reply_to_message_id, None)
         if pending and set(pending.values()) <= suspects and replies:
             break
@@ -117,7 +120,9 @@ def main(grid: Grid, context: Context) -> None:
             }
         )
         t_send = time.monotonic()
-        replies = run_round(grid, nodes, record, server_round, rs.round_timeout, suspects)
+        arrivals: list[float] = []  # seconds after the push at which each reply came in
+        t_push_unix = time.time()
+        replies = run_round(grid, nodes, record, server_round, rs.round_timeout, suspects, arrivals)
         t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
         suspects = set(nodes) - {m.metadata.src_node_id for m in valid}
@@ -153,6 +158,15 @@ def main(grid: Grid, context: Context) -> None:
             "clients_s": t_replies - t_send,
             "aggregate_s": t_agg - t_replies,
             "evaluate_s": t_eval - t_agg,
+            "reply_arrivals_s": [round(a, 3) for a in arrivals],
+            "clientapp_timeline_s": [
+                [
+                    round(float(m.content["metrics"][k]) - t_push_unix, 3)
+                    for k in ("t-clientapp-imported", "t-train-called", "t-train-done")
+                ]
+                for m in valid
+            ],
+            "pushed_at": t_push_unix,
             "elapsed_s": time.monotonic() - t_start,
         }
         meta = ModelMeta(

@@ -21,12 +21,24 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     )
     add_training_flags(p)
     p.add_argument("--superlink", required=True, help="SuperLink address HOST:PORT")
-    p.add_argument("--root-certificates", default=None,
-                   help="CA certificate for TLS (omit for an insecure SuperLink)")
-    p.add_argument("--register-key", action="append", default=[], type=Path,
-                   help="SuperNode public key to register first (repeatable; needs TLS)")
-    p.add_argument("--timeout", type=float, default=0.0,
-                   help="give up after this many seconds (0: from rounds x round timeout)")
+    p.add_argument(
+        "--root-certificates",
+        default=None,
+        help="CA certificate for TLS (omit for an insecure SuperLink)",
+    )
+    p.add_argument(
+        "--register-key",
+        action="append",
+        default=[],
+        type=Path,
+        help="SuperNode public key to register first (repeatable; needs TLS)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=0.0,
+        help="give up after this many seconds (0: from rounds x round timeout)",
+    )
     p.set_defaults(func=run)
 
 
@@ -40,8 +52,12 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console(stderr=True)
     home_dir = Path(tempfile.mkdtemp(prefix="uavfl-flwr-"))
-    home = FlwrHome(home_dir, args.superlink, insecure=args.root_certificates is None,
-                    root_certificates=args.root_certificates)
+    home = FlwrHome(
+        home_dir,
+        args.superlink,
+        insecure=args.root_certificates is None,
+        root_certificates=args.root_certificates,
+    )
     home.write()
     for key in args.register_key:
         res = home.cli("supernode", "register", str(key), "uavfl")
@@ -67,9 +83,11 @@ def run(args: argparse.Namespace) -> int:
         status = home.status(run_id)
         rows = read_metrics(out) if out.is_dir() else []  # visible when the folder is shared
         for row in rows[seen:]:
-            console.print(f"round {row['round']}/{rs.num_server_rounds}  loss "
-                          f"{row['train_loss']:.4f}  MAE {row['mae']:.4f}  "
-                          f"({row['uavs_answered']} UAVs)")
+            console.print(
+                f"round {row['round']}/{rs.num_server_rounds}  loss "
+                f"{row['train_loss']:.4f}  MAE {row['mae']:.4f}  "
+                f"({row['uavs_answered']} UAVs)"
+            )
         seen = len(rows)
         if status.startswith("finished"):
             if status != "finished:completed":
