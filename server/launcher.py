@@ -140,7 +140,9 @@ class LocalFederation:
             time.sleep(0.1)
         raise LaunchError(f"{proc.name} did not open port {port} within {timeout:.0f} s")
 
-    def start_uavs(self, settings: RunSettings, keep_updates: bool = False) -> None:
+    def start_uavs(
+        self, settings: RunSettings, keep_updates: bool = False, exec_poll_interval: float = 0.25
+    ) -> None:
         """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder."""
         for i in range(settings.num_uavs):
             data_dir = self.out_dir / "uavs" / f"uav-{i:02d}"
@@ -161,6 +163,8 @@ class LocalFederation:
                 str(free_port()),
                 "--seed",
                 str(settings.seed),
+                "--exec-poll-interval",
+                str(exec_poll_interval),
             ]
             if settings.scenario:
                 cmd += ["--scenario", settings.scenario]
