@@ -39,10 +39,10 @@ class RunSettings:
     min_uavs: int = 1
     local_steps: int = 10
     batch_size: int = 500
-    learning_rate: float = 0.05
-    lr_schedule: str = "constant"
-    lr_final: float = 0.005
-    optimizer: str = "sgd"
+    learning_rate: float = 0.003
+    lr_schedule: str = "cosine"
+    lr_final: float = 0.0003
+    optimizer: str = "adam"
     momentum: float = 0.9
     encoding: str = "fourier"
     fourier_features: int = 64
