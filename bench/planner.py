@@ -317,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         has_ompl = False
         print("OMPL not installed: its column is skipped (pip install 'uavfl[bench]')", flush=True)
+    import torch
+
+    torch.set_num_threads(1)  # as the service runs it (planner.settings.torch_threads)
     warm_up()
     rows: list[tuple] = []  # type: ignore[type-arg]
     lat = []

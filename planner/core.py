@@ -78,10 +78,11 @@ class Planner:
         return (self.omap.cell_x, self.omap.cell_y)
 
     def min_feasible_p0(
-        self, start: tuple[float, float], goal: tuple[float, float]
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
     ) -> float | None:
         """Least P0 joining the pair (exact endpoint outage, raster bottleneck between)."""
-        ex = self.omap.exact(np.array([start, goal]))
+        if ex is None:
+            ex = self.omap.exact(np.array([start, goal]))
         bn = self.conn.bottleneck(start, goal)
         p = max(float(ex[0]), float(ex[1]), bn)
         return _round_up(p) if math.isfinite(p) and p < 1.0 else None
@@ -98,7 +99,7 @@ class Planner:
                     f"[0, {self.omap.width_m:g}] x [0, {self.omap.length_m:g}] m",
                 )
         ex = self.omap.exact(np.array([start, goal]))
-        mfp = self.min_feasible_p0(start, goal)
+        mfp = self.min_feasible_p0(start, goal, ex)
         hint = (
             f"; the pair becomes feasible from p0 = {mfp:g}"
             if mfp is not None

@@ -25,6 +25,12 @@ class Settings(BaseSettings):
     max_map_points: int = Field(default=250_000, ge=1)
     raster_m: float = Field(default=10.0, gt=0, description="raster cell size the search runs on")
     poll_s: float = Field(default=2.0, gt=0, description="how often the model file is checked")
+    torch_threads: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="torch threads per process; 1 keeps small per-request batches fast under load",
+    )
     warm_up: bool = Field(default=True, description="compile the planner kernels before serving")
 
     @model_validator(mode="after")
