@@ -56,7 +56,7 @@ def _train_in_process(
 def train(msg: Message, context: Context) -> Message:
     """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
     called_at = time.time()
-    arrays = msg.content["arrays"]
+    arrays = msg.content.array_records["arrays"]
     weights = {k: v.numpy() for k, v in arrays.items()}
     cfg = dict(msg.content["config"])
     data_dir = context.node_config.get("data-dir")

@@ -49,6 +49,10 @@ class ModelSpec:
 class OutageNet(nn.Module):
     """MLP over area coordinates in metres; forward() returns the 2 class logits."""
 
+    center: torch.Tensor
+    half_extent: torch.Tensor
+    fourier_b: torch.Tensor
+
     def __init__(self, spec: ModelSpec) -> None:
         super().__init__()
         self.spec = spec

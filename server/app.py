@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
@@ -126,7 +126,7 @@ def main(grid: Grid, context: Context) -> None:
         t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
         suspects = set(nodes) - {m.metadata.src_node_id for m in valid}
-        answered = {m.metadata.src_node_id: int(m.content["metrics"]["uav-id"]) for m in valid}
+        answered = {m.metadata.src_node_id: _metric(m, "uav-id") for m in valid}
         known.update(answered)
         lost = sorted(uav for node, uav in known.items() if node not in answered)
         if len(valid) < rs.min_uavs:
@@ -140,13 +140,11 @@ def main(grid: Grid, context: Context) -> None:
         t_agg = time.monotonic()
         errors = evaluator.errors(first.spec, new_weights)
         t_eval = time.monotonic()
-        examples = {
-            answered[m.metadata.src_node_id]: int(m.content["metrics"]["num-examples"])
-            for m in valid
-        }
+        examples = {answered[m.metadata.src_node_id]: _metric(m, "num-examples") for m in valid}
         row: dict[str, Any] = {
             "round": server_round,
-            "train_loss": float(metrics["train-loss"]),  # m_u-weighted mean (FedAvg's aggregate)
+            # the m_u-weighted mean loss, as FedAvg aggregates it
+            "train_loss": float(cast(float, metrics["train-loss"])),
             **errors,
             "num_examples": sum(examples.values()),
             "uav_examples": {str(k): v for k, v in sorted(examples.items())},
@@ -161,7 +159,7 @@ def main(grid: Grid, context: Context) -> None:
             "reply_arrivals_s": [round(a, 3) for a in arrivals],
             "clientapp_timeline_s": [
                 [
-                    round(float(m.content["metrics"][k]) - t_push_unix, 3)
+                    round(_metric(m, k, float) - t_push_unix, 3)
                     for k in ("t-clientapp-imported", "t-train-called", "t-train-done")
                 ]
                 for m in valid
@@ -192,6 +190,11 @@ def main(grid: Grid, context: Context) -> None:
             len(valid),
             row["round_s"],
         )
+
+
+def _metric(msg: Message, key: str, kind: type = int) -> Any:
+    """One value of a reply's MetricRecord, converted to int (default) or float."""
+    return kind(msg.content.metric_records["metrics"][key])
 
 
 def _array(v: np.ndarray) -> Any:
