@@ -28,7 +28,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def _uavfl(args: list[str], timeout: float) -> subprocess.CompletedProcess[str]:
     """Run `uavfl ...` in its own session; on timeout the whole group is killed."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", *args],
+        # Not `-m common.cli`: run as __main__, its UserError would be a second class.
+        [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -135,7 +136,7 @@ def test_report_numbers_are_finite_and_in_range(quick_run: dict[str, Any]) -> No
     assert len(fl) == 2
     a, b = fl.values()
     assert abs(num(a["MAE"]) - num(b["MAE"])) < 2e-3  # type: ignore[operator]
-    m = re.search(r"largest per-round loss difference ([0-9.]+)", report)
+    m = re.search(r"largest per-round loss difference (\d+\.\d+)", report)
     assert m and float(m.group(1)) < 1e-3
 
     safety = table_with(tabs, "Path safety")
