@@ -103,6 +103,8 @@ services:
     command: [uavfl, submit, --superlink, "superlink:8000", --uavs, *num-uavs,
               --min-uavs, *num-uavs, --rounds, "${UAVFL_ROUNDS:-3}",
               --local-steps, "${UAVFL_LOCAL_STEPS:-10}", --out, "/runs/${UAVFL_RUN:-latest}"]
+    volumes:
+      - runs:/runs:ro   # only to print each round's metrics as they land
     depends_on:
       superlink: {condition: service_healthy}
       uav-0: {condition: service_healthy}

@@ -21,6 +21,9 @@ if [ "$(id -u)" = 0 ] && id uavfl >/dev/null 2>&1; then
             chown uavfl:uavfl "$d"
         fi
     done
+    # setpriv keeps the environment: HOME must follow the user (Flower keeps apps in ~/.flwr).
+    HOME=/home/uavfl USER=uavfl LOGNAME=uavfl
+    export HOME USER LOGNAME
     exec setpriv --reuid=uavfl --regid=uavfl --init-groups -- "$@"
 fi
 exec "$@"
