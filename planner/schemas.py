@@ -26,7 +26,16 @@ class PlanRequest(_Strict):
         Field(strict=True, gt=0.0, lt=1.0, allow_inf_nan=False, description="outage threshold P0"),
     ]
     mode: Literal["fast", "paper"] = Field("fast", description="RRT* variant")
-    seed: Annotated[int, Field(strict=True, ge=0, le=2**32 - 1)] = 0
+    seed: Annotated[
+        int,
+        Field(
+            strict=True,
+            ge=0,
+            le=2**32 - 1,
+            description="same seed and model -> same path, unless the time budget cuts the run "
+            "short (compare `iterations`)",
+        ),
+    ] = 0
     time_budget_s: Annotated[
         float | None,
         Field(strict=True, gt=0.0, allow_inf_nan=False, description="default and cap: GET /model"),
