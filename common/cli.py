@@ -59,4 +59,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Run through the importable module, so `common.cli.UserError` raised by subcommands is
+    # the class caught in main() (under `python -m`, this file is a second module, __main__).
+    from common.cli import main as _main
+
+    raise SystemExit(_main())
