@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
+from planner.jit import njit
 
-@nb.njit(cache=True, nogil=True)
+
+@njit
 def bucket_of(x: float, y: float, bsize: float, nbx: int, nby: int) -> tuple[int, int]:
     bx = int(x / bsize)
     by = int(y / bsize)
@@ -17,7 +18,7 @@ def bucket_of(x: float, y: float, bsize: float, nbx: int, nby: int) -> tuple[int
     return bx, by
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def insert(
     head: np.ndarray,
     nxt: np.ndarray,
@@ -34,7 +35,7 @@ def insert(
     head[b] = i
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _scan(
     head: np.ndarray,
     nxt: np.ndarray,
@@ -56,7 +57,7 @@ def _scan(
     return best, bd
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def nearest(
     head: np.ndarray,
     nxt: np.ndarray,
@@ -95,7 +96,7 @@ def nearest(
     return best
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def within(
     head: np.ndarray,
     nxt: np.ndarray,

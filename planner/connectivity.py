@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
+from planner.jit import njit
 from planner.outage_map import OutageMap
 
 
@@ -37,14 +37,14 @@ def hop_offsets(cell_x: float, cell_y: float, step_m: float) -> np.ndarray:
     return np.asarray(offs, dtype=np.int64).reshape(-1, 2)
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _find(parent: np.ndarray, a: int) -> int:
     while parent[a] != a:
         a = parent[a]
     return a
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _build(values: np.ndarray, ny: int, nx: int, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = ny * nx
     order = np.argsort(values, kind="mergesort")
@@ -79,7 +79,7 @@ def _build(values: np.ndarray, ny: int, nx: int, offs: np.ndarray) -> tuple[np.n
     return parent, level
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _bottleneck(parent: np.ndarray, level: np.ndarray, values: np.ndarray, a: int, b: int) -> float:
     res = max(values[a], values[b])
     # Link stamps grow towards the roots: climb the side with the smaller stamp until they meet.
@@ -97,7 +97,7 @@ def _bottleneck(parent: np.ndarray, level: np.ndarray, values: np.ndarray, a: in
     return res
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _best_pair(
     parent: np.ndarray, level: np.ndarray, values: np.ndarray, sa: np.ndarray, ga: np.ndarray
 ) -> float:

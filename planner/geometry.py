@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
+
+from planner.jit import njit
 
 # Grid coordinates are clamped this far inside the raster so a point on the far edge of the
 # area (x == width) falls into the last cell instead of one past it.
 _EDGE = 1e-9
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _cell(g: float, n: int) -> int:
     i = int(math.floor(g))
     if i < 0:
@@ -22,7 +23,7 @@ def _cell(g: float, n: int) -> int:
     return i
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def free_prefix(
     free: np.ndarray, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
 ) -> float:
@@ -110,7 +111,7 @@ def free_prefix(
     return 2.0
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def segment_free(
     free: np.ndarray, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
 ) -> bool:
@@ -118,7 +119,7 @@ def segment_free(
     return free_prefix(free, cx, cy, x0, y0, x1, y1) > 1.5
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def point_free(free: np.ndarray, cx: float, cy: float, x: float, y: float) -> bool:
     ny, nx = free.shape
     return free[
@@ -126,7 +127,7 @@ def point_free(free: np.ndarray, cx: float, cy: float, x: float, y: float) -> bo
     ]
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _edge_ok(
     free: np.ndarray, cx: float, cy: float, p: np.ndarray, i: int, j: int, hop: float
 ) -> bool:
@@ -138,7 +139,7 @@ def _edge_ok(
     return segment_free(free, cx, cy, p[i, 0], p[i, 1], p[j, 0], p[j, 1])
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def shortcut(free: np.ndarray, cx: float, cy: float, pts: np.ndarray, hop: float) -> np.ndarray:
     """Greedy shortcut: from each kept vertex jump to the farthest vertex reachable by a valid edge.
 
@@ -164,7 +165,7 @@ def shortcut(free: np.ndarray, cx: float, cy: float, pts: np.ndarray, hop: float
     return out
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def cut_corners(
     free: np.ndarray, cx: float, cy: float, pts: np.ndarray, passes: int, hop: float
 ) -> np.ndarray:

@@ -9,11 +9,12 @@ from __future__ import annotations
 import heapq
 import math
 
-import numba as nb
 import numpy as np
 
+from planner.jit import njit
 
-@nb.njit(cache=True, nogil=True)
+
+@njit
 def _astar(free, cx, cy, offs, s_cells, s_cost, g_cells, g_cost, gx, gy):  # type: ignore[no-untyped-def]
     ny, nx = free.shape
     n = ny * nx

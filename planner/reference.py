@@ -11,13 +11,13 @@ from __future__ import annotations
 import heapq
 import math
 
-import numba as nb
 import numpy as np
 
 from planner.geometry import segment_free
+from planner.jit import njit
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _theta_star(free, cx, cy, sx, sy, gx, gy):  # type: ignore[no-untyped-def]
     ny, nx = free.shape
     n = ny * nx

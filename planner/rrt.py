@@ -19,11 +19,11 @@ import math
 import time
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
 from planner import buckets
 from planner.geometry import cut_corners, free_prefix, point_free, segment_free, shortcut
+from planner.jit import njit
 from planner.tree import Tree, add_vertex, reparent
 
 MODES = ("fast", "paper")
@@ -54,12 +54,12 @@ class RRTResult:
     timed_out: bool
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _seed(seed: int) -> None:
     np.random.seed(seed)
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _fast_iterate(
     free,
     cx,
@@ -223,7 +223,7 @@ def _fast_iterate(
     return meta[1]
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def _paper_iterate(
     free,
     cx,

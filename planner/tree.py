@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
 from planner import buckets
+from planner.jit import njit
 
 
 @dataclass
@@ -61,7 +61,7 @@ class Tree:
         return np.asarray(out[::-1], dtype=np.float64)
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def add_vertex(
     px: np.ndarray,
     py: np.ndarray,
@@ -95,7 +95,7 @@ def add_vertex(
     return i
 
 
-@nb.njit(cache=True, nogil=True)
+@njit
 def reparent(
     parent: np.ndarray,
     cost: np.ndarray,
