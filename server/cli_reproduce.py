@@ -12,7 +12,7 @@ from typing import Any
 # flag -> (StudyConfig field, kind, help); defaults are the full study's, --quick has its own.
 FLAGS: dict[str, tuple[str, str, str]] = {
     "--seed": ("seed", "int", "seed of model init, flights, fading and pair draws"),
-    "--scenario": ("scenario", "str", "scenario TOML (default: the embedded paper layout)"),
+    "--scenario": ("scenario", "str", "scenario TOML file (empty: the embedded paper layout)"),
     "--uavs": ("num_uavs", "int", "U of the main federation"),
     "--rounds": ("rounds", "int", "R of the main federation (and of the baselines)"),
     "--local-steps": ("local_steps", "int", "H of the main federation (and Fig. 4)"),
@@ -62,11 +62,19 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "ground truth, compare federated with centralised and local-only training, and "
         "measure how safe the planned paths are in truth. Writes PNGs and report.md to --out.",
     )
-    p.add_argument("--out", type=Path, required=True, help="folder for the figures + report.md")
+    # SUPPRESS: flags whose defaults depend on --quick say so in their help text instead of
+    # the formatter's "(default: None)".
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        default=argparse.SUPPRESS,
+        help="folder for the figures + report.md",
+    )
     p.add_argument(
         "--work",
         type=Path,
-        default=None,
+        default=argparse.SUPPRESS,
         help="folder for the training runs (default: OUT/runs; must not hold runs yet)",
     )
     p.add_argument(
@@ -78,6 +86,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "--no-fl-check",
         dest="fl_check",
         action="store_false",
+        default=argparse.SUPPRESS,
         help="skip re-running the federation in-process to check the baseline harness",
     )
     for flag, (fname, _kind, text) in FLAGS.items():
@@ -86,7 +95,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         p.add_argument(
             flag,
             dest=fname,
-            default=None,
+            default=argparse.SUPPRESS,
             help=f"{text} (default: {show(d_full)}; with --quick: {show(d_quick)})",
         )
     p.set_defaults(func=run)
@@ -97,14 +106,14 @@ def config_from_args(args: argparse.Namespace) -> Any:
     from server.reproduce import StudyConfig
 
     out = Path(args.out).resolve()
-    work = Path(args.work).resolve() if args.work else out / "runs"
+    work = Path(args.work).resolve() if getattr(args, "work", None) else out / "runs"
     if work.exists() and any(work.iterdir()):
         raise UserError(f"{work} already holds training runs; choose a new --out (or --work)")
     base = StudyConfig.quick_defaults(out, work) if args.quick else StudyConfig(out, work)
     over: dict[str, Any] = {}
     known = {f.name for f in fields(StudyConfig)}
     for flag, (fname, kind, _text) in FLAGS.items():
-        raw = getattr(args, fname)
+        raw = getattr(args, fname, None)
         if raw is None:
             continue
         assert fname in known
@@ -112,7 +121,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
             over[fname] = _parse(kind, raw)
         except ValueError:
             raise UserError(f"{flag}: cannot read {raw!r} as {kind}") from None
-    if not args.fl_check:
+    if not getattr(args, "fl_check", True):
         over["fl_check"] = False
     cmd = "uavfl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:

@@ -123,3 +123,47 @@ def save_curves(path: Path, curves: dict[str, Sequence[float]], title: str, ylab
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def save_path_vs_truth(
+    path: Path,
+    scn: Scenario,
+    coverage: np.ndarray,
+    truth_outage: np.ndarray,
+    waypoints: np.ndarray | None,
+    p0: float,
+    title: str,
+    endpoints: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> Path:
+    """Fig. 5: learned coverage with its P0 region (white), the TRUE P0 region (dashed orange),
+    the path, and the start/goal even when the learned map joins no path."""
+    from matplotlib.lines import Line2D
+
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=110)
+    im = coverage_axes(ax, scn, coverage, title, p0)
+    n_y, n_x = truth_outage.shape
+    xs = (np.arange(n_x) + 0.5) * scn.width_m / n_x / KM
+    ys = (np.arange(n_y) + 0.5) * scn.length_m / n_y / KM
+    ax.contour(xs, ys, truth_outage, levels=[p0], colors="orange", linewidths=1.0, linestyles="--")
+    handles = [
+        Line2D([], [], c="white", lw=1, label="learned: P_out = P0"),
+        Line2D([], [], c="orange", lw=1, ls="--", label="truth: P_out = P0"),
+    ]
+    if waypoints is not None and len(waypoints):
+        w = np.asarray(waypoints) / KM
+        (line,) = ax.plot(w[:, 0], w[:, 1], "-", c="red", lw=1.8, label="path", zorder=6)
+        handles.append(line)
+    if endpoints is not None:
+        (s,) = ax.plot(
+            *np.asarray(endpoints[0]) / KM, "o", c="white", mec="red", ms=8, label="start", zorder=7
+        )
+        (g,) = ax.plot(
+            *np.asarray(endpoints[1]) / KM, "*", c="white", mec="red", ms=13, label="goal", zorder=7
+        )
+        handles += [s, g]
+    fig.colorbar(im, ax=ax, label="learned coverage probability 1 - P_out")
+    ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -392,6 +392,9 @@ class SafetyRow:
     flight_s: float
     ratio: float
     rel_time: float  # mean flight time vs margin 0 on the pairs planned by both
+    common: int = 0  # pairs planned both with and without the margin
+    common_base: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    common_margin: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 def summarise(
@@ -408,8 +411,7 @@ def summarise(
             fails[o.failure] = fails.get(o.failure, 0) + 1
     if ok:
         allw = np.concatenate([o.true_outage for o in ok])  # type: ignore[misc]
-        f0, f2, f5 = (float(np.mean(allw > p0 + d)) for d in (0.0, 0.02, 0.05))
-        frac = (f0, f2, f5)
+        frac = fractions(ok, p0)
         paths = float(np.mean([np.any(o.true_outage > p0 + 0.05) for o in ok]))  # type: ignore[operator]
         flight = float(np.mean([o.length_m / v_max for o in ok]))
         ratio = float(np.mean([o.length_m / max(math.dist(o.start, o.goal), 1e-9) for o in ok]))
@@ -417,18 +419,31 @@ def summarise(
         allw = np.empty(0)
         frac = (math.nan, math.nan, math.nan)
         paths = flight = ratio = math.nan
-    rel = math.nan
+    row = SafetyRow(
+        p0, margin, len(outs), len(ok), fails, int(allw.size), frac, paths, flight, ratio, math.nan
+    )
     if base is not None:
+        # The margin loses pairs (endpoints too must meet P0 - margin): compare like with like.
         both = [
-            (o.length_m, b.length_m)
+            (o, b)
             for o, b in zip(outs, base, strict=True)
             if o.waypoints is not None and b.waypoints is not None
         ]
+        row.common = len(both)
         if both:
-            rel = float(np.mean([a for a, _ in both]) / np.mean([b for _, b in both]))
-    return SafetyRow(
-        p0, margin, len(outs), len(ok), fails, int(allw.size), frac, paths, flight, ratio, rel
-    )  # type: ignore[arg-type]
+            row.rel_time = float(
+                np.mean([o.length_m for o, _ in both]) / np.mean([b.length_m for _, b in both])
+            )
+            row.common_margin = fractions([o for o, _ in both], p0)
+            row.common_base = fractions([b for _, b in both], p0)
+    return row
+
+
+def fractions(outs: Sequence[PathOutcome], p0: float) -> tuple[float, float, float]:
+    """Fractions of all waypoints whose TRUE outage exceeds P0, P0 + 0.02, P0 + 0.05."""
+    allw = np.concatenate([o.true_outage for o in outs])  # type: ignore[misc]
+    f0, f2, f5 = (float(np.mean(allw > p0 + d)) for d in (0.0, 0.02, 0.05))
+    return (f0, f2, f5)
 
 
 # ----------------------------------------------------------------------------- report
@@ -555,13 +570,15 @@ def run_study(cfg: StudyConfig) -> Path:
                 f"Fig. 5: P0 = {p0:g}, {chosen.length_m / 1000:.2f} km, "
                 f"{chosen.length_m / scn.v_max_mps:.0f} s"
             )
-        figures.save_map_with_path(
+        figures.save_path_vs_truth(
             cfg.out / name,
             scn,
             1 - learned,
+            truth.outage,
             None if chosen is None else chosen.waypoints,
             p0,
             title,
+            None if shown is None else (shown.start, shown.goal),
         )
         figs[f"fig5_{p0:.2f}"] = name
         fig5.append({"p0": p0, "tried": tried, "chosen": chosen, "fail": first_fail, "fig": name})
@@ -722,7 +739,8 @@ def write_report(
     L.append("")
     L.append(
         f"Same data streams and seeds; every model gets R x H = {cfg.rounds * cfg.local_steps} "
-        f"SGD steps of batch 500. 'Outside own area' is the mean over the {n_areas} UAVs of the "
+        f"{cfg.optimizer} steps of batch 500 (the federation: per UAV, then averaged). "
+        f"'Outside own area' is the mean over the {n_areas} UAVs of the "
         "error over the part of the map that UAV never visited (its mission area removed); for "
         "a local-only model that is exactly where it has no data."
     )
@@ -827,7 +845,17 @@ def write_report(
                 fmt(s.flight_s, 1),
                 fmt(s.ratio, 3),
             ]
-            + ([fmt(s.rel_time, 3)] if with_margin else [])
+            + (
+                [str(s.common)]
+                + [
+                    fmt(x)
+                    for pair in zip(s.common_base, s.common_margin, strict=True)
+                    for x in pair
+                ]
+                + [fmt(s.rel_time, 3)]
+                if with_margin
+                else []
+            )
         )
 
     L.append(md_table(shdr, [srow(s, False) for s in safety]))
@@ -843,27 +871,36 @@ def write_report(
     L.append("")
     worst = max((s.frac_over[1] for s in safety if math.isfinite(s.frac_over[1])), default=0.0)
     L.append(
-        f"Without a margin, up to {fmt(worst)} of the waypoints exceed P0 + 0.02 in truth "
-        + ("(the paths hug a boundary the model misplaces), " if worst > 0 else "")
-        + "so the same pairs were planned again below P0; "
-        "'time vs no margin' compares the mean flight time on the pairs planned both ways."
+        f"Without a margin, up to {fmt(worst)} of the waypoints exceed P0 + 0.02 in truth"
+        + "; the same pairs were planned again below P0. A margin also needs the endpoints "
+        "below P0 - margin on the learned map, so it loses pairs: the '(common)' columns and "
+        "'time vs no margin' compare the pairs planned both ways."
     )
     L.append("")
-    mhdr = shdr[:1] + ["margin"] + shdr[1:] + ["time vs no margin"]
+    mhdr = (
+        shdr[:1]
+        + ["margin"]
+        + shdr[1:]
+        + ["common pairs"]
+        + [
+            f"{w}: frac > {t} (common)"
+            for t in ("P0", "P0+0.02", "P0+0.05")
+            for w in ("no margin", "margin")
+        ]
+        + ["time vs no margin"]
+    )
     L.append(md_table(mhdr, [srow(s, True) for s in margin_rows]))
     L.append("")
-    for s in safety:
-        best = [
-            m
-            for m in margin_rows
-            if m.p0 == s.p0 and math.isfinite(m.frac_over[2]) and m.frac_over[2] == 0.0
-        ]
-        if best and math.isfinite(s.frac_over[2]) and s.frac_over[2] > 0:
-            m = min(best, key=lambda r: r.margin)
+    for m in margin_rows:
+        if m.common and math.isfinite(m.common_base[1]):
             L.append(
-                f"- P0 = {s.p0:g}: margin {m.margin:g} removes every waypoint above P0 + 0.05 "
-                f"(from {fmt(s.frac_over[2])}), at {fmt(m.rel_time, 3)} x the flight time, "
-                f"with {m.planned}/{m.pairs} pairs still planned."
+                f"- P0 = {m.p0:g}, margin {m.margin:g}: on the {m.common} pairs planned both "
+                f"ways, waypoints above P0 in truth {fmt(m.common_base[0])} -> "
+                f"{fmt(m.common_margin[0])}, above P0 + 0.02 {fmt(m.common_base[1])} -> "
+                f"{fmt(m.common_margin[1])}, above P0 + 0.05 {fmt(m.common_base[2])} -> "
+                f"{fmt(m.common_margin[2])}; flight time x {fmt(m.rel_time, 3)}; "
+                f"{m.planned}/{m.pairs} pairs planned (without margin: "
+                f"{next(s.planned for s in safety if s.p0 == m.p0)})."
             )
     L.append("")
     L.append(
