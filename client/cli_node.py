@@ -44,10 +44,10 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     p.add_argument(
         "--exec-poll-interval",
         type=float,
-        default=0.25,
+        default=0.5,
         help="seconds between the SuperExec's checks for a new task (Flower's "
         "FLWR_SUPEREXEC_TASK_POLL_INTERVAL, default 1.0; each check is an HTTP call, so "
-        "shorter costs idle CPU: ~0.03 cores per UAV at 0.25 s)",
+        "shorter costs idle CPU: ~0.05 cores per UAV at 0.1 s)",
     )
     p.add_argument(
         "--keep-updates",

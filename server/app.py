@@ -1,8 +1,9 @@
 """The GBS side as a Flower ServerApp: FedAvg weighted by m_u / M, one model file per round.
 
-The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled every
-50 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s between pulls;
-aggregation is Flower's own FedAvg.aggregate_train (weighted by the "num-examples" metric).
+The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled
+every 50-500 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s
+between pulls; aggregation is Flower's own FedAvg.aggregate_train (weighted by the
+"num-examples" metric).
 """
 
 from __future__ import annotations
@@ -24,7 +25,10 @@ from server.evaluate import Evaluator
 from server.output import OutputFolder
 
 log = logging.getLogger("uavfl.server")
-POLL_S = 0.05
+# Reply polling backs off from 50 ms to 0.5 s while nothing arrives: every pull is work for the
+# SuperLink (measured: a fixed 50 ms poll cost it ~10 CPU-s per 10-UAV round on a busy machine).
+POLL_MIN_S = 0.05
+POLL_MAX_S = 0.5
 
 app = ServerApp()
 
@@ -79,15 +83,18 @@ def run_round(
     replies: list[Message] = []
     t0 = time.monotonic()
     deadline = t0 + timeout
+    poll = POLL_MIN_S
     while pending and time.monotonic() < deadline:
+        poll = min(POLL_MAX_S, poll * 1.5)
         for reply in grid.pull_messages(list(pending)):
             replies.append(reply)
             arrivals.append(time.monotonic() - t0)
             pending.pop(reply.metadata.reply_to_message_id, None)
+            poll = POLL_MIN_S  # replies come in bursts: look again soon
         if pending and set(pending.values()) <= suspects and replies:
             break
         if pending:
-            time.sleep(POLL_S)
+            time.sleep(poll)
     return replies
 
 

@@ -141,7 +141,7 @@ class LocalFederation:
         raise LaunchError(f"{proc.name} did not open port {port} within {timeout:.0f} s")
 
     def start_uavs(
-        self, settings: RunSettings, keep_updates: bool = False, exec_poll_interval: float = 0.25
+        self, settings: RunSettings, keep_updates: bool = False, exec_poll_interval: float = 0.5
     ) -> None:
         """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder."""
         for i in range(settings.num_uavs):
