@@ -51,9 +51,15 @@ class PlanResult:
     notes: list[str] = field(default_factory=list)
 
 
+# The raster's bottleneck is a corner maximum; the model can rise a little above it inside a
+# cell, so a P0 of exactly the bottleneck can leave a corridor too narrow for verified 25 m
+# waypoints (seen on trained models). Reported P0s get this margin, then are rounded up (1e-4),
+# so that asking for exactly the reported value succeeds.
+FEASIBILITY_MARGIN = 0.002
+
+
 def _round_up(p: float) -> float:
-    # Reported P0s are rounded up (1e-4) so that asking for exactly that value succeeds.
-    return min(1.0, math.ceil(p * 1e4 - 1e-9) / 1e4)
+    return min(0.9999, math.ceil((p + FEASIBILITY_MARGIN) * 1e4 - 1e-9) / 1e4)
 
 
 class Planner:
@@ -80,12 +86,17 @@ class Planner:
     def min_feasible_p0(
         self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
     ) -> float | None:
-        """Least P0 joining the pair (exact endpoint outage, raster bottleneck between)."""
+        """Least P0 joining the pair (exact endpoint outage, raster bottleneck between), as
+        reported: with FEASIBILITY_MARGIN, rounded up."""
+        p = self._bottleneck(start, goal, ex)
+        return _round_up(p) if math.isfinite(p) and p < 1.0 else None
+
+    def _bottleneck(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> float:
         if ex is None:
             ex = self.omap.exact(np.array([start, goal]))
-        bn = self.conn.bottleneck(start, goal)
-        p = max(float(ex[0]), float(ex[1]), bn)
-        return _round_up(p) if math.isfinite(p) and p < 1.0 else None
+        return max(float(ex[0]), float(ex[1]), self.conn.bottleneck(start, goal))
 
     def check(
         self, start: tuple[float, float], goal: tuple[float, float], p0: float
@@ -99,7 +110,8 @@ class Planner:
                     f"[0, {self.omap.width_m:g}] x [0, {self.omap.length_m:g}] m",
                 )
         ex = self.omap.exact(np.array([start, goal]))
-        mfp = self.min_feasible_p0(start, goal, ex)
+        raw = self._bottleneck(start, goal, ex)
+        mfp = _round_up(raw) if math.isfinite(raw) and raw < 1.0 else None
         hint = (
             f"; the pair becomes feasible from p0 = {mfp:g}"
             if mfp is not None
@@ -117,7 +129,7 @@ class Planner:
                 f"goal is in outage: predicted outage {ex[1]:.4f} > p0 = {p0:g}{hint}",
                 mfp,
             )
-        if mfp is None or mfp > p0:
+        if mfp is None or raw > p0:
             raise PlanFailure(
                 "infeasible",
                 f"start and goal lie in different connected regions at p0 = {p0:g}{hint}",
