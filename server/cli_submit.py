@@ -61,8 +61,13 @@ def run(args: argparse.Namespace) -> int:
     home.write()
     for key in args.register_key:
         res = home.cli("supernode", "register", str(key), "uavfl")
+        said = (res.stdout + res.stderr).strip()
+        if res.returncode != 0 and "already in use" in said:
+            # A persistent SuperLink remembers keys across restarts: registering again is fine.
+            console.print(f"SuperNode key {key} was already registered")
+            continue
         if res.returncode != 0:
-            raise UserError(f"could not register {key}: {(res.stdout + res.stderr).strip()}")
+            raise UserError(f"could not register {key}: {said}")
         console.print(f"registered SuperNode key {key}")
     if args.register_key and args.num_server_rounds is None:
         return 0
