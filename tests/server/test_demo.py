@@ -16,14 +16,40 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
     out = tmp_path / "demo"
     # After two tiny rounds the map is still vague (outage ~0.5 everywhere): P0 = 0.9 makes the
     # default pair feasible, so the whole chain runs through to a path.
-    cmd = [sys.executable, "-m", "common.cli", "demo", "--uavs", "2", "--rounds", "2",
-           "--local-steps", "2", "--measurements", "200", "--eval-grid", "10", "--p0", "0.9",
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "common.cli",
+        "demo",
+        "--uavs",
+        "2",
+        "--rounds",
+        "2",
+        "--local-steps",
+        "2",
+        "--measurements",
+        "200",
+        "--eval-grid",
+        "10",
+        "--p0",
+        "0.9",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     text = proc.stdout + proc.stderr
     assert proc.returncode == 0, text
-    for needle in ("SuperLink up", "round 2/2", "planning API up", "path length", "flight time",
-                   "waypoints", "max predicted outage", "planning time", "planning API stopped"):
+    for needle in (
+        "SuperLink up",
+        "round 2/2",
+        "planning API up",
+        "path length",
+        "flight time",
+        "waypoints",
+        "max predicted outage",
+        "planning time",
+        "planning API stopped",
+    ):
         assert needle in text, needle
     png = out / "demo_map.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -32,9 +58,28 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
 
 def test_demo_infeasible_pair_says_what_to_ask_for(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    cmd = [sys.executable, "-m", "common.cli", "demo", "--uavs", "1", "--rounds", "1",
-           "--local-steps", "1", "--measurements", "100", "--eval-grid", "10", "--p0", "0.01",
-           "--engine", "simulation", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "common.cli",
+        "demo",
+        "--uavs",
+        "1",
+        "--rounds",
+        "1",
+        "--local-steps",
+        "1",
+        "--measurements",
+        "100",
+        "--eval-grid",
+        "10",
+        "--p0",
+        "0.01",
+        "--engine",
+        "simulation",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "no path" in proc.stderr and "try --p0" in proc.stderr
