@@ -94,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from client.dataset import DataLogError
     from client.worker import serve
     from common.cli import UserError
+    from common.procenv import flower_env
     from common.scenario import ScenarioError, load_scenario
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -130,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.05)
         cmd = supernode_command(args)
         logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
-        env = {**os.environ, "FLWR_SUPEREXEC_TASK_POLL_INTERVAL": str(args.exec_poll_interval)}
+        env = flower_env(FLWR_SUPEREXEC_TASK_POLL_INTERVAL=str(args.exec_poll_interval))
         node = subprocess.Popen(cmd, env=env)
         code = node.wait()
         if not stopping.is_set():

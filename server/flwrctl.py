@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -13,6 +12,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from common.procenv import flower_env
 from common.runconfig import RunSettings
 
 CONNECTION = "uavfl"
@@ -110,7 +110,7 @@ class FlwrHome:
         tomllib.loads((self.path / "config.toml").read_text())  # fail here, not in flwr
 
     def env(self) -> dict[str, str]:
-        return {**os.environ, "FLWR_HOME": str(self.path)}
+        return flower_env(FLWR_HOME=str(self.path))
 
     def cli(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
         return subprocess.run(

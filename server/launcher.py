@@ -16,6 +16,7 @@ from typing import IO, Any
 
 import tomli_w
 
+from common.procenv import flower_env
 from common.runconfig import RunSettings
 from server.flwrctl import FlwrHome, write_app_dir
 from server.output import read_metrics
@@ -100,7 +101,7 @@ class LocalFederation:
         return proc
 
     def _env(self, home: str) -> dict[str, str]:
-        env = {**os.environ, "FLWR_HOME": str(self.flwr_root / home), "PYTHONUNBUFFERED": "1"}
+        env = flower_env(FLWR_HOME=str(self.flwr_root / home), PYTHONUNBUFFERED="1")
         env.setdefault("FLWR_TELEMETRY_ENABLED", "0")
         return env
 
