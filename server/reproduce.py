@@ -34,8 +34,10 @@ class StudyConfig:
     rounds: int = 40
     local_steps: int = 10
     measurements: int = 500
-    optimizer: str = "sgd"
-    learning_rate: float = 0.05
+    # The project's training defaults (Adam + cosine decay); `--optimizer sgd --lr 0.05` is the
+    # paper's plain SGD, which needs far more than 40 rounds for a usable map.
+    optimizer: str = RunSettings().optimizer
+    learning_rate: float = RunSettings().learning_rate
     fl_check: bool = True
     fl_engine: str = "simulation"
     sweep_engine: str = "simulation"
