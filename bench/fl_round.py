@@ -18,33 +18,23 @@ import numpy as np
 
 
 def compute_floor(rs, rounds: int) -> float:  # type: ignore[no-untyped-def]
-    """The same work without any Flower: U UAVs x H steps + weighted mean, one process."""
+    """The same work without any Flower: server.emulate.federated (U x H steps + FedAvg)."""
     import torch
 
-    from client.uav import UAV
-    from common.model import build_model, get_weights
-    from common.runconfig import RoundConfig
     from common.scenario import load_scenario
+    from server.emulate import federated
 
     torch.set_num_threads(1)
-    scn = load_scenario(rs.scenario or None)
+    stamps = [time.perf_counter()]
     with tempfile.TemporaryDirectory() as tmp:
-        uavs = [UAV(scn, i, rs.num_uavs, Path(tmp) / f"u{i}", rs.seed) for i in range(rs.num_uavs)]
-        trainer = uavs[0].trainer
-        for u in uavs:
-            u.trainer = trainer
-        rc = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
-        w = get_weights(build_model(rc.spec))
-        times = []
-        for _ in range(rounds):
-            t = time.perf_counter()
-            res = [u.train_round(rc.spec, w, rc.train, rc.measurements_per_round) for u in uavs]
-            m = np.array([r.num_examples for r in res], dtype=np.float64)
-            w = {
-                k: sum(mi / m.sum() * r.weights[k] for mi, r in zip(m, res, strict=True)) for k in w
-            }
-            times.append(time.perf_counter() - t)
-    return statistics.median(times[1:])
+        federated(
+            load_scenario(rs.scenario or None),
+            replace(rs, num_server_rounds=rounds),
+            Path(tmp),
+            on_round=lambda _r: stamps.append(time.perf_counter()),
+        )
+    times = np.diff(stamps)
+    return float(statistics.median(times[1:]))
 
 
 def engine_round(rs, engine: str) -> tuple[float, float]:  # type: ignore[no-untyped-def]
