@@ -37,11 +37,19 @@ def compute_floor(rs, rounds: int) -> float:  # type: ignore[no-untyped-def]
     return float(statistics.median(times[1:]))
 
 
-def engine_round(rs, engine: str) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+ENGINES = {
+    "warm": ("deployment engine, warm executor", "deployment", "warm"),
+    "flower": ("deployment engine, Flower SuperExec", "deployment", "flower"),
+    "simulation": ("simulation engine", "simulation", "warm"),
+}
+
+
+def engine_round(rs, engine: str, executor: str) -> tuple[float, float]:  # type: ignore[no-untyped-def]
     from server.launcher import train_local
 
     with tempfile.TemporaryDirectory() as tmp:
-        res = train_local(replace(rs, out_dir=str(Path(tmp) / engine)), engine)
+        out = str(Path(tmp) / engine)
+        res = train_local(replace(rs, out_dir=out), engine, executor=executor)
     per_round = [r["round_s"] for r in res.rows]
     return statistics.median(per_round[1:]), res.elapsed_s
 
@@ -53,7 +61,12 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=12, help="rounds per engine (first excluded)")
     ap.add_argument("--local-steps", type=int, default=10)
-    ap.add_argument("--engines", default="deployment,simulation")
+    ap.add_argument(
+        "--engines",
+        default="warm,flower,simulation",
+        help="comma list of: warm (deployment, uavfl's warm ClientApp executor), flower "
+        "(deployment, Flower's SuperExec: a process per message), simulation",
+    )
     args = ap.parse_args()
     rs = RunSettings(
         num_uavs=args.uavs,
@@ -64,16 +77,26 @@ def main() -> None:
     )
     floor = compute_floor(rs, args.rounds)
     rows = [("compute floor (one warm process)", floor, float("nan"))]
-    for engine in args.engines.split(","):
-        med, total = engine_round(rs, engine)
-        rows.append((f"{engine} engine", med, total))
+    for key in args.engines.split(","):
+        if key not in ENGINES:
+            ap.error(f"unknown engine {key!r}; choose from {', '.join(ENGINES)}")
+        name, engine, executor = ENGINES[key]
+        med, total = engine_round(rs, engine, executor)
+        rows.append((name, med, total))
+    flower = next((sec for name, sec, _ in rows if name == ENGINES["flower"][0]), float("nan"))
     print(
         f"\nU = {args.uavs}, H = {args.local_steps}, batch 500, median of rounds 2..{args.rounds}"
     )
-    print(f"| {'run':<34} | {'s / round':>9} | {'x floor':>8} | {'whole run s':>11} |")
-    print(f"|{'-' * 36}|{'-' * 11}|{'-' * 10}|{'-' * 13}|")
+    print(
+        f"| {'run':<36} | {'s / round':>9} | {'x floor':>8} | {'Flower SuperExec / run':>22} "
+        f"| {'whole run s':>11} |"
+    )
+    print(f"|{'-' * 38}|{'-' * 11}|{'-' * 10}|{'-' * 24}|{'-' * 13}|")
     for name, sec, total in rows:
-        print(f"| {name:<34} | {sec:9.3f} | {sec / floor:8.2f} | {total:11.1f} |")
+        print(
+            f"| {name:<36} | {sec:9.3f} | {sec / floor:8.2f} | {flower / sec:22.2f} "
+            f"| {total:11.1f} |"
+        )
 
 
 if __name__ == "__main__":

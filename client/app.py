@@ -16,6 +16,8 @@ import numpy as np
 from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
+from common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
+
 _IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds go
 
 app = ClientApp()
@@ -57,8 +59,14 @@ def train(msg: Message, context: Context) -> Message:
     """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
     called_at = time.time()
     arrays = msg.content.array_records["arrays"]
-    weights = {k: v.numpy() for k, v in arrays.items()}
     cfg = dict(msg.content["config"])
+    layout = cfg.pop(LAYOUT_KEY, None)
+    if layout is None or FLAT_KEY not in arrays:
+        raise ValueError(
+            f"train message without packed weights ('{FLAT_KEY}' + '{LAYOUT_KEY}'): the "
+            "ServerApp and this UAV run different uavfl versions"
+        )
+    weights = unpack(arrays[FLAT_KEY].numpy(), str(layout))
     data_dir = context.node_config.get("data-dir")
     if data_dir:
         from client import wire
@@ -77,5 +85,6 @@ def train(msg: Message, context: Context) -> Message:
             "t-train-done": time.time(),
         }
     )
-    out = ArrayRecord({k: Array(np.asarray(new_weights[k])) for k in weights})
+    flat, _layout = pack({k: new_weights[k] for k in weights})  # same order as received
+    out = ArrayRecord({FLAT_KEY: Array(flat)})
     return Message(RecordDict({"arrays": out, "metrics": metrics}), reply_to=msg)

@@ -42,12 +42,20 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         help="private key for SuperNode authentication (needs TLS)",
     )
     p.add_argument(
+        "--executor",
+        choices=("warm", "flower"),
+        default="warm",
+        help="who runs the ClientApp: 'warm' = one long-lived uavfl executor process next to "
+        "the SuperNode (--isolation process; the ClientApp stays loaded between rounds); "
+        "'flower' = Flower's SuperExec, a new flwr-clientapp process per message",
+    )
+    p.add_argument(
         "--exec-poll-interval",
         type=float,
         default=0.5,
-        help="seconds between the SuperExec's checks for a new task (Flower's "
-        "FLWR_SUPEREXEC_TASK_POLL_INTERVAL, default 1.0; each check is an HTTP call, so "
-        "shorter costs idle CPU: ~0.05 cores per UAV at 0.1 s)",
+        help="--executor flower only: seconds between the SuperExec's checks for a new task "
+        "(Flower's FLWR_SUPEREXEC_TASK_POLL_INTERVAL, default 1.0; each check is an HTTP "
+        "call, so shorter costs idle CPU: ~0.05 cores per UAV at 0.1 s)",
     )
     p.add_argument(
         "--keep-updates",
@@ -77,6 +85,8 @@ def supernode_command(args: argparse.Namespace) -> list[str]:
         "--node-config",
         node_config,
     ]
+    if getattr(args, "executor", "flower") == "warm":
+        cmd += ["--isolation", "process", "--host", "127.0.0.1"]
     if args.root_certificates:
         cmd += ["--root-certificates", args.root_certificates]
         if args.auth_supernode_private_key:
@@ -84,6 +94,19 @@ def supernode_command(args: argparse.Namespace) -> list[str]:
     else:
         cmd.append("--insecure")
     return cmd
+
+
+def executor_command(args: argparse.Namespace) -> list[str]:
+    """The warm executor for this node's SuperNode (same interpreter, exits with its parent)."""
+    return [
+        sys.executable,
+        "-m",
+        "client.executor",
+        "--runtime-api-address",
+        f"127.0.0.1:{args.port}",
+        "--parent-pid",
+        str(os.getpid()),
+    ]
 
 
 def _toml_str(s: str) -> str:
@@ -110,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     data_dir.mkdir(parents=True, exist_ok=True)
     ready = data_dir / "worker.ready"
     ready.unlink(missing_ok=True)
-    node: subprocess.Popen[bytes] | None = None
+    children: list[subprocess.Popen[bytes]] = []
     failure: list[str] = []
 
     def start_node_when_ready() -> None:
@@ -121,7 +144,6 @@ def run(args: argparse.Namespace) -> int:
             os.kill(os.getpid(), signal.SIGTERM)
 
     def run_supernode() -> None:
-        nonlocal node
         deadline = time.monotonic() + 300
         while not ready.exists():
             if time.monotonic() > deadline:
@@ -129,14 +151,20 @@ def run(args: argparse.Namespace) -> int:
                 os.kill(os.getpid(), signal.SIGTERM)
                 return
             time.sleep(0.05)
-        cmd = supernode_command(args)
-        logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
         env = flower_env(FLWR_SUPEREXEC_TASK_POLL_INTERVAL=str(args.exec_poll_interval))
-        node = subprocess.Popen(cmd, env=env)
-        code = node.wait()
-        if not stopping.is_set():
-            failure.append(f"the SuperNode exited with code {code}")
-            os.kill(os.getpid(), signal.SIGTERM)
+        named = [("SuperNode", supernode_command(args))]
+        if args.executor == "warm":
+            named.append(("ClientApp executor", executor_command(args)))
+        for _name, cmd in named:
+            logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
+            if not stopping.is_set():
+                children.append(subprocess.Popen(cmd, env=env))
+        while not stopping.wait(0.5):  # the node lives only as long as all its parts
+            for (name, _cmd), child in zip(named, children, strict=False):
+                if child.poll() is not None:
+                    failure.append(f"the {name} exited with code {child.returncode}")
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    return
 
     stopping = threading.Event()
     if not args.worker_only:
@@ -156,12 +184,15 @@ def run(args: argparse.Namespace) -> int:
     finally:
         stopping.set()
         ready.unlink(missing_ok=True)
-        if node is not None and node.poll() is None:
-            node.terminate()
-            try:
-                node.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                node.kill()
+        # The executor first (it may be mid-task), then the SuperNode, as Flower advises.
+        for child in reversed(children):
+            if child.poll() is None:
+                child.terminate()
+                try:
+                    child.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+                    child.wait()
     if failure:
         print(f"uavfl node {args.uav_id}: {failure[0]}", file=sys.stderr)
         return 1

@@ -3,7 +3,7 @@
 The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled
 every 50-500 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s
 between pulls; aggregation is Flower's own FedAvg.aggregate_train (weighted by the
-"num-examples" metric).
+"num-examples" metric). Weights travel as one flat vector (common/packing.py).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from flwr.serverapp.strategy import FedAvg
 
 from common.model import build_model, get_weights
 from common.modelfile import ModelMeta
+from common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 from common.runconfig import RoundConfig, RunSettings
 from common.scenario import load_scenario
 from server.evaluate import Evaluator
@@ -119,12 +120,14 @@ def main(grid: Grid, context: Context) -> None:
         t_round = time.monotonic()
         nodes = sorted(grid.get_node_ids()) or nodes
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, server_round)
-        cfg: dict[str, Any] = {**rc.to_mapping(), "server-round": server_round}
+        flat, layout = pack(weights)  # one Array: fewer Flower objects per message
+        cfg: dict[str, Any] = {
+            **rc.to_mapping(),
+            "server-round": server_round,
+            LAYOUT_KEY: layout,
+        }
         record = RecordDict(
-            {
-                "arrays": ArrayRecord({k: _array(v) for k, v in weights.items()}),
-                "config": ConfigRecord(cfg),
-            }
+            {"arrays": ArrayRecord({FLAT_KEY: _array(flat)}), "config": ConfigRecord(cfg)}
         )
         t_send = time.monotonic()
         arrivals: list[float] = []  # seconds after the push at which each reply came in
@@ -143,7 +146,7 @@ def main(grid: Grid, context: Context) -> None:
             )
         arrays, metrics = strategy.aggregate_train(server_round, valid)
         assert arrays is not None and metrics is not None
-        new_weights = {k: np.asarray(v.numpy(), dtype=np.float32) for k, v in arrays.items()}
+        new_weights = {k: v.copy() for k, v in unpack(arrays[FLAT_KEY].numpy(), layout).items()}
         t_agg = time.monotonic()
         errors = evaluator.errors(first.spec, new_weights)
         t_eval = time.monotonic()

@@ -22,6 +22,7 @@ from server.flwrctl import FlwrHome, write_app_dir
 from server.output import read_metrics
 
 ENGINES = ("deployment", "simulation")
+EXECUTORS = ("warm", "flower")
 
 
 class LaunchError(RuntimeError):
@@ -142,7 +143,11 @@ class LocalFederation:
         raise LaunchError(f"{proc.name} did not open port {port} within {timeout:.0f} s")
 
     def start_uavs(
-        self, settings: RunSettings, keep_updates: bool = False, exec_poll_interval: float = 0.5
+        self,
+        settings: RunSettings,
+        keep_updates: bool = False,
+        exec_poll_interval: float = 0.5,
+        executor: str = "warm",
     ) -> None:
         """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder."""
         for i in range(settings.num_uavs):
@@ -166,6 +171,8 @@ class LocalFederation:
                 str(settings.seed),
                 "--exec-poll-interval",
                 str(exec_poll_interval),
+                "--executor",
+                executor,
             ]
             if settings.scenario:
                 cmd += ["--scenario", settings.scenario]
@@ -261,10 +268,17 @@ def train_local(
     superlink_port: int = 0,
     timeout_s: float | None = None,
     on_started: Callable[[LocalFederation], None] | None = None,
+    executor: str = "warm",
 ) -> TrainResult:
-    """Run a whole training locally with real Flower processes; raises LaunchError on failure."""
+    """Run a whole training locally with real Flower processes; raises LaunchError on failure.
+
+    `executor` (deployment only): "warm" runs each UAV's ClientApp in a long-lived executor
+    (client/executor.py), "flower" in Flower's SuperExec (a new process per message).
+    """
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if executor not in EXECUTORS:
+        raise LaunchError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     out_dir = Path(settings.out_dir).resolve()
     settings = replace(settings, out_dir=str(out_dir))
     if (out_dir / "metrics.jsonl").exists():
@@ -276,7 +290,7 @@ def train_local(
     try:
         fed.start_superlink(superlink_port, simulation=engine == "simulation")
         if engine == "deployment":
-            fed.start_uavs(settings, keep_updates)
+            fed.start_uavs(settings, keep_updates, executor=executor)
         if on_started:
             on_started(fed)
         home = FlwrHome(

@@ -1,0 +1,270 @@
+"""A warm ClientApp executor: a SuperNode's ClientApp tasks, run one after another in one process.
+
+Flower 1.42's SuperExec (`flower-superexec`) starts a new `flwr-clientapp` process for every
+message; each one imports flwr (~1 CPU-s) before it does any work, which on 2 cores and 10 UAVs
+is most of a round. This executor speaks the same Runtime API to a SuperNode started with
+`--isolation process` (Flower's mode for an externally run executor) and performs the steps
+of `flwr-clientapp` for each task, but stays alive between tasks, keeping the installed FAB
+and the loaded ClientApp. Flower's own functions do the protocol work (acquire task, pull task
+input, push reply, push task output, heartbeats); no Flower code is modified.
+
+Deviations from `flwr-clientapp`, on purpose: no runtime dependency installation (uavfl runs
+with it disabled), no telemetry event, and a failing ClientApp is reported as a failed task
+(an Error reply, as Flower does) while the executor keeps serving the next task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+_LOG = logging.getLogger("uavfl.executor")
+
+
+@dataclass
+class ExecutorStats:
+    """What the executor did; read by tests and the round timeline."""
+
+    tasks: int = 0
+    failed: int = 0
+    polls: int = 0
+    last_task_s: float = 0.0
+    loaded_fabs: list[str] = field(default_factory=list)
+
+
+class WarmExecutor:
+    """Acquire ClientApp tasks from a SuperNode's Runtime API and run them in this process."""
+
+    def __init__(
+        self,
+        runtime_api_address: str,
+        *,
+        root_certificates: Path | None = None,
+        poll_min_s: float = 0.02,
+        poll_max_s: float = 0.25,
+    ) -> None:
+        if not 0 < poll_min_s <= poll_max_s:
+            raise ValueError("need 0 < poll_min_s <= poll_max_s")
+        self.address = runtime_api_address
+        self.root_certificates = root_certificates
+        self.poll_min_s = poll_min_s
+        self.poll_max_s = poll_max_s
+        self.stop_event = threading.Event()
+        self.stats = ExecutorStats()
+        self._apps: dict[tuple[str, str, str], Any] = {}
+        self._retry_invokers: list[Any] = []
+        self._control = self._client(token=None, component="SuperExec")
+
+    # -- Runtime API clients -------------------------------------------------------------
+    def _client(self, token: str | None, component: str) -> Any:
+        from flwr.supercore.interceptors import (
+            RuntimeTokenHttpInterceptor,
+            RuntimeVersionHttpInterceptor,
+        )
+        from flwr.supercore.retry import make_simple_http_retry_invoker
+        from flwr.supercore.runtime import RuntimeHttpClient
+
+        interceptors: list[Any] = [RuntimeVersionHttpInterceptor(component_name=component)]
+        if token is not None:
+            interceptors.append(RuntimeTokenHttpInterceptor(token))
+        invoker = make_simple_http_retry_invoker()
+        if self.stop_event.is_set():
+            invoker.max_tries = 1
+        self._retry_invokers.append(invoker)
+        certs = self.root_certificates.read_bytes() if self.root_certificates else None
+        return RuntimeHttpClient.from_server_address(
+            server_address=self.address,
+            insecure=certs is None,
+            root_certificates=certs,
+            interceptors=interceptors,
+            retry_invoker=invoker,
+        )
+
+    def request_stop(self) -> None:
+        """Finish the task in hand (its HTTP calls stop retrying), then leave `serve`."""
+        self.stop_event.set()
+        for invoker in self._retry_invokers:
+            invoker.max_tries = 1
+
+    # -- main loop -----------------------------------------------------------------------
+    def poll_once(self) -> bool:
+        """Ask the SuperNode for one ClientApp task and run it; True if there was one."""
+        from flwr.proto.runtime_pb2 import AcquireTaskRequest
+        from flwr.supercore.constant import TaskType
+
+        self.stats.polls += 1
+        res = self._control.AcquireTask(
+            AcquireTaskRequest(supported_task_types=[TaskType.CLIENT_APP.value])
+        )
+        if not (res.HasField("task") and res.token):
+            return False
+        self.run_task(res.token)
+        return True
+
+    def serve(self, max_tasks: int | None = None) -> None:
+        """Poll until stopped (or `max_tasks` ran); polls back off from poll_min to poll_max."""
+        delay = self.poll_min_s
+        while not self.stop_event.is_set():
+            if self.poll_once():
+                delay = self.poll_min_s
+                if max_tasks is not None and self.stats.tasks >= max_tasks:
+                    return
+                continue
+            self.stop_event.wait(delay)
+            delay = min(self.poll_max_s, delay * 1.5)
+
+    def close(self) -> None:
+        self._control.close()
+
+    # -- one task: the steps of flwr-clientapp ----------------------------------------------
+    def run_task(self, token: str) -> None:
+        """Pull the task's message, run the ClientApp, push its reply and the task's status."""
+        from flwr.app import Message
+        from flwr.app.error import Error
+        from flwr.clientapp.client_app import LoadClientAppError
+        from flwr.common.constant import ErrorCode, SubStatus
+        from flwr.supercore.heartbeat import HeartbeatSender
+        from flwr.supernode.runtime.run_clientapp import (
+            pull_task_input,
+            push_message,
+            push_task_output,
+        )
+
+        started = time.perf_counter()
+        client = self._client(token=token, component="flwr-clientapp")
+        heartbeat = HeartbeatSender(_heartbeat_fn(client))
+        message = reply = context = None
+        sub_status, details = SubStatus.FAILED, "ClientApp task failed due to unknown reason"
+        try:
+            heartbeat.start()
+            message, context, run, fab = pull_task_input(client)
+            app = self._load_app(run.fab_id, run.fab_version, fab.hash_str, fab.content)
+            reply = app(message=message, context=context)
+            sub_status, details = SubStatus.COMPLETED, ""
+        except Exception as ex:  # the task fails, the executor keeps serving
+            code = ErrorCode.CLIENT_APP_RAISED_EXCEPTION
+            reason = f"{type(ex)}:<'{ex}'>"
+            if isinstance(ex, LoadClientAppError):
+                code = ErrorCode.LOAD_CLIENT_APP_EXCEPTION
+                reason = "An exception was raised when attempting to load `ClientApp`"
+            _LOG.error("ClientApp raised an exception", exc_info=ex)
+            details = reason
+            if message is not None:
+                reply = Message(Error(code=code, reason=reason), reply_to=message)
+        finally:
+            try:
+                if reply is not None and context is not None:
+                    push_message(client, reply, context)
+            except Exception as ex:
+                _LOG.error("failed to push the reply message", exc_info=ex)
+                sub_status, details = SubStatus.FAILED, f"push failed: {ex}"
+            push_task_output(client=client, context=context, sub_status=sub_status, details=details)
+            if heartbeat.is_running:
+                heartbeat.stop()
+            client.close()
+            self._retry_invokers = self._retry_invokers[:1]
+        self.stats.tasks += 1
+        self.stats.failed += sub_status != SubStatus.COMPLETED
+        self.stats.last_task_s = time.perf_counter() - started
+
+    def _load_app(self, fab_id: str, fab_version: str, fab_hash: str, content: bytes) -> Any:
+        """Install the FAB and load its ClientApp once per FAB; later tasks reuse the object."""
+        key = (fab_id, fab_version, fab_hash)
+        if key not in self._apps:
+            from flwr.cli.install import install_from_fab
+            from flwr.clientapp.utils import get_load_client_app_fn
+            from flwr.common.config import get_project_dir
+
+            if not get_project_dir(fab_id, fab_version, fab_hash).is_dir():
+                install_from_fab(content, skip_prompt=True)
+            load = get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
+            self._apps[key] = load(fab_id, fab_version, fab_hash)
+            self.stats.loaded_fabs.append(fab_hash)
+        return self._apps[key]
+
+
+def _heartbeat_fn(client: Any) -> Any:
+    """Flower's task heartbeat, except that a refused one is logged instead of killing us."""
+    import httpx
+    from flwr.proto.runtime_pb2 import SendTaskHeartbeatRequest
+
+    req = SendTaskHeartbeatRequest()
+
+    def fn() -> bool:
+        try:
+            res = client.SendTaskHeartbeat(req)
+        except httpx.TransportError:
+            return False
+        except httpx.HTTPStatusError as err:
+            if err.response.status_code in (503, 504):
+                return False
+            raise
+        if not res.success:
+            _LOG.warning("the SuperNode no longer knows this task (heartbeat refused)")
+        return True
+
+    return fn
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m client.executor --runtime-api-address HOST:PORT`: serve until SIGTERM."""
+    ap = argparse.ArgumentParser(
+        prog="python -m client.executor",
+        description="Warm ClientApp executor for a SuperNode started with --isolation process.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--runtime-api-address", required=True, help="SuperNode's Runtime API")
+    ap.add_argument("--root-certificates", type=Path, default=None, help="CA for a TLS Runtime API")
+    ap.add_argument("--poll-min", type=float, default=0.02, help="first poll delay after a task, s")
+    ap.add_argument("--poll-max", type=float, default=0.25, help="longest poll delay when idle, s")
+    ap.add_argument("--parent-pid", type=int, default=None, help="exit when this process exits")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        ex = WarmExecutor(
+            args.runtime_api_address,
+            root_certificates=args.root_certificates,
+            poll_min_s=args.poll_min,
+            poll_max_s=args.poll_max,
+        )
+    except (ValueError, OSError) as err:
+        print(f"executor: {err}", file=sys.stderr)
+        return 2
+
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        ex.request_stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    if args.parent_pid is not None:
+        _watch_parent(args.parent_pid, ex)
+    try:
+        ex.serve()
+    finally:
+        ex.close()
+        _LOG.info("executor stopped after %d tasks (%d failed)", ex.stats.tasks, ex.stats.failed)
+    return 0
+
+
+def _watch_parent(pid: int, ex: WarmExecutor) -> None:
+    """Stop when the parent is gone (we get re-parented), so no executor outlives its node."""
+    import os
+
+    def watch() -> None:
+        while not ex.stop_event.wait(0.5):
+            if os.getppid() != pid:
+                ex.request_stop()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
