@@ -1,13 +1,15 @@
 """The UAV ClientApp: a thin Flower front for the UAV's long-running worker process.
 
-Flower 1.42 starts a fresh ClientApp process for every message. This module therefore imports
-only flwr and numpy and forwards the round to the UAV worker named in the node config
-(`data-dir`), which keeps the flight, the data log and a warm torch trainer. Without a worker
-(Flower's simulation runtime) the same UAV logic runs in-process, one warm UAV per partition.
+It runs in uavfl's warm executor (client/executor.py, loaded once per run) or in Flower's
+SuperExec, which starts a fresh process for every message; so it imports only flwr and numpy
+and forwards the round to the UAV worker named in the node config (`data-dir`), which keeps
+the flight, the data log and a warm torch trainer. Without a worker (Flower's simulation
+runtime) the same UAV logic runs in-process, one warm trainer per Ray actor.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -80,6 +82,7 @@ def train(msg: Message, context: Context) -> Message:
             "train-loss": float(header["train_loss"]),
             "uav-id": int(header["uav_id"]),
             "new-measurements": int(header["new_measurements"]),
+            "clientapp-pid": os.getpid(),  # tells a warm executor from a process per message
             "t-clientapp-imported": _IMPORTED_AT,
             "t-train-called": called_at,
             "t-train-done": time.time(),

@@ -1,4 +1,4 @@
-"""`uavfl node`: one UAV — its worker (flight, data, warm trainer) and its Flower SuperNode."""
+"""`uavfl node`: one UAV — its worker (flight, data, warm trainer), SuperNode and executor."""
 
 from __future__ import annotations
 
@@ -20,8 +20,9 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         name,
         help=help_text,
         description="Run one UAV: a long-running worker process that flies the UAV's mission, "
-        "keeps its own measurement log and a warm trainer, plus the Flower SuperNode that "
-        "connects it to the SuperLink. Stays in the foreground; exits non-zero if either dies.",
+        "keeps its own measurement log and a warm trainer, the Flower SuperNode that "
+        "connects it to the SuperLink and (by default) a warm executor that runs the "
+        "SuperNode's ClientApp tasks. Stays in the foreground; exits non-zero if any part dies.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--superlink", required=True, help="SuperLink address HOST:PORT")

@@ -60,11 +60,12 @@ class WarmExecutor:
         self.stop_event = threading.Event()
         self.stats = ExecutorStats()
         self._apps: dict[tuple[str, str, str], Any] = {}
-        self._retry_invokers: list[Any] = []
-        self._control = self._client(token=None, component="SuperExec")
+        self._invokers: set[Any] = set()  # retry invokers of the open clients
+        self._control, _ = self._client(token=None, component="SuperExec")
 
     # -- Runtime API clients -------------------------------------------------------------
-    def _client(self, token: str | None, component: str) -> Any:
+    def _client(self, token: str | None, component: str) -> tuple[Any, Any]:
+        """A Runtime API client (and its retry invoker) as Flower's own processes build it."""
         from flwr.supercore.interceptors import (
             RuntimeTokenHttpInterceptor,
             RuntimeVersionHttpInterceptor,
@@ -78,20 +79,21 @@ class WarmExecutor:
         invoker = make_simple_http_retry_invoker()
         if self.stop_event.is_set():
             invoker.max_tries = 1
-        self._retry_invokers.append(invoker)
+        self._invokers.add(invoker)
         certs = self.root_certificates.read_bytes() if self.root_certificates else None
-        return RuntimeHttpClient.from_server_address(
+        client = RuntimeHttpClient.from_server_address(
             server_address=self.address,
             insecure=certs is None,
             root_certificates=certs,
             interceptors=interceptors,
             retry_invoker=invoker,
         )
+        return client, invoker
 
     def request_stop(self) -> None:
         """Finish the task in hand (its HTTP calls stop retrying), then leave `serve`."""
         self.stop_event.set()
-        for invoker in self._retry_invokers:
+        for invoker in list(self._invokers):
             invoker.max_tries = 1
 
     # -- main loop -----------------------------------------------------------------------
@@ -139,7 +141,7 @@ class WarmExecutor:
         )
 
         started = time.perf_counter()
-        client = self._client(token=token, component="flwr-clientapp")
+        client, invoker = self._client(token=token, component="flwr-clientapp")
         heartbeat = HeartbeatSender(_heartbeat_fn(client))
         message = reply = context = None
         sub_status, details = SubStatus.FAILED, "ClientApp task failed due to unknown reason"
@@ -170,7 +172,7 @@ class WarmExecutor:
             if heartbeat.is_running:
                 heartbeat.stop()
             client.close()
-            self._retry_invokers = self._retry_invokers[:1]
+            self._invokers.discard(invoker)
         self.stats.tasks += 1
         self.stats.failed += sub_status != SubStatus.COMPLETED
         self.stats.last_task_s = time.perf_counter() - started

@@ -62,13 +62,32 @@ def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345
     return grid
 
 
-def map_errors(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    """Accuracy of a predicted outage map against the truth: MAE, max error, Brier, CE."""
+NEAR_GBS_M = 500.0  # "near a GBS": horizontal distance at most this
+
+
+def near_gbs_mask(scn: Scenario, points: np.ndarray, radius_m: float = NEAR_GBS_M) -> np.ndarray:
+    """True for points within radius_m (horizontally) of at least one GBS."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    d2 = ((pts[:, None, :] - scn.gbs_xy[None, :, :]) ** 2).sum(axis=-1)
+    return np.asarray(d2.min(axis=1) <= radius_m**2)
+
+
+def map_errors(
+    pred: np.ndarray, truth: np.ndarray, near: np.ndarray | None = None
+) -> dict[str, float]:
+    """Accuracy of a predicted outage map against the truth: MAE, max error, Brier, CE.
+
+    With a mask `near` (e.g. near_gbs_mask), also the MAE over those points ("mae_near_gbs").
+    """
     p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 1e-7, 1 - 1e-7)
     t = np.asarray(truth, dtype=np.float64).ravel()
+    extra = {}
+    if near is not None and np.any(near):
+        extra["mae_near_gbs"] = float(np.mean(np.abs(p - t)[np.asarray(near).ravel()]))
     return {
         "mae": float(np.mean(np.abs(p - t))),
         "max_err": float(np.max(np.abs(p - t))),
+        **extra,
         # Expected Brier score and cross-entropy of a one-draw label with P(outage) = t.
         "brier": float(np.mean(t * (1 - p) ** 2 + (1 - t) * p**2)),
         "cross_entropy": float(np.mean(-(t * np.log(p) + (1 - t) * np.log(1 - p)))),

@@ -174,6 +174,7 @@ def main(grid: Grid, context: Context) -> None:
                 ]
                 for m in valid
             ],
+            "clientapp_pids": [_metric(m, "clientapp-pid") for m in valid],
             "pushed_at": t_push_unix,
             "elapsed_s": time.monotonic() - t_start,
         }

@@ -103,6 +103,14 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "runtime, same ServerApp/ClientApp (default: deployment)",
     )
     p.add_argument(
+        "--executor",
+        choices=("warm", "flower"),
+        default="warm",
+        help="deployment only: who runs each UAV's ClientApp. warm: one long-lived executor "
+        "process per UAV next to its SuperNode (--isolation process), ~3x faster rounds; "
+        "flower: Flower's SuperExec, a new flwr-clientapp process per message (default: warm)",
+    )
+    p.add_argument(
         "--superlink-port",
         type=int,
         default=0,
@@ -138,13 +146,15 @@ def run(args: argparse.Namespace) -> int:
                 on_event=progress.event,
                 keep_updates=args.keep_updates,
                 superlink_port=args.superlink_port,
+                executor=args.executor,
             )
         except LaunchError as err:
             raise UserError(f"{err}\n(logs: {Path(rs.out_dir) / 'logs'})") from None
     last = res.rows[-1]
     progress.console.print(
         f"[bold green]done[/] {len(res.rows)} rounds in {res.elapsed_s:.1f} s; "
-        f"MAE {last['mae']:.4f}, max error {last['max_err']:.3f}; "
+        f"MAE {last['mae']:.4f}, max error {last['max_err']:.3f}, MAE within 500 m of a GBS "
+        f"{last.get('mae_near_gbs', float('nan')):.4f}; "
         f"model: {res.out_dir / 'global_model.safetensors'}"
     )
     if res.lost_uavs:

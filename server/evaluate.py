@@ -6,7 +6,7 @@ import numpy as np
 
 from common.model import ModelSpec, build_model, predict_outage, set_weights
 from common.scenario import Scenario
-from common.truth import map_errors, truth_grid
+from common.truth import map_errors, near_gbs_mask, truth_grid
 
 
 class Evaluator:
@@ -15,9 +15,10 @@ class Evaluator:
     def __init__(self, scn: Scenario, grid_n: int, draws: int) -> None:
         self.truth = truth_grid(scn, n=grid_n, draws=draws)
         self.points = self.truth.points
+        self.near = near_gbs_mask(scn, self.points)
 
     def errors(self, spec: ModelSpec, weights: dict[str, np.ndarray]) -> dict[str, float]:
         model = build_model(spec)
         set_weights(model, weights)
         pred = predict_outage(model, self.points)
-        return map_errors(pred, self.truth.outage.ravel())
+        return map_errors(pred, self.truth.outage.ravel(), self.near)

@@ -105,7 +105,14 @@ class FlwrHome:
         if self.root_certificates:
             lines.append(f'root-certificates = "{self.root_certificates}"')
         if self.num_supernodes is not None:
-            lines.append(f"options.num-supernodes = {self.num_supernodes}")
+            # One CPU per ClientApp: Ray runs as many actors as there are cores (2 here) instead
+            # of Flower's default of 2 CPUs per ClientApp, which serialises all UAVs on 2 cores.
+            lines += [
+                f"options.num-supernodes = {self.num_supernodes}",
+                'options.backend.name = "ray"',
+                "options.backend.client-resources.num-cpus = 1",
+                "options.backend.client-resources.num-gpus = 0.0",
+            ]
         (self.path / "config.toml").write_text("\n".join(lines) + "\n")
         tomllib.loads((self.path / "config.toml").read_text())  # fail here, not in flwr
 

@@ -108,6 +108,59 @@ def test_simulation_runtime_gives_the_same_model(
     assert leftover_processes(str(out)) == []
 
 
+def test_flower_superexec_gives_the_same_model(
+    deployment_run: Any, tmp_path: Path, leftover_processes: Any
+) -> None:
+    """Flower's own SuperExec (a process per message) and the warm executor agree exactly."""
+    res, rs, _ = deployment_run
+    out = tmp_path / "flower"
+    cold = train_local(
+        RunSettings(**{**rs.__dict__, "out_dir": str(out)}), "deployment", executor="flower"
+    )
+    for a, b in zip(res.rows, cold.rows, strict=True):
+        assert a["uav_examples"] == b["uav_examples"]
+        assert a["train_loss"] == b["train_loss"] and a["mae"] == b["mae"]
+    warm_pids = {int(t) for row in res.rows for t in row["clientapp_pids"]}
+    cold_pids = [int(t) for row in cold.rows for t in row["clientapp_pids"]]
+    assert len(warm_pids) == 3  # one executor per UAV served every round
+    assert len(set(cold_pids)) == len(cold_pids) == 6  # a new process per message
+    assert leftover_processes(str(out)) == []
+
+
+def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
+    tmp_path: Path, leftover_processes: Any
+) -> None:
+    from server.launcher import _descendants
+
+    out = tmp_path / "exec-lost"
+    rs = RunSettings(
+        num_uavs=3,
+        num_server_rounds=3,
+        min_uavs=2,
+        out_dir=str(out),
+        **{**SMALL, "round_timeout": 15.0},
+    )
+    feds: list[LocalFederation] = []
+    killed: list[int] = []
+
+    def kill_executor_of_uav_1(row: dict[str, Any]) -> None:
+        if row["round"] == 1:
+            node = next(p for p in feds[0].uav_procs() if p.uav_id == 1)
+            for pid in _descendants(node.popen.pid):
+                with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                    if b"client.executor" in fh.read():
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(pid)
+            node.popen.wait(timeout=30)  # the node notices and ends itself
+
+    res = train_local(rs, on_round=kill_executor_of_uav_1, on_started=feds.append)
+    assert len(killed) == 1
+    assert [r["uavs_answered"] for r in res.rows] == [3, 2, 2] and res.lost_uavs == [1]
+    node_log = (out / "logs" / "uav-01.log").read_text()
+    assert "the ClientApp executor exited with code -9" in node_log
+    assert leftover_processes(str(out)) == []
+
+
 def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: Any) -> None:
     out = tmp_path / "lost"
     rs = RunSettings(
