@@ -111,7 +111,7 @@ def test_simulation_runtime_gives_the_same_model(
 def test_flower_superexec_gives_the_same_model(
     deployment_run: Any, tmp_path: Path, leftover_processes: Any
 ) -> None:
-    """Flower's own SuperExec (a process per message) and the warm executor agree exactly."""
+    """Flower's own SuperExec (a process per message) and the warm executor agree."""
     res, rs, _ = deployment_run
     out = tmp_path / "flower"
     cold = train_local(
@@ -119,7 +119,9 @@ def test_flower_superexec_gives_the_same_model(
     )
     for a, b in zip(res.rows, cold.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
-        assert a["train_loss"] == b["train_loss"] and a["mae"] == b["mae"]
+        # the same updates; FedAvg sums them in arrival order, so equal up to float rounding
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-6)
+        assert a["mae"] == pytest.approx(b["mae"], rel=1e-6)
     warm_pids = {int(t) for row in res.rows for t in row["clientapp_pids"]}
     cold_pids = [int(t) for row in cold.rows for t in row["clientapp_pids"]]
     assert len(warm_pids) == 3  # one executor per UAV served every round
