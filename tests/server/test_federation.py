@@ -30,6 +30,19 @@ SMALL = dict(
 )
 
 
+def _fault_settings(
+    out: Path, uavs: int, rounds: int, min_uavs: int, timeout: float
+) -> RunSettings:
+    """A small run that tolerates (or not) lost UAVs, with a short round timeout."""
+    return RunSettings(
+        num_uavs=uavs,
+        num_server_rounds=rounds,
+        min_uavs=min_uavs,
+        out_dir=str(out),
+        **{**SMALL, "round_timeout": timeout},
+    )
+
+
 def _updates(out: Path, r: int) -> list[tuple[int, dict[str, np.ndarray]]]:
     found = []
     for path in sorted(out.glob(f"uavs/uav-*/updates/round-{r:04d}.safetensors")):
@@ -135,13 +148,7 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     from server.launcher import _descendants
 
     out = tmp_path / "exec-lost"
-    rs = RunSettings(
-        num_uavs=3,
-        num_server_rounds=3,
-        min_uavs=2,
-        out_dir=str(out),
-        **{**SMALL, "round_timeout": 15.0},
-    )
+    rs = _fault_settings(out, uavs=3, rounds=3, min_uavs=2, timeout=15.0)
     feds: list[LocalFederation] = []
     killed: list[int] = []
 
@@ -165,13 +172,7 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
 
 def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: Any) -> None:
     out = tmp_path / "lost"
-    rs = RunSettings(
-        num_uavs=3,
-        num_server_rounds=4,
-        min_uavs=2,
-        out_dir=str(out),
-        **{**SMALL, "round_timeout": 15.0},
-    )
+    rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
     events: list[str] = []
     feds: list[LocalFederation] = []
 
@@ -193,13 +194,7 @@ def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
     out = tmp_path / "fail"
-    rs = RunSettings(
-        num_uavs=2,
-        num_server_rounds=3,
-        min_uavs=2,
-        out_dir=str(out),
-        **{**SMALL, "round_timeout": 10.0},
-    )
+    rs = _fault_settings(out, uavs=2, rounds=3, min_uavs=2, timeout=10.0)
     feds: list[LocalFederation] = []
 
     def kill_all(row: dict[str, Any]) -> None:
