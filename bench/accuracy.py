@@ -28,7 +28,7 @@ def main() -> None:
     truth = truth_grid(scn, n=args.grid, draws=args.draws)
     pred = predict_outage(model, truth.points)
     t = truth.outage.ravel()
-    near = near_gbs_mask(scn, truth.points)
+    near = near_gbs_mask(scn.gbs_xy, truth.points)
     err = map_errors(pred, t, near)
     print(
         f"model {args.model} (round {meta.round}); "
@@ -40,10 +40,10 @@ def main() -> None:
     ae = np.abs(pred - t)
     print(
         f"| {f'within {NEAR_GBS_M:.0f} m of any GBS':<28} | {near.sum():6d} | "
-        f"{ae[near].mean():7.4f} | {ae[near].max():7.4f} |"
+        f"{err['mae_near_gbs']:7.4f} | {ae[near].max():7.4f} |"
     )
     for j, (x, y) in enumerate(scn.gbs_xy):
-        one = ((truth.points - [x, y]) ** 2).sum(axis=1) <= NEAR_GBS_M**2
+        one = near_gbs_mask(scn.gbs_xy[j], truth.points)
         if one.any():
             print(
                 f"| {f'GBS {j} ({x:.0f}, {y:.0f})':<28} | {one.sum():6d} | "

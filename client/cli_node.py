@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from client.executor import EXECUTORS
+
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
     p = sub.add_parser(
@@ -44,8 +46,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     )
     p.add_argument(
         "--executor",
-        choices=("warm", "flower"),
-        default="warm",
+        choices=EXECUTORS,
+        default=EXECUTORS[0],
         help="who runs the ClientApp: 'warm' = one long-lived uavfl executor process next to "
         "the SuperNode (--isolation process; the ClientApp stays loaded between rounds); "
         "'flower' = Flower's SuperExec, a new flwr-clientapp process per message",
@@ -86,7 +88,7 @@ def supernode_command(args: argparse.Namespace) -> list[str]:
         "--node-config",
         node_config,
     ]
-    if getattr(args, "executor", "flower") == "warm":
+    if args.executor == "warm":
         cmd += ["--isolation", "process", "--host", "127.0.0.1"]
     if args.root_certificates:
         cmd += ["--root-certificates", args.root_certificates]

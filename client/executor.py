@@ -20,24 +20,14 @@ import logging
 import signal
 import sys
 import threading
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 _LOG = logging.getLogger("uavfl.executor")
 
-
-@dataclass
-class ExecutorStats:
-    """What the executor did; read by tests and the round timeline."""
-
-    tasks: int = 0
-    failed: int = 0
-    polls: int = 0
-    last_task_s: float = 0.0
-    loaded_fabs: list[str] = field(default_factory=list)
+# Who runs a UAV's ClientApp: this executor, or Flower's SuperExec (a process per message).
+EXECUTORS = ("warm", "flower")
 
 
 class WarmExecutor:
@@ -54,11 +44,11 @@ class WarmExecutor:
         if not 0 < poll_min_s <= poll_max_s:
             raise ValueError("need 0 < poll_min_s <= poll_max_s")
         self.address = runtime_api_address
-        self.root_certificates = root_certificates
+        self._certs = root_certificates.read_bytes() if root_certificates else None
         self.poll_min_s = poll_min_s
         self.poll_max_s = poll_max_s
         self.stop_event = threading.Event()
-        self.stats = ExecutorStats()
+        self.tasks = self.failed = 0
         self._apps: dict[tuple[str, str, str], Any] = {}
         self._invokers: set[Any] = set()  # retry invokers of the open clients
         self._control, _ = self._client(token=None, component="SuperExec")
@@ -80,11 +70,10 @@ class WarmExecutor:
         if self.stop_event.is_set():
             invoker.max_tries = 1
         self._invokers.add(invoker)
-        certs = self.root_certificates.read_bytes() if self.root_certificates else None
         client = RuntimeHttpClient.from_server_address(
             server_address=self.address,
-            insecure=certs is None,
-            root_certificates=certs,
+            insecure=self._certs is None,
+            root_certificates=self._certs,
             interceptors=interceptors,
             retry_invoker=invoker,
         )
@@ -102,7 +91,6 @@ class WarmExecutor:
         from flwr.proto.runtime_pb2 import AcquireTaskRequest
         from flwr.supercore.constant import TaskType
 
-        self.stats.polls += 1
         res = self._control.AcquireTask(
             AcquireTaskRequest(supported_task_types=[TaskType.CLIENT_APP.value])
         )
@@ -111,14 +99,12 @@ class WarmExecutor:
         self.run_task(res.token)
         return True
 
-    def serve(self, max_tasks: int | None = None) -> None:
-        """Poll until stopped (or `max_tasks` ran); polls back off from poll_min to poll_max."""
+    def serve(self) -> None:
+        """Poll until stopped; polls back off from poll_min to poll_max while nothing comes."""
         delay = self.poll_min_s
         while not self.stop_event.is_set():
             if self.poll_once():
                 delay = self.poll_min_s
-                if max_tasks is not None and self.stats.tasks >= max_tasks:
-                    return
                 continue
             self.stop_event.wait(delay)
             delay = min(self.poll_max_s, delay * 1.5)
@@ -140,7 +126,6 @@ class WarmExecutor:
             push_task_output,
         )
 
-        started = time.perf_counter()
         client, invoker = self._client(token=token, component="flwr-clientapp")
         heartbeat = HeartbeatSender(_heartbeat_fn(client))
         message = reply = context = None
@@ -173,9 +158,8 @@ class WarmExecutor:
                 heartbeat.stop()
             client.close()
             self._invokers.discard(invoker)
-        self.stats.tasks += 1
-        self.stats.failed += sub_status != SubStatus.COMPLETED
-        self.stats.last_task_s = time.perf_counter() - started
+        self.tasks += 1
+        self.failed += sub_status != SubStatus.COMPLETED
 
     def _load_app(self, fab_id: str, fab_version: str, fab_hash: str, content: bytes) -> Any:
         """Install the FAB and load its ClientApp once per FAB; later tasks reuse the object."""
@@ -189,7 +173,6 @@ class WarmExecutor:
                 install_from_fab(content, skip_prompt=True)
             load = get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
             self._apps[key] = load(fab_id, fab_version, fab_hash)
-            self.stats.loaded_fabs.append(fab_hash)
         return self._apps[key]
 
 
@@ -252,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         ex.serve()
     finally:
         ex.close()
-        _LOG.info("executor stopped after %d tasks (%d failed)", ex.stats.tasks, ex.stats.failed)
+        _LOG.info("executor stopped after %d tasks (%d failed)", ex.tasks, ex.failed)
     return 0
 
 

@@ -65,10 +65,13 @@ def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345
 NEAR_GBS_M = 500.0  # "near a GBS": horizontal distance at most this
 
 
-def near_gbs_mask(scn: Scenario, points: np.ndarray, radius_m: float = NEAR_GBS_M) -> np.ndarray:
-    """True for points within radius_m (horizontally) of at least one GBS."""
+def near_gbs_mask(
+    gbs_xy: np.ndarray, points: np.ndarray, radius_m: float = NEAR_GBS_M
+) -> np.ndarray:
+    """True for points within radius_m (horizontally) of at least one of the GBSs (J, 2)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    d2 = ((pts[:, None, :] - scn.gbs_xy[None, :, :]) ** 2).sum(axis=-1)
+    gbs = np.asarray(gbs_xy, dtype=np.float64).reshape(-1, 2)
+    d2 = ((pts[:, None, :] - gbs[None, :, :]) ** 2).sum(axis=-1)
     return np.asarray(d2.min(axis=1) <= radius_m**2)
 
 

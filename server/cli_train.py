@@ -9,6 +9,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+from client.executor import EXECUTORS
 from common.runconfig import RunSettings
 
 # flag -> RunSettings field, with the help text (defaults come from RunSettings).
@@ -104,8 +105,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     )
     p.add_argument(
         "--executor",
-        choices=("warm", "flower"),
-        default="warm",
+        choices=EXECUTORS,
+        default=EXECUTORS[0],
         help="deployment only: who runs each UAV's ClientApp. warm: one long-lived executor "
         "process per UAV next to its SuperNode (--isolation process), ~3x faster rounds; "
         "flower: Flower's SuperExec, a new flwr-clientapp process per message (default: warm)",

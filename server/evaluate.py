@@ -15,7 +15,7 @@ class Evaluator:
     def __init__(self, scn: Scenario, grid_n: int, draws: int) -> None:
         self.truth = truth_grid(scn, n=grid_n, draws=draws)
         self.points = self.truth.points
-        self.near = near_gbs_mask(scn, self.points)
+        self.near = near_gbs_mask(scn.gbs_xy, self.points)
 
     def errors(self, spec: ModelSpec, weights: dict[str, np.ndarray]) -> dict[str, float]:
         model = build_model(spec)

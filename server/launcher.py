@@ -16,13 +16,13 @@ from typing import IO, Any
 
 import tomli_w
 
+from client.executor import EXECUTORS
 from common.procenv import flower_env
 from common.runconfig import RunSettings
 from server.flwrctl import FlwrHome, write_app_dir
 from server.output import read_metrics
 
 ENGINES = ("deployment", "simulation")
-EXECUTORS = ("warm", "flower")
 
 
 class LaunchError(RuntimeError):

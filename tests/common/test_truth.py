@@ -14,7 +14,7 @@ def test_near_gbs_mask_is_500_m_around_any_gbs() -> None:
     pts = np.array([[x, y], [x + 499.0, y], [x + 501.0, y], [x + 300.0, y + 300.0]])
     # the other GBSs are > 1 km away from GBS 0, so only GBS 0 decides
     assert np.min(np.linalg.norm(scn.gbs_xy[1:] - [x, y], axis=1)) > 1000
-    assert near_gbs_mask(scn, pts).tolist() == [True, True, False, True]
+    assert near_gbs_mask(scn.gbs_xy, pts).tolist() == [True, True, False, True]
 
 
 def test_map_errors_reports_the_mae_on_the_masked_points() -> None:
