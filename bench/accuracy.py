@@ -10,10 +10,10 @@ import argparse
 
 import numpy as np
 
-from common.model import predict_outage
-from common.modelfile import load_model
-from common.scenario import load_scenario
-from common.truth import NEAR_GBS_M, map_errors, near_gbs_mask, truth_grid
+from uavfl.common.model import predict_outage
+from uavfl.common.modelfile import load_model
+from uavfl.common.scenario import load_scenario
+from uavfl.common.truth import NEAR_GBS_M, map_errors, near_gbs_mask, truth_grid
 
 
 def main() -> None:

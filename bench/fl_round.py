@@ -21,8 +21,8 @@ def compute_floor(rs, rounds: int) -> float:  # type: ignore[no-untyped-def]
     """The same work without any Flower: server.emulate.federated (U x H steps + FedAvg)."""
     import torch
 
-    from common.scenario import load_scenario
-    from server.emulate import federated
+    from uavfl.common.scenario import load_scenario
+    from uavfl.study.emulate import federated
 
     torch.set_num_threads(1)
     stamps = [time.perf_counter()]
@@ -45,7 +45,7 @@ ENGINES = {
 
 
 def engine_round(rs, engine: str, executor: str) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    from server.launcher import train_local
+    from uavfl.server.launcher import train_local
 
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / engine)
@@ -55,7 +55,7 @@ def engine_round(rs, engine: str, executor: str) -> tuple[float, float]:  # type
 
 
 def main() -> None:
-    from common.runconfig import RunSettings
+    from uavfl.common.runconfig import RunSettings
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--uavs", type=int, default=10)

@@ -21,10 +21,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.core import PlanFailure, Planner, warm_up  # noqa: E402
-from planner.geometry import path_length  # noqa: E402
-from planner.outage_map import OutageMap, build_map, disks_outage_fn, model_outage_fn  # noqa: E402
-from planner.reference import reference_path  # noqa: E402
+from uavfl.planner.core import PlanFailure, Planner, warm_up  # noqa: E402
+from uavfl.planner.geometry import path_length  # noqa: E402
+from uavfl.planner.outage_map import OutageMap, build_map, disks_outage_fn, model_outage_fn  # noqa: E402
+from uavfl.planner.reference import reference_path  # noqa: E402
 
 STEP = 25.0
 
@@ -92,13 +92,13 @@ def synthetic(seed: int) -> tuple[OutageMap, list[Query]]:
 
 
 def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
-    from common.modelfile import load_model
-    from planner.model_store import resolve_target
+    from uavfl.common.modelfile import load_model
+    from uavfl.planner.model_store import resolve_target
 
     if model_arg:
         path = resolve_target(model_arg)
     else:
-        from common.truth import cache_dir
+        from uavfl.common.truth import cache_dir
 
         path = cache_dir() / "bench-planner-model-v1.safetensors"
         if not path.is_file():

@@ -18,7 +18,7 @@ import numpy as np
 from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
-from common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
+from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 
 _IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds go
 
@@ -30,9 +30,9 @@ _WARM: dict[str, Any] = {}  # simulation runtime: per-actor warm objects
 def _train_in_process(
     context: Context, cfg: dict[str, Any], weights: dict[str, np.ndarray]
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    from client.uav import UAV
-    from common.runconfig import RoundConfig, RunSettings
-    from common.scenario import load_scenario
+    from uavfl.client.uav import UAV
+    from uavfl.common.runconfig import RoundConfig, RunSettings
+    from uavfl.common.scenario import load_scenario
 
     rs = RunSettings.from_mapping(context.run_config)
     uav_id = int(context.node_config["partition-id"])
@@ -41,7 +41,7 @@ def _train_in_process(
     # Actors may serve different partitions over time, so the UAV state is always read from
     # its data folder; only the (expensive to warm) trainer is kept in the actor.
     if "trainer" not in _WARM:
-        from client.trainer import Trainer
+        from uavfl.client.trainer import Trainer
 
         _WARM["trainer"] = Trainer()
     uav = UAV(load_scenario(rs.scenario or None), uav_id, num, data_dir, rs.seed, _WARM["trainer"])
@@ -71,7 +71,7 @@ def train(msg: Message, context: Context) -> Message:
     weights = unpack(arrays[FLAT_KEY].numpy(), str(layout))
     data_dir = context.node_config.get("data-dir")
     if data_dir:
-        from client import wire
+        from uavfl.client import wire
 
         header, new_weights = wire.call(str(data_dir), {"op": "train", "config": cfg}, weights)
     else:

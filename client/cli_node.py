@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from client.executor import EXECUTORS
+from uavfl.client.executor import EXECUTORS
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -104,7 +104,7 @@ def executor_command(args: argparse.Namespace) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "client.executor",
+        "uavfl.client.executor",
         "--runtime-api-address",
         f"127.0.0.1:{args.port}",
         "--parent-pid",
@@ -117,11 +117,11 @@ def _toml_str(s: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from client.dataset import DataLogError
-    from client.worker import serve
-    from common.cli import UserError
-    from common.procenv import flower_env
-    from common.scenario import ScenarioError, load_scenario
+    from uavfl.client.dataset import DataLogError
+    from uavfl.client.worker import serve
+    from uavfl.cli import UserError
+    from uavfl.common.procenv import flower_env
+    from uavfl.common.scenario import ScenarioError, load_scenario
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if not 0 <= args.uav_id < args.num_uavs:

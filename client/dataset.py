@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from common.modelfile import atomic_write_bytes
+from uavfl.common.modelfile import atomic_write_bytes
 
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
 

@@ -200,9 +200,9 @@ def _heartbeat_fn(client: Any) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m client.executor --runtime-api-address HOST:PORT`: serve until SIGTERM."""
+    """`python -m uavfl.client.executor --runtime-api-address HOST:PORT`: serve until SIGTERM."""
     ap = argparse.ArgumentParser(
-        prog="python -m client.executor",
+        prog="python -m uavfl.client.executor",
         description="Warm ClientApp executor for a SuperNode started with --isolation process.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )

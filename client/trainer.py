@@ -6,8 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.model import ModelSpec, OutageNet, build_model, get_weights, set_weights
-from common.runconfig import TrainConfig
+from uavfl.common.model import ModelSpec, OutageNet, build_model, get_weights, set_weights
+from uavfl.common.runconfig import TrainConfig
 
 
 class Trainer:

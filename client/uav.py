@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from client.dataset import DataLog
-from client.trainer import TrainConfig, Trainer
-from common.channel import sample_labels
-from common.flight import Flight
-from common.model import ModelSpec
-from common.scenario import Scenario
+from uavfl.client.dataset import DataLog
+from uavfl.client.trainer import TrainConfig, Trainer
+from uavfl.common.channel import sample_labels
+from uavfl.common.flight import Flight
+from uavfl.common.model import ModelSpec
+from uavfl.common.scenario import Scenario
 
 
 @dataclass(frozen=True)

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from client import wire
-from client.uav import UAV
-from common.runconfig import RoundConfig
-from common.scenario import Scenario
+from uavfl.client import wire
+from uavfl.client.uav import UAV
+from uavfl.common.runconfig import RoundConfig
+from uavfl.common.scenario import Scenario
 
 log = logging.getLogger("uavfl.worker")
 
@@ -102,8 +102,8 @@ def serve(
 
 def _warm_up(uav: UAV) -> None:
     """Pay torch's first-use cost (kernels, allocator) before the first round arrives."""
-    from common.model import ModelSpec, build_model, get_weights
-    from common.runconfig import TrainConfig
+    from uavfl.common.model import ModelSpec, build_model, get_weights
+    from uavfl.common.runconfig import TrainConfig
 
     spec = ModelSpec(width_m=uav.scn.width_m, length_m=uav.scn.length_m)
     w = get_weights(build_model(spec))
@@ -121,7 +121,7 @@ def _warm_up(uav: UAV) -> None:
 def _save_update(uav: UAV, server_round: int, weights: dict[str, np.ndarray], reply: dict) -> None:
     from safetensors.numpy import save
 
-    from common.modelfile import atomic_write_bytes
+    from uavfl.common.modelfile import atomic_write_bytes
 
     meta = {k: str(v) for k, v in reply.items()}
     path = uav.log.folder / "updates" / f"round-{server_round:04d}.safetensors"

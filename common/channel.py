@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.scenario import Scenario
+from uavfl.common.scenario import Scenario
 
 SPEED_OF_LIGHT = 299_792_458.0
 _CHUNK_ELEMENTS = 4_000_000  # bound the (points x draws x GBS) working set to ~32 MB

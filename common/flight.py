@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from common.scenario import Scenario
+from uavfl.common.scenario import Scenario
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
-from common.model import ModelSpec, OutageNet, build_model, set_weights
+from uavfl.common.model import ModelSpec, OutageNet, build_model, set_weights
 
 FORMAT = "uavfl-outage-model"
 FORMAT_VERSION = "1"

@@ -205,7 +205,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load a scenario TOML file; None or "" gives the embedded paper layout."""
     if path is None or str(path) == "":
-        text = resources.files("common").joinpath("scenarios/paper18.toml").read_text()
+        text = resources.files("uavfl.common").joinpath("scenarios/paper18.toml").read_text()
         return scenario_from_dict(tomllib.loads(text), source="<embedded paper-18>")
     p = Path(path)
     if not p.is_file():

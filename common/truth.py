@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.channel import outage_monte_carlo
-from common.modelfile import atomic_write_bytes
-from common.scenario import Scenario
+from uavfl.common.channel import outage_monte_carlo
+from uavfl.common.modelfile import atomic_write_bytes
+from uavfl.common.scenario import Scenario
 
 
 @dataclass(frozen=True)

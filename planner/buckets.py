@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from planner.jit import njit
+from uavfl.planner.jit import njit
 
 
 @njit

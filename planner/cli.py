@@ -13,7 +13,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
         description=help_text,
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    from planner.settings import Settings
+    from uavfl.planner.settings import Settings
 
     fields = Settings.model_fields
 
@@ -54,8 +54,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from common.cli import UserError
-    from common.scenario import ScenarioError
+    from uavfl.cli import UserError
+    from uavfl.common.scenario import ScenarioError
 
     names = (
         "model",
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         "scenario",
     )
     overrides = {k: getattr(args, k) for k in names if hasattr(args, k)}
-    from planner.settings import Settings
+    from uavfl.planner.settings import Settings
 
     try:
         settings = Settings(**overrides)
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from planner.service import create_app
+    from uavfl.planner.service import create_app
 
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"

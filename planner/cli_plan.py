@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from common.cli import UserError
+    from uavfl.cli import UserError
 
     body: dict[str, Any] = {
         "start": args.start,

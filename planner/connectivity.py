@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from planner.jit import njit
-from planner.outage_map import OutageMap
+from uavfl.planner.jit import njit
+from uavfl.planner.outage_map import OutageMap
 
 
 def hop_offsets(cell_x: float, cell_y: float, step_m: float) -> np.ndarray:

@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from planner.connectivity import Connectivity
-from planner.geometry import max_step, path_length, point_free, resample, segment_free
-from planner.graph_search import hop_path
-from planner.outage_map import OutageMap
-from planner.rrt import MODES, RRTConfig, refine, run_rrt
+from uavfl.planner.connectivity import Connectivity
+from uavfl.planner.geometry import max_step, path_length, point_free, resample, segment_free
+from uavfl.planner.graph_search import hop_path
+from uavfl.planner.outage_map import OutageMap
+from uavfl.planner.rrt import MODES, RRTConfig, refine, run_rrt
 
 REASONS = ("start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted")
 
@@ -289,7 +289,7 @@ def path_valid(
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel once, so no request pays for it."""
-    from planner.outage_map import build_map, disks_outage_fn
+    from uavfl.planner.outage_map import build_map, disks_outage_fn
 
     omap = build_map(
         disks_outage_fn([(100.0, 100.0, 60.0), (200.0, 200.0, 90.0)]), 300.0, 300.0, 10.0
@@ -299,6 +299,6 @@ def warm_up() -> None:
         pl.plan((100.0, 100.0), (230.0, 230.0), 0.5, mode=mode, seed=1, budget_s=5.0)
     free = omap.free_mask(0.5)
     hop_path(free, pl.cell, pl.conn.offsets, (100.0, 100.0), (230.0, 230.0), 25.0)
-    from planner.reference import reference_path
+    from uavfl.planner.reference import reference_path
 
     reference_path(free, pl.cell, (100.0, 100.0), (230.0, 230.0))

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from planner.jit import njit
+from uavfl.planner.jit import njit
 
 
 @njit

@@ -14,9 +14,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from common.modelfile import ModelFileError, ModelMeta, load_model
-from planner.core import Planner, warm_up
-from planner.outage_map import build_map, model_outage_fn
+from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
+from uavfl.planner.core import Planner, warm_up
+from uavfl.planner.outage_map import build_map, model_outage_fn
 
 log = logging.getLogger("uavfl.planner")
 

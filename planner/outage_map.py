@@ -106,7 +106,7 @@ def build_map(fn: OutageFn, width_m: float, length_m: float, cell_m: float) -> O
 
 def model_outage_fn(model: object) -> OutageFn:
     """The exact outage callable of a trained OutageNet (torch imported lazily)."""
-    from common.model import predict_outage
+    from uavfl.common.model import predict_outage
 
     def fn(xy: np.ndarray) -> np.ndarray:
         return predict_outage(model, xy)  # type: ignore[arg-type]

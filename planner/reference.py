@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from planner.geometry import segment_free
-from planner.jit import njit
+from uavfl.planner.geometry import segment_free
+from uavfl.planner.jit import njit
 
 
 @njit

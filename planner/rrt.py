@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner import buckets
-from planner.geometry import cut_corners, free_prefix, point_free, segment_free, shortcut
-from planner.jit import njit
-from planner.tree import Tree, add_vertex, reparent
+from uavfl.planner import buckets
+from uavfl.planner.geometry import cut_corners, free_prefix, point_free, segment_free, shortcut
+from uavfl.planner.jit import njit
+from uavfl.planner.tree import Tree, add_vertex, reparent
 
 MODES = ("fast", "paper")
 _CHUNK = 256

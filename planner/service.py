@@ -17,11 +17,11 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from common.scenario import load_scenario
-from planner.core import PlanFailure
-from planner.metrics import CONTENT_TYPE_LATEST, Metrics
-from planner.model_store import ModelStore, Served
-from planner.schemas import (
+from uavfl.common.scenario import load_scenario
+from uavfl.planner.core import PlanFailure
+from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
+from uavfl.planner.model_store import ModelStore, Served
+from uavfl.planner.schemas import (
     Failure,
     Health,
     MapResponse,
@@ -30,7 +30,7 @@ from planner.schemas import (
     PlanRequest,
     PlanResponse,
 )
-from planner.settings import Settings
+from uavfl.planner.settings import Settings
 
 log = logging.getLogger("uavfl.planner")
 STATIC_DIR = Path(__file__).parent / "static"

@@ -33,7 +33,7 @@ FLAGS = [
     "--no-first-run",
 ]
 # `uavfl serve` exactly as the console script runs it.
-UAVFL = [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())"]
+UAVFL = [sys.executable, "-m", "uavfl"]
 
 
 @contextlib.contextmanager

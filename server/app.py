@@ -17,13 +17,13 @@ from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, R
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAvg
 
-from common.model import build_model, get_weights
-from common.modelfile import ModelMeta
-from common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
-from common.runconfig import RoundConfig, RunSettings
-from common.scenario import load_scenario
-from server.evaluate import Evaluator
-from server.output import OutputFolder
+from uavfl.common.model import build_model, get_weights
+from uavfl.common.modelfile import ModelMeta
+from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
+from uavfl.common.runconfig import RoundConfig, RunSettings
+from uavfl.common.scenario import load_scenario
+from uavfl.server.evaluate import Evaluator
+from uavfl.server.output import OutputFolder
 
 log = logging.getLogger("uavfl.server")
 # Reply polling backs off from 50 ms to 0.5 s while nothing arrives: every pull is work for the

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.cli_train import add_training_flags, settings_from_args
+from uavfl.server.cli_train import add_training_flags, settings_from_args
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -46,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
     import tomli_w
     from rich.console import Console
 
-    from common.cli import UserError
-    from server.flwrctl import FlwrHome, write_app_dir
-    from server.output import read_metrics
+    from uavfl.cli import UserError
+    from uavfl.server.flwrctl import FlwrHome, write_app_dir
+    from uavfl.server.output import read_metrics
 
     console = Console(stderr=True)
     home_dir = Path(tempfile.mkdtemp(prefix="uavfl-flwr-"))

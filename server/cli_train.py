@@ -9,8 +9,8 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from client.executor import EXECUTORS
-from common.runconfig import RunSettings
+from uavfl.client.executor import EXECUTORS
+from uavfl.common.runconfig import RunSettings
 
 # flag -> RunSettings field, with the help text (defaults come from RunSettings).
 FLAGS: dict[str, tuple[str, str]] = {
@@ -57,7 +57,7 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
 
 def settings_from_args(args: argparse.Namespace, base: RunSettings | None = None) -> RunSettings:
     """Defaults < --config file < flags; errors name the key."""
-    from common.cli import UserError
+    from uavfl.cli import UserError
 
     merged: dict[str, Any] = {}
     if getattr(args, "config", None):
@@ -126,10 +126,10 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.cli import UserError
-    from common.scenario import ScenarioError, load_scenario
-    from server.launcher import LaunchError, train_local
-    from server.progress import RoundProgress
+    from uavfl.cli import UserError
+    from uavfl.common.scenario import ScenarioError, load_scenario
+    from uavfl.server.launcher import LaunchError, train_local
+    from uavfl.server.progress import RoundProgress
 
     rs = settings_from_args(args)
     if rs.out_dir == RunSettings().out_dir and args.out_dir is None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.model import ModelSpec, build_model, predict_outage, set_weights
-from common.scenario import Scenario
-from common.truth import map_errors, near_gbs_mask, truth_grid
+from uavfl.common.model import ModelSpec, build_model, predict_outage, set_weights
+from uavfl.common.scenario import Scenario
+from uavfl.common.truth import map_errors, near_gbs_mask, truth_grid
 
 
 class Evaluator:

@@ -12,8 +12,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from common.procenv import flower_env
-from common.runconfig import RunSettings
+from uavfl.common.procenv import flower_env
+from uavfl.common.runconfig import RunSettings
 
 CONNECTION = "uavfl"
 

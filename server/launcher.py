@@ -16,11 +16,11 @@ from typing import IO, Any
 
 import tomli_w
 
-from client.executor import EXECUTORS
-from common.procenv import flower_env
-from common.runconfig import RunSettings
-from server.flwrctl import FlwrHome, write_app_dir
-from server.output import read_metrics
+from uavfl.client.executor import EXECUTORS
+from uavfl.common.procenv import flower_env
+from uavfl.common.runconfig import RunSettings
+from uavfl.server.flwrctl import FlwrHome, write_app_dir
+from uavfl.server.output import read_metrics
 
 ENGINES = ("deployment", "simulation")
 
@@ -155,7 +155,7 @@ class LocalFederation:
             cmd = [
                 sys.executable,
                 "-m",
-                "common.cli",
+                "uavfl",
                 "node",
                 "--superlink",
                 self.address,

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from common.modelfile import ModelMeta, atomic_write_bytes, encode_model
+from uavfl.common.modelfile import ModelMeta, atomic_write_bytes, encode_model
 
 LATEST = "global_model.safetensors"
 METRICS = "metrics.jsonl"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from client.dataset import DataLog, DataLogError
+from uavfl.client.dataset import DataLog, DataLogError
 
 ID = {"uav_id": 1, "num_uavs": 3, "seed": 0, "scenario_sha256": "x"}
 

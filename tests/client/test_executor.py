@@ -15,8 +15,8 @@ from typing import Any
 
 import pytest
 
-from server.flwrctl import FlwrHome
-from server.launcher import LocalFederation, free_port
+from uavfl.server.flwrctl import FlwrHome
+from uavfl.server.launcher import LocalFederation, free_port
 
 pytestmark = pytest.mark.federation
 
@@ -125,7 +125,7 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
             [
                 sys.executable,
                 "-m",
-                "client.executor",
+                "uavfl.client.executor",
                 "--runtime-api-address",
                 f"127.0.0.1:{port}",
             ],

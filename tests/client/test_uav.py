@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from client import wire
-from client.uav import UAV
-from client.worker import serve
-from common.model import ModelSpec, build_model, get_weights
-from common.runconfig import RoundConfig, RunSettings, TrainConfig
-from common.scenario import load_scenario
+from uavfl.client import wire
+from uavfl.client.uav import UAV
+from uavfl.client.worker import serve
+from uavfl.common.model import ModelSpec, build_model, get_weights
+from uavfl.common.runconfig import RoundConfig, RunSettings, TrainConfig
+from uavfl.common.scenario import load_scenario
 
 
 def test_rounds_grow_the_data_and_resume_after_restart(tmp_path: Path) -> None:
@@ -38,8 +38,8 @@ def test_rounds_grow_the_data_and_resume_after_restart(tmp_path: Path) -> None:
 
 
 def test_local_training_learns_the_map(tmp_path: Path) -> None:
-    from common.model import predict_outage, set_weights
-    from common.truth import map_errors, truth_grid
+    from uavfl.common.model import predict_outage, set_weights
+    from uavfl.common.truth import map_errors, truth_grid
 
     scn = load_scenario()
     spec = ModelSpec(encoding="fourier", fourier_features=32, fourier_scale=1.0)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common.channel import (
+from uavfl.common.channel import (
     SPEED_OF_LIGHT,
     los_probability,
     mean_rx_power,
@@ -17,7 +17,7 @@ from common.channel import (
     sample_labels,
     sinr,
 )
-from common.scenario import GBS, Scenario, load_scenario
+from uavfl.common.scenario import GBS, Scenario, load_scenario
 
 
 def two_gbs(**kw: object) -> Scenario:
@@ -87,7 +87,7 @@ def test_labels_follow_the_outage_probability() -> None:
 
 
 def test_default_layout_connected_fractions_match_the_paper_notes() -> None:
-    from common.truth import truth_grid
+    from uavfl.common.truth import truth_grid
 
     g = truth_grid(load_scenario(), n=50, draws=1000)
     assert (g.outage <= 0.3).mean() == pytest.approx(0.26, abs=0.03)

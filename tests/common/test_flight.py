@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from common.flight import Flight, mission_areas
-from common.scenario import load_scenario
+from uavfl.common.flight import Flight, mission_areas
+from uavfl.common.scenario import load_scenario
 
 
 @pytest.mark.parametrize("num_uavs", [1, 2, 3, 7, 10, 20])

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import save as st_save
 
-from common.model import ModelSpec, build_model, get_weights, predict_outage
-from common.modelfile import ModelFileError, ModelMeta, load_model, save_model
+from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage
+from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model, save_model
 
 
 def _meta(r: int = 3) -> ModelMeta:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.model import ModelSpec, build_model, get_weights
-from common.packing import PackingError, pack, unpack
+from uavfl.common.model import ModelSpec, build_model, get_weights
+from uavfl.common.packing import PackingError, pack, unpack
 
 
 def test_roundtrip_of_the_paper_model_is_exact_and_keeps_order() -> None:

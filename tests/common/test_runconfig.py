@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from common.runconfig import RoundConfig, RunSettings
+from uavfl.common.runconfig import RoundConfig, RunSettings
 
 
 def test_pyproject_app_config_matches_the_defaults() -> None:

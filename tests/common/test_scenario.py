@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from common.scenario import ScenarioError, load_scenario
+from uavfl.common.scenario import ScenarioError, load_scenario
 
 GOOD = """
 name = "tiny"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.scenario import load_scenario
-from common.truth import map_errors, near_gbs_mask
+from uavfl.common.scenario import load_scenario
+from uavfl.common.truth import map_errors, near_gbs_mask
 
 
 def test_near_gbs_mask_is_500_m_around_any_gbs() -> None:

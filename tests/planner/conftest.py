@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from plannertest_support import TrainedModels, derive_model, train_model  # noqa: E402
 
-from planner.outage_map import OutageMap, build_map, disks_outage_fn  # noqa: E402
+from uavfl.planner.outage_map import OutageMap, build_map, disks_outage_fn  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -17,9 +17,7 @@ import httpx
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
-# The `uavfl` entry point exactly as the console script runs it (`python -m common.cli` would
-# make common.cli.UserError a different class from the one the subcommands raise).
-UAVFL = [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())"]
+UAVFL = [sys.executable, "-m", "uavfl"]
 TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model load stays ~1 s
 
 
@@ -27,10 +25,10 @@ def train_model(path: Path, round_: int = 1, steps: int = 150, seed: int = 0) ->
     """Fit an OutageNet to the paper scenario's 50 x 50 truth grid (soft labels, Adam) and save."""
     import torch
 
-    from common.model import ModelSpec, build_model, get_weights, predict_outage
-    from common.modelfile import ModelMeta, save_model
-    from common.scenario import load_scenario
-    from common.truth import truth_grid
+    from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage
+    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import truth_grid
 
     scn = load_scenario()
     truth = truth_grid(scn, n=50, draws=500)
@@ -62,8 +60,8 @@ def derive_model(src: Path, dst: Path, round_: int, outage_logit_shift: float) -
     """A second, different model without a second training: shift the outage logit."""
     from dataclasses import replace
 
-    from common.model import get_weights
-    from common.modelfile import load_model, save_model
+    from uavfl.common.model import get_weights
+    from uavfl.common.modelfile import load_model, save_model
 
     model, meta = load_model(src)
     w = get_weights(model)

@@ -14,11 +14,11 @@ import pytest
 from fastapi.testclient import TestClient
 from plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
 
-from common.model import predict_outage
-from common.modelfile import load_model
-from planner.model_store import ModelStore
-from planner.service import STATIC_DIR, create_app
-from planner.settings import Settings
+from uavfl.common.model import predict_outage
+from uavfl.common.modelfile import load_model
+from uavfl.planner.model_store import ModelStore
+from uavfl.planner.service import STATIC_DIR, create_app
+from uavfl.planner.settings import Settings
 
 MAX_BATCH = 50
 

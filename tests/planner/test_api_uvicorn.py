@@ -24,8 +24,8 @@ from plannertest_support import (
     run_server,
 )
 
-from common.model import predict_outage
-from common.modelfile import load_model
+from uavfl.common.model import predict_outage
+from uavfl.common.modelfile import load_model
 
 
 @pytest.fixture(scope="module")

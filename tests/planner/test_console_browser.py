@@ -516,7 +516,7 @@ def test_narrow_window_has_no_horizontal_scroll(browser: Browser) -> None:
 
 def test_page_follows_a_newer_model(page: Browser, service: Service) -> None:
     """Runs late in this module: swaps the served model, so later tests must not need the map."""
-    from common.modelfile import atomic_write_bytes, load_model
+    from uavfl.common.modelfile import atomic_write_bytes, load_model
 
     old = page.by_id("model-version").text
     old_pixels = page.js("return document.getElementById('map').toDataURL()")

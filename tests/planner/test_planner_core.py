@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from planner.core import FEASIBILITY_MARGIN, PlanFailure, Planner
-from planner.geometry import path_length
-from planner.outage_map import OutageMap
-from planner.reference import reference_path
-from planner.rrt import RRTConfig
+from uavfl.planner.core import FEASIBILITY_MARGIN, PlanFailure, Planner
+from uavfl.planner.geometry import path_length
+from uavfl.planner.outage_map import OutageMap
+from uavfl.planner.reference import reference_path
+from uavfl.planner.rrt import RRTConfig
 
 STEP = 25.0
 # Small paper-mode cap so the literal algorithm stays quick in tests (it is slow by design).

@@ -19,7 +19,7 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "common.cli",
+        "uavfl",
         "demo",
         "--uavs",
         "2",
@@ -61,7 +61,7 @@ def test_demo_infeasible_pair_says_what_to_ask_for(tmp_path: Path) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "common.cli",
+        "uavfl",
         "demo",
         "--uavs",
         "1",

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from safetensors import safe_open
 
-from common.modelfile import load_model
-from common.runconfig import RunSettings
-from server.launcher import LaunchError, LocalFederation, train_local
+from uavfl.common.modelfile import load_model
+from uavfl.common.runconfig import RunSettings
+from uavfl.server.launcher import LaunchError, LocalFederation, train_local
 
 pytestmark = pytest.mark.federation
 
@@ -145,7 +145,7 @@ def test_flower_superexec_gives_the_same_model(
 def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
-    from server.launcher import _descendants
+    from uavfl.server.launcher import _descendants
 
     out = tmp_path / "exec-lost"
     rs = _fault_settings(out, uavs=3, rounds=3, min_uavs=2, timeout=15.0)
@@ -157,7 +157,7 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
             node = next(p for p in feds[0].uav_procs() if p.uav_id == 1)
             for pid in _descendants(node.popen.pid):
                 with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                    if b"client.executor" in fh.read():
+                    if b"uavfl.client.executor" in fh.read():
                         os.kill(pid, signal.SIGKILL)
                         killed.append(pid)
             node.popen.wait(timeout=30)  # the node notices and ends itself
@@ -225,7 +225,7 @@ def test_cli_train_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "common.cli",
+        "uavfl",
         "train",
         "--uavs",
         "2",

@@ -28,8 +28,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def _uavfl(args: list[str], timeout: float) -> subprocess.CompletedProcess[str]:
     """Run `uavfl ...` in its own session; on timeout the whole group is killed."""
     proc = subprocess.Popen(
-        # Not `-m common.cli`: run as __main__, its UserError would be a second class.
-        [sys.executable, "-c", "import sys; from common.cli import main; sys.exit(main())", *args],
+        [sys.executable, "-m", "uavfl", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -10,13 +10,13 @@ from collections.abc import Sequence
 # subcommand -> module that defines `add_parser(subparsers)`; imported only when needed so
 # `uavfl --help` and `uavfl plan` stay fast (no torch, no flwr).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "train": ("server.cli_train", "train the global outage model with real Flower processes"),
-    "node": ("client.cli_node", "run one UAV: its UAV process and its Flower SuperNode"),
-    "submit": ("server.cli_submit", "submit a training run to a running SuperLink"),
-    "serve": ("planner.cli", "serve the planning API (and console) for a trained model"),
-    "plan": ("planner.cli_plan", "ask a running planning service for a path"),
-    "demo": ("server.cli_demo", "the main job end to end: train, serve, plan, draw"),
-    "reproduce": ("server.cli_reproduce", "reproduce the paper's figures and comparisons"),
+    "train": ("uavfl.server.cli_train", "train the global outage model with real Flower processes"),
+    "node": ("uavfl.client.cli_node", "run one UAV: its UAV process and its Flower SuperNode"),
+    "submit": ("uavfl.server.cli_submit", "submit a training run to a running SuperLink"),
+    "serve": ("uavfl.planner.cli", "serve the planning API (and console) for a trained model"),
+    "plan": ("uavfl.planner.cli_plan", "ask a running planning service for a path"),
+    "demo": ("uavfl.study.cli_demo", "the main job end to end: train, serve, plan, draw"),
+    "reproduce": ("uavfl.study.cli_reproduce", "reproduce the paper's figures and comparisons"),
 }
 
 
@@ -56,11 +56,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"uavfl {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    # Run through the importable module, so `common.cli.UserError` raised by subcommands is
-    # the class caught in main() (under `python -m`, this file is a second module, __main__).
-    from common.cli import main as _main
-
-    raise SystemExit(_main())

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from client.trainer import Trainer
-from client.uav import UAV
-from common.model import ModelSpec, build_model, get_weights
-from common.runconfig import RoundConfig, RunSettings
-from common.scenario import Scenario
+from uavfl.client.trainer import Trainer
+from uavfl.client.uav import UAV
+from uavfl.common.model import ModelSpec, build_model, get_weights
+from uavfl.common.runconfig import RoundConfig, RunSettings
+from uavfl.common.scenario import Scenario
 
 Weights = dict[str, np.ndarray]
 

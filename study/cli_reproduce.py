@@ -50,7 +50,7 @@ def _parse(kind: str, text: str) -> Any:
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
-    from server.reproduce import StudyConfig
+    from uavfl.study.reproduce import StudyConfig
 
     full = StudyConfig(out=Path("."), work=Path("."))
     quick = StudyConfig.quick_defaults(Path("."), Path("."))
@@ -102,8 +102,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    from common.cli import UserError
-    from server.reproduce import StudyConfig
+    from uavfl.cli import UserError
+    from uavfl.study.reproduce import StudyConfig
 
     out = Path(args.out).resolve()
     work = Path(args.work).resolve() if getattr(args, "work", None) else out / "runs"
@@ -131,9 +131,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.cli import UserError
-    from server.launcher import LaunchError
-    from server.reproduce import run_study
+    from uavfl.cli import UserError
+    from uavfl.server.launcher import LaunchError
+    from uavfl.study.reproduce import run_study
 
     cfg = config_from_args(args)
     try:

@@ -12,8 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from common.runconfig import RunSettings
-from server.cli_train import add_training_flags, settings_from_args
+from uavfl.common.runconfig import RunSettings
+from uavfl.server.cli_train import add_training_flags, settings_from_args
 
 # A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along
 # the southern chain of cells to GBS 14 (7.0, 1.0 km), ~7 km apart.
@@ -76,7 +76,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 
 
 def free_port() -> int:
-    from server.launcher import free_port as fp
+    from uavfl.server.launcher import free_port as fp
 
     return fp()
 
@@ -93,7 +93,7 @@ def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) ->
             [
                 sys.executable,
                 "-m",
-                "common.cli",
+                "uavfl",
                 "serve",
                 "--model",
                 str(model_dir),
@@ -136,14 +136,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from rich.table import Table
 
-    from common.cli import UserError
-    from common.model import predict_outage
-    from common.modelfile import load_model
-    from common.scenario import load_scenario
-    from common.truth import grid_axes
-    from server.figures import save_map_with_path
-    from server.launcher import LaunchError, train_local
-    from server.progress import RoundProgress
+    from uavfl.cli import UserError
+    from uavfl.common.model import predict_outage
+    from uavfl.common.modelfile import load_model
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import grid_axes
+    from uavfl.study.figures import save_map_with_path
+    from uavfl.server.launcher import LaunchError, train_local
+    from uavfl.server.progress import RoundProgress
 
     base = PAPER_SETTINGS if args.paper else DEMO_SETTINGS
     rs = settings_from_args(args, base=base)

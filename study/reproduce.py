@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from common.runconfig import OPTIMIZERS, RunSettings
-from common.scenario import Scenario
+from uavfl.common.runconfig import OPTIMIZERS, RunSettings
+from uavfl.common.scenario import Scenario
 
 ENGINES = ("simulation", "inprocess")
 FIG5_P0S = (0.4, 0.05, 0.30)
@@ -186,8 +186,8 @@ def train_curve(
     scn: Scenario, rs: RunSettings, engine: str, label: str, rep: Reporter
 ) -> tuple[Curve, Any]:
     """One training (Flower simulation runtime or in-process); returns its curve and weights."""
-    from common.modelfile import load_model
-    from server.launcher import train_local
+    from uavfl.common.modelfile import load_model
+    from uavfl.server.launcher import train_local
 
     desc = f"{label}: U={rs.num_uavs} H={rs.local_steps} R={rs.num_server_rounds} ({engine})"
     with rep.task(desc, rs.num_server_rounds) as adv:
@@ -199,11 +199,11 @@ def train_curve(
                 on_event=lambda m: rep.say(f"  [dim]{m}[/]"),
             )
             model, _meta = load_model(Path(rs.out_dir) / "global_model.safetensors")
-            from common.model import get_weights
+            from uavfl.common.model import get_weights
 
             curve = Curve(label, [float(r["train_loss"]) for r in res.rows], engine, res.rows)
             return curve, get_weights(model)
-        from server import emulate
+        from uavfl.study import emulate
 
         tr = emulate.federated(scn, rs, Path(rs.out_dir), on_round=lambda _r: adv(1))
         return Curve(label, tr.losses, engine), tr.weights
@@ -213,7 +213,7 @@ def train_curve(
 
 
 def predict(spec: Any, weights: dict[str, np.ndarray], xy: np.ndarray) -> np.ndarray:
-    from common.model import build_model, predict_outage, set_weights
+    from uavfl.common.model import build_model, predict_outage, set_weights
 
     model = build_model(spec)
     set_weights(model, weights)
@@ -227,7 +227,7 @@ def errors_outside(
     pred: np.ndarray, truth: np.ndarray, masks: Sequence[np.ndarray]
 ) -> dict[str, float]:
     """Mean over UAVs u of the errors over the points outside u's own mission area."""
-    from common.truth import map_errors
+    from uavfl.common.truth import map_errors
 
     per = [map_errors(pred[m], truth[m]) for m in masks if m.any()]
     return {k: float(np.mean([e[k] for e in per])) for k in ERR_KEYS}
@@ -250,9 +250,9 @@ def compare_training(
     rep: Reporter,
 ) -> tuple[list[ErrRow], dict[str, Any]]:
     """FL vs centralised vs local-only (same data streams, seeds and SGD step counts)."""
-    from common.flight import mission_areas
-    from common.truth import map_errors
-    from server import emulate
+    from uavfl.common.flight import mission_areas
+    from uavfl.common.truth import map_errors
+    from uavfl.study import emulate
 
     pts = truth.points
     t = truth.outage.ravel()
@@ -334,9 +334,9 @@ def truth_pairs(
 
 
 def build_planner(spec: Any, weights: dict[str, np.ndarray], scn: Scenario, raster_m: float) -> Any:
-    from common.model import build_model, set_weights
-    from planner.core import Planner
-    from planner.outage_map import build_map, model_outage_fn
+    from uavfl.common.model import build_model, set_weights
+    from uavfl.planner.core import Planner
+    from uavfl.planner.outage_map import build_map, model_outage_fn
 
     model = build_model(spec)
     set_weights(model, weights)
@@ -368,8 +368,8 @@ def plan_and_check(
     budget_s: float,
 ) -> PathOutcome:
     """Plan on the learned map at plan_p0; check every waypoint's TRUE outage (Monte Carlo)."""
-    from common.channel import outage_monte_carlo
-    from planner.core import PlanFailure
+    from uavfl.common.channel import outage_monte_carlo
+    from uavfl.planner.core import PlanFailure
 
     try:
         res = planner.plan(start, goal, plan_p0, mode="fast", seed=seed, budget_s=budget_s)
@@ -471,10 +471,10 @@ def final_loss(losses: Sequence[float], k: int = 3) -> float:
 
 def run_study(cfg: StudyConfig) -> Path:
     """Train, compare, plan, draw; returns the report path. Every number is computed here."""
-    from common.flight import mission_areas
-    from common.scenario import load_scenario
-    from common.truth import truth_grid
-    from server import figures
+    from uavfl.common.flight import mission_areas
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import truth_grid
+    from uavfl.study import figures
 
     rep = Reporter()
     t_start = time.monotonic()
@@ -490,7 +490,7 @@ def run_study(cfg: StudyConfig) -> Path:
     # --- the main federation (Fig. 2b, the comparison table, the planner's model)
     rs_main = run_settings(cfg, cfg.num_uavs, cfg.local_steps, cfg.rounds, cfg.work / "fl-main")
     main_curve, fl_w = train_curve(scn, rs_main, cfg.fl_engine, "main federation", rep)
-    from server.emulate import _init
+    from uavfl.study.emulate import _init
 
     spec = _init(scn, rs_main)[0].spec
     learned = predict(spec, fl_w, truth.points).reshape(truth.outage.shape)

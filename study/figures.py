@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common.scenario import Scenario  # noqa: E402
+from uavfl.common.scenario import Scenario  # noqa: E402
 
 KM = 1000.0
 

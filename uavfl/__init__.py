@@ -1,0 +1,1 @@
+"""uavfl: federated radio mapping and connectivity-aware path planning for cellular UAVs."""
