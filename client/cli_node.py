@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uavfl.client.executor import EXECUTORS
+from uavfl.common.flower import EXECUTORS
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -73,20 +73,17 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     p.set_defaults(func=run)
 
 
-def supernode_command(args: argparse.Namespace) -> list[str]:
-    exe = Path(sys.executable).with_name("flower-supernode")
-    node_config = (
-        f"uav-id={args.uav_id} num-uavs={args.num_uavs} "
-        f"data-dir={_toml_str(str(Path(args.data_dir).resolve()))}"
-    )
+def supernode_command(args: argparse.Namespace, node_config: Path) -> list[str]:
+    from uavfl.common.flower import flower_bin
+
     cmd = [
-        str(exe) if exe.exists() else "flower-supernode",
+        flower_bin("flower-supernode"),
         "--superlink",
         args.superlink,
         "--port",
         str(args.port),
         "--node-config",
-        node_config,
+        str(node_config),
     ]
     if args.executor == "warm":
         cmd += ["--isolation", "process", "--host", "127.0.0.1"]
@@ -97,6 +94,16 @@ def supernode_command(args: argparse.Namespace) -> list[str]:
     else:
         cmd.append("--insecure")
     return cmd
+
+
+def write_node_config(args: argparse.Namespace, data_dir: Path) -> Path:
+    """The SuperNode's node config as a TOML file (any path quotes correctly; Flower reads it)."""
+    import tomli_w
+
+    path = data_dir / "node-config.toml"
+    doc = {"uav-id": args.uav_id, "num-uavs": args.num_uavs, "data-dir": str(data_dir.resolve())}
+    path.write_text(tomli_w.dumps(doc))
+    return path
 
 
 def executor_command(args: argparse.Namespace) -> list[str]:
@@ -112,28 +119,24 @@ def executor_command(args: argparse.Namespace) -> list[str]:
     ]
 
 
-def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 def run(args: argparse.Namespace) -> int:
-    from uavfl.client.dataset import DataLogError
     from uavfl.client.worker import serve
-    from uavfl.cli import UserError
-    from uavfl.common.procenv import flower_env
-    from uavfl.common.scenario import ScenarioError, load_scenario
+    from uavfl.common.errors import ConfigError
+    from uavfl.common.flower import flower_env
+    from uavfl.common.scenario import load_scenario
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if not 0 <= args.uav_id < args.num_uavs:
-        raise UserError(f"--uav-id {args.uav_id} must be in [0, {args.num_uavs})")
+        raise ConfigError(f"--uav-id {args.uav_id} must be in [0, {args.num_uavs})")
     if args.auth_supernode_private_key and not args.root_certificates:
-        raise UserError("--auth-supernode-private-key needs TLS: give --root-certificates too")
-    try:
-        scn = load_scenario(args.scenario or None)
-    except ScenarioError as err:
-        raise UserError(str(err)) from None
+        raise ConfigError("--auth-supernode-private-key needs TLS: give --root-certificates too")
+    scn = load_scenario(args.scenario or None)
     data_dir = Path(args.data_dir)
-    data_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--data-dir {data_dir}: cannot create it ({err.strerror})") from None
+    node_config = write_node_config(args, data_dir)
     ready = data_dir / "worker.ready"
     ready.unlink(missing_ok=True)
     children: list[subprocess.Popen[bytes]] = []
@@ -155,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
                 return
             time.sleep(0.05)
         env = flower_env(FLWR_SUPEREXEC_TASK_POLL_INTERVAL=str(args.exec_poll_interval))
-        named = [("SuperNode", supernode_command(args))]
+        named = [("SuperNode", supernode_command(args, node_config))]
         if args.executor == "warm":
             named.append(("ClientApp executor", executor_command(args)))
         for _name, cmd in named:
@@ -182,8 +185,6 @@ def run(args: argparse.Namespace) -> int:
             ready_file=ready,
             keep_updates=args.keep_updates,
         )
-    except DataLogError as err:
-        raise UserError(str(err)) from None
     finally:
         stopping.set()
         ready.unlink(missing_ok=True)

@@ -9,13 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.errors import DataLogError
 from uavfl.common.modelfile import atomic_write_bytes
 
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
-
-
-class DataLogError(RuntimeError):
-    """The data folder belongs to another UAV/run or is damaged."""
 
 
 class DataLog:

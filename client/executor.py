@@ -6,7 +6,14 @@ is most of a round. This executor speaks the same Runtime API to a SuperNode sta
 `--isolation process` (Flower's mode for an externally run executor) and performs the steps
 of `flwr-clientapp` for each task, but stays alive between tasks, keeping the installed FAB
 and the loaded ClientApp. Flower's own functions do the protocol work (acquire task, pull task
-input, push reply, push task output, heartbeats); no Flower code is modified.
+input, push reply, push task output, heartbeats); no Flower code is modified. Those functions
+are Flower internals: all of them come from client/flower_internals.py, which mirrors Flower
+1.42.0 and refuses any other version (`main` exits 2 with a one-line message naming
+`--executor flower`); this module imports them only when it runs.
+
+The Runtime API is plain HTTP on 127.0.0.1 by default; with `--root-certificates CA` the
+executor speaks HTTPS to a SuperNode started with `--ssl-certfile/--ssl-keyfile/--ssl-ca-certfile`
+(a certificate valid for the Runtime API address) and verifies it against CA.
 
 Deviations from `flwr-clientapp`, on purpose: no runtime dependency installation (uavfl runs
 with it disabled), no telemetry event, and a failing ClientApp is reported as a failed task
@@ -24,10 +31,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-_LOG = logging.getLogger("uavfl.executor")
+from uavfl.common.errors import UnsupportedFlowerError
 
-# Who runs a UAV's ClientApp: this executor, or Flower's SuperExec (a process per message).
-EXECUTORS = ("warm", "flower")
+_LOG = logging.getLogger("uavfl.executor")
 
 
 class WarmExecutor:
@@ -56,21 +62,16 @@ class WarmExecutor:
     # -- Runtime API clients -------------------------------------------------------------
     def _client(self, token: str | None, component: str) -> tuple[Any, Any]:
         """A Runtime API client (and its retry invoker) as Flower's own processes build it."""
-        from flwr.supercore.interceptors import (
-            RuntimeTokenHttpInterceptor,
-            RuntimeVersionHttpInterceptor,
-        )
-        from flwr.supercore.retry import make_simple_http_retry_invoker
-        from flwr.supercore.runtime import RuntimeHttpClient
+        from uavfl.client import flower_internals as fi
 
-        interceptors: list[Any] = [RuntimeVersionHttpInterceptor(component_name=component)]
+        interceptors: list[Any] = [fi.RuntimeVersionHttpInterceptor(component_name=component)]
         if token is not None:
-            interceptors.append(RuntimeTokenHttpInterceptor(token))
-        invoker = make_simple_http_retry_invoker()
+            interceptors.append(fi.RuntimeTokenHttpInterceptor(token))
+        invoker = fi.make_simple_http_retry_invoker()
         if self.stop_event.is_set():
             invoker.max_tries = 1
         self._invokers.add(invoker)
-        client = RuntimeHttpClient.from_server_address(
+        client = fi.RuntimeHttpClient.from_server_address(
             server_address=self.address,
             insecure=self._certs is None,
             root_certificates=self._certs,
@@ -88,11 +89,10 @@ class WarmExecutor:
     # -- main loop -----------------------------------------------------------------------
     def poll_once(self) -> bool:
         """Ask the SuperNode for one ClientApp task and run it; True if there was one."""
-        from flwr.proto.runtime_pb2 import AcquireTaskRequest
-        from flwr.supercore.constant import TaskType
+        from uavfl.client import flower_internals as fi
 
         res = self._control.AcquireTask(
-            AcquireTaskRequest(supported_task_types=[TaskType.CLIENT_APP.value])
+            fi.AcquireTaskRequest(supported_task_types=[fi.TaskType.CLIENT_APP.value])
         )
         if not (res.HasField("task") and res.token):
             return False
@@ -115,32 +115,25 @@ class WarmExecutor:
     # -- one task: the steps of flwr-clientapp ----------------------------------------------
     def run_task(self, token: str) -> None:
         """Pull the task's message, run the ClientApp, push its reply and the task's status."""
-        from flwr.app import Message
-        from flwr.app.error import Error
-        from flwr.clientapp.client_app import LoadClientAppError
-        from flwr.common.constant import ErrorCode, SubStatus
-        from flwr.supercore.heartbeat import HeartbeatSender
-        from flwr.supernode.runtime.run_clientapp import (
-            pull_task_input,
-            push_message,
-            push_task_output,
-        )
+        from flwr.app import Error, Message
+
+        from uavfl.client import flower_internals as fi
 
         client, invoker = self._client(token=token, component="flwr-clientapp")
-        heartbeat = HeartbeatSender(_heartbeat_fn(client))
+        heartbeat = fi.HeartbeatSender(fi.task_heartbeat_fn(client))
         message = reply = context = None
-        sub_status, details = SubStatus.FAILED, "ClientApp task failed due to unknown reason"
+        sub_status, details = fi.SubStatus.FAILED, "ClientApp task failed due to unknown reason"
         try:
             heartbeat.start()
-            message, context, run, fab = pull_task_input(client)
+            message, context, run, fab = fi.pull_task_input(client)
             app = self._load_app(run.fab_id, run.fab_version, fab.hash_str, fab.content)
             reply = app(message=message, context=context)
-            sub_status, details = SubStatus.COMPLETED, ""
+            sub_status, details = fi.SubStatus.COMPLETED, ""
         except Exception as ex:  # the task fails, the executor keeps serving
-            code = ErrorCode.CLIENT_APP_RAISED_EXCEPTION
+            code = fi.ErrorCode.CLIENT_APP_RAISED_EXCEPTION
             reason = f"{type(ex)}:<'{ex}'>"
-            if isinstance(ex, LoadClientAppError):
-                code = ErrorCode.LOAD_CLIENT_APP_EXCEPTION
+            if isinstance(ex, fi.LoadClientAppError):
+                code = fi.ErrorCode.LOAD_CLIENT_APP_EXCEPTION
                 reason = "An exception was raised when attempting to load `ClientApp`"
             _LOG.error("ClientApp raised an exception", exc_info=ex)
             details = reason
@@ -149,54 +142,31 @@ class WarmExecutor:
         finally:
             try:
                 if reply is not None and context is not None:
-                    push_message(client, reply, context)
+                    fi.push_message(client, reply, context)
             except Exception as ex:
                 _LOG.error("failed to push the reply message", exc_info=ex)
-                sub_status, details = SubStatus.FAILED, f"push failed: {ex}"
-            push_task_output(client=client, context=context, sub_status=sub_status, details=details)
+                sub_status, details = fi.SubStatus.FAILED, f"push failed: {ex}"
+            fi.push_task_output(
+                client=client, context=context, sub_status=sub_status, details=details
+            )
             if heartbeat.is_running:
                 heartbeat.stop()
             client.close()
             self._invokers.discard(invoker)
         self.tasks += 1
-        self.failed += sub_status != SubStatus.COMPLETED
+        self.failed += sub_status != fi.SubStatus.COMPLETED
 
     def _load_app(self, fab_id: str, fab_version: str, fab_hash: str, content: bytes) -> Any:
         """Install the FAB and load its ClientApp once per FAB; later tasks reuse the object."""
         key = (fab_id, fab_version, fab_hash)
         if key not in self._apps:
-            from flwr.cli.install import install_from_fab
-            from flwr.clientapp.utils import get_load_client_app_fn
-            from flwr.common.config import get_project_dir
+            from uavfl.client import flower_internals as fi
 
-            if not get_project_dir(fab_id, fab_version, fab_hash).is_dir():
-                install_from_fab(content, skip_prompt=True)
-            load = get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
+            if not fi.get_project_dir(fab_id, fab_version, fab_hash).is_dir():
+                fi.install_from_fab(content, skip_prompt=True)
+            load = fi.get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
             self._apps[key] = load(fab_id, fab_version, fab_hash)
         return self._apps[key]
-
-
-def _heartbeat_fn(client: Any) -> Any:
-    """Flower's task heartbeat, except that a refused one is logged instead of killing us."""
-    import httpx
-    from flwr.proto.runtime_pb2 import SendTaskHeartbeatRequest
-
-    req = SendTaskHeartbeatRequest()
-
-    def fn() -> bool:
-        try:
-            res = client.SendTaskHeartbeat(req)
-        except httpx.TransportError:
-            return False
-        except httpx.HTTPStatusError as err:
-            if err.response.status_code in (503, 504):
-                return False
-            raise
-        if not res.success:
-            _LOG.warning("the SuperNode no longer knows this task (heartbeat refused)")
-        return True
-
-    return fn
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -207,11 +177,23 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument("--runtime-api-address", required=True, help="SuperNode's Runtime API")
-    ap.add_argument("--root-certificates", type=Path, default=None, help="CA for a TLS Runtime API")
+    ap.add_argument(
+        "--root-certificates",
+        type=Path,
+        default=None,
+        help="CA certificate of a TLS Runtime API (SuperNode started with --ssl-certfile)",
+    )
     ap.add_argument("--poll-min", type=float, default=0.02, help="first poll delay after a task, s")
     ap.add_argument("--poll-max", type=float, default=0.25, help="longest poll delay when idle, s")
     ap.add_argument("--parent-pid", type=int, default=None, help="exit when this process exits")
     args = ap.parse_args(argv)
+    try:  # Flower internals: only under the Flower version they mirror
+        from uavfl.client import flower_internals
+
+        flower_internals.require_supported_flower()
+    except UnsupportedFlowerError as err:
+        print(f"executor: {err}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
         ex = WarmExecutor(

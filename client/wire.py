@@ -18,13 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.errors import WireError
+
 MAX_FRAME = 64 * 1024 * 1024
 SOCKET_NAME = "uav.sock"
 KEY_NAME = "uav.key"
-
-
-class WireError(RuntimeError):
-    """The UAV worker is unreachable or answered with an error."""
 
 
 def send(conn: Connection, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:

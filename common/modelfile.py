@@ -16,15 +16,12 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
+from uavfl.common.errors import ModelFileError
 from uavfl.common.model import ModelSpec, OutageNet, build_model, set_weights
 
 FORMAT = "uavfl-outage-model"
 FORMAT_VERSION = "1"
 MAX_FILE_BYTES = 64 * 1024 * 1024
-
-
-class ModelFileError(ValueError):
-    """A model file is missing, corrupt, foreign or inconsistent."""
 
 
 @dataclass(frozen=True)

@@ -14,12 +14,10 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from uavfl.common.errors import PackingError
+
 FLAT_KEY = "flat"  # the ArrayRecord key of the packed weights
 LAYOUT_KEY = "weight-layout"  # the ConfigRecord key of the layout string
-
-
-class PackingError(ValueError):
-    """A flat vector and its layout do not fit together."""
 
 
 def pack(weights: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str]:

@@ -2,65 +2,88 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
+from importlib import resources
 from typing import Any
 
+from uavfl.common.errors import ConfigError
 from uavfl.common.model import ENCODINGS, ModelSpec
+from uavfl.common.options import Option, add_config_flag, add_options, build, coerce, merged
 
 LR_SCHEDULES = ("constant", "cosine")
 OPTIMIZERS = ("sgd", "momentum", "adam")
+
+
+def app_config_defaults() -> dict[str, Any]:
+    """The one table of run-config defaults: `[tool.flwr.app.config]` of uavfl's pyproject.toml.
+
+    The package ships the project's pyproject.toml as `uavfl/common/project.toml` (a symlink
+    in the checkout, a copy in a wheel), so an installed uavfl reads the same table that
+    `flwr run` reads; nothing is copied into code.
+    """
+    text = resources.files("uavfl.common").joinpath("project.toml").read_text()
+    return dict(tomllib.loads(text)["tool"]["flwr"]["app"]["config"])
+
+
+_D = app_config_defaults()
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Per-round local training settings (sent by the server each round)."""
 
-    local_steps: int = 10
-    batch_size: int = 500
-    learning_rate: float = 0.05
-    optimizer: str = "sgd"
-    momentum: float = 0.9
+    local_steps: int = _D["local-steps"]
+    batch_size: int = _D["batch-size"]
+    learning_rate: float = _D["learning-rate"]
+    optimizer: str = _D["optimizer"]
+    momentum: float = _D["momentum"]
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+            raise ConfigError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
         if self.local_steps < 1 or self.batch_size < 1 or not self.learning_rate > 0:
-            raise ValueError("local_steps, batch_size and learning_rate must be positive")
+            raise ConfigError("local_steps, batch_size and learning_rate must be positive")
 
 
 @dataclass(frozen=True)
 class RunSettings:
-    """Every key of [tool.flwr.app.config]; dashes in the TOML, underscores here."""
+    """Every key of [tool.flwr.app.config]; dashes in the TOML, underscores here.
 
-    num_uavs: int = 10
-    num_server_rounds: int = 3
-    min_uavs: int = 1
-    local_steps: int = 10
-    batch_size: int = 500
-    learning_rate: float = 0.003
-    lr_schedule: str = "cosine"
-    lr_final: float = 0.0003
-    optimizer: str = "adam"
-    momentum: float = 0.9
-    encoding: str = "fourier"
-    fourier_features: int = 64
-    fourier_scale: float = 1.5
-    measurements_per_round: int = 500
-    seed: int = 0
-    scenario: str = ""
-    out_dir: str = "runs/latest"
-    save_every: int = 1
-    eval_grid: int = 40
-    eval_draws: int = 1000
-    round_timeout: float = 120.0
-    node_wait_timeout: float = 120.0
+    Defaults are read from that table (`app_config_defaults`); a key added there without a
+    field here (or the reverse) fails at import.
+    """
+
+    num_uavs: int = _D["num-uavs"]
+    num_server_rounds: int = _D["num-server-rounds"]
+    min_uavs: int = _D["min-uavs"]
+    local_steps: int = _D["local-steps"]
+    batch_size: int = _D["batch-size"]
+    learning_rate: float = _D["learning-rate"]
+    lr_schedule: str = _D["lr-schedule"]
+    lr_final: float = _D["lr-final"]
+    optimizer: str = _D["optimizer"]
+    momentum: float = _D["momentum"]
+    encoding: str = _D["encoding"]
+    fourier_features: int = _D["fourier-features"]
+    fourier_scale: float = _D["fourier-scale"]
+    measurements_per_round: int = _D["measurements-per-round"]
+    seed: int = _D["seed"]
+    scenario: str = _D["scenario"]
+    out_dir: str = _D["out-dir"]
+    save_every: int = _D["save-every"]
+    eval_grid: int = _D["eval-grid"]
+    eval_draws: int = _D["eval-draws"]
+    round_timeout: float = _D["round-timeout"]
+    node_wait_timeout: float = _D["node-wait-timeout"]
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
             if not cond:
-                raise ValueError(msg)
+                raise ConfigError(msg)
 
         need(self.num_uavs >= 1, "num-uavs must be >= 1")
         need(self.num_server_rounds >= 1, "num-server-rounds must be >= 1")
@@ -79,15 +102,15 @@ class RunSettings:
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any]) -> RunSettings:
-        """From a Flower run config (dashed keys); unknown keys are an error."""
-        known = {f.name: f for f in fields(cls)}
+        """From a Flower run config (dashed keys); unknown keys and wrong types are errors."""
+        known = {f.name for f in fields(cls)}
+        defaults = cls()
         kwargs: dict[str, Any] = {}
         for key, value in cfg.items():
             name = key.replace("-", "_")
             if name not in known:
-                raise ValueError(f"unknown run-config key {key!r}")
-            typ = type(getattr(cls(), name))
-            kwargs[name] = typ(value)
+                raise ConfigError(f"unknown run-config key {key!r}")
+            kwargs[name] = coerce(key, value, getattr(defaults, name))
         return cls(**kwargs)
 
     def to_run_config(self) -> dict[str, Any]:
@@ -145,3 +168,59 @@ class RoundConfig:
         return cls(
             ModelSpec(**spec_kw), TrainConfig(**train_kw), int(cfg["measurements-per-round"])
         )
+
+
+def _check_table() -> None:
+    """The dataclass and the pyproject table name the same keys (a drift fails at import)."""
+    names = {f.name.replace("_", "-") for f in fields(RunSettings)}
+    if names != set(_D):
+        raise ConfigError(
+            f"[tool.flwr.app.config] and RunSettings disagree: {sorted(names ^ set(_D))}"
+        )
+
+
+_check_table()
+
+
+# The run-config keys `uavfl train`, `submit` and `demo` expose as flags (defaults: the table).
+TRAIN_OPTIONS: tuple[Option, ...] = (
+    Option("num-uavs", "--uavs", "number of UAVs U (one process each)", "U"),
+    Option("num-server-rounds", "--rounds", "federated rounds R", "R"),
+    Option("local-steps", "--local-steps", "local SGD steps H per round", "H"),
+    Option("min-uavs", "--min-uavs", "rounds go on while at least this many UAVs answer", "N"),
+    Option("batch-size", "--batch-size", "mini-batch size", "N"),
+    Option("learning-rate", "--lr", "learning rate (first round)", "LR"),
+    Option("lr-schedule", "--lr-schedule", "constant | cosine (down to --lr-final)", "NAME"),
+    Option("lr-final", "--lr-final", "last-round learning rate of the cosine schedule", "LR"),
+    Option("optimizer", "--optimizer", "sgd (the paper's) | momentum | adam", "NAME"),
+    Option("momentum", "--momentum", "momentum of the momentum optimizer", "BETA"),
+    Option("encoding", "--encoding", "input encoding: none (the paper's) | fourier", "NAME"),
+    Option("fourier-features", "--fourier-features", "number of Fourier frequencies", "N"),
+    Option("fourier-scale", "--fourier-scale", "std of the Fourier frequencies (per area/2)", "S"),
+    Option("measurements-per-round", "--measurements", "new measurements per UAV per round", "N"),
+    Option("seed", "--seed", "seed of model init, flights and fading", "N"),
+    Option("scenario", "--scenario", "scenario TOML file ('' = the embedded paper-18)", "FILE"),
+    Option("out-dir", "--out", "output folder (must not hold a run yet)", "DIR"),
+    Option("save-every", "--save-every", "keep a model file every k rounds (latest always)", "K"),
+    Option("eval-grid", "--eval-grid", "ground-truth grid n (n x n points) for the MAE", "N"),
+    Option("eval-draws", "--eval-draws", "Monte Carlo draws per ground-truth point", "N"),
+    Option("round-timeout", "--round-timeout", "seconds to wait for the UAVs per round", "S"),
+    Option("node-wait-timeout", "--node-wait-timeout", "seconds to wait for the UAVs to join", "S"),
+)
+APP_CONFIG_TABLE = ("tool", "flwr", "app", "config")
+
+
+def add_training_options(parser: argparse.ArgumentParser) -> None:
+    """`--config FILE` plus one flag per run-config key."""
+    add_config_flag(parser, "run-config keys (as in [tool.flwr.app.config])")
+    add_options(parser, TRAIN_OPTIONS, RunSettings())
+
+
+def settings_from_args(args: argparse.Namespace, base: RunSettings | None = None) -> RunSettings:
+    """defaults (or `base`) < --config file < flags; errors name the key."""
+    current = base or RunSettings()
+    values = merged(current, TRAIN_OPTIONS, args, APP_CONFIG_TABLE)
+    if "num_uavs" in values and "min_uavs" not in values:
+        # Fewer UAVs than the default minimum: the minimum follows (asked for, it is checked).
+        values["min_uavs"] = min(current.min_uavs, values["num_uavs"])
+    return build(current, values)

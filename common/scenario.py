@@ -13,11 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.errors import ScenarioError
+
 DEFAULT_SCENARIO_NAME = "paper-18"
-
-
-class ScenarioError(ValueError):
-    """A scenario file is missing, malformed or physically meaningless."""
 
 
 @dataclass(frozen=True)

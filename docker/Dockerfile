@@ -1,14 +1,17 @@
 # uavfl image: SuperLink, UAV nodes (SuperNodes), the run submitter and the planner, from wheels.
 #
 # Build from the repository root after `scripts/build-wheels` (wheels/ holds the project and every
-# dependency, torch as the CPU build), so the build needs no network:
+# dependency, torch as the CPU build), so the build needs no network. The dependencies are the
+# versions of requirements/lock.txt, the lock that scripts/setup and CI install from:
+# wheels/requirements.txt pins each one (name==version) and wheels/ holds no other version.
 #   scripts/build-wheels && docker build -f docker/Dockerfile -t uavfl .
 # BASE_IMAGE is any Debian-like image with Python 3.11 and venv (default python:3.11-slim;
 # scripts/make-base-image makes one with debootstrap where no registry is reachable).
 ARG BASE_IMAGE=python:3.11-slim
 
 FROM ${BASE_IMAGE} AS build
-# The dependencies only: rebuilt when the requirements or dependency wheels change.
+# The dependencies only, every one pinned at its lock version: rebuilt when the requirements or
+# dependency wheels change.
 COPY wheels/requirements.txt wheels/*.whl /wheels/
 RUN set -eu; \
     python3 -m venv /opt/uavfl; \

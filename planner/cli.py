@@ -52,25 +52,16 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+    import socket
+
     from pydantic import ValidationError
 
-    from uavfl.cli import UserError
-    from uavfl.common.scenario import ScenarioError
-
-    names = (
-        "model",
-        "host",
-        "port",
-        "default_budget_s",
-        "max_budget_s",
-        "max_batch",
-        "raster_m",
-        "poll_s",
-        "scenario",
-    )
-    overrides = {k: getattr(args, k) for k in names if hasattr(args, k)}
+    from uavfl.common.errors import ConfigError
     from uavfl.planner.settings import Settings
 
+    # Flags that were given (unset ones are suppressed, so UAVFL_* variables still apply).
+    overrides = {k: v for k, v in vars(args).items() if k in Settings.model_fields}
     try:
         settings = Settings(**overrides)
     except ValidationError as err:
@@ -78,9 +69,15 @@ def run(args: argparse.Namespace) -> int:
             (f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "") + e["msg"]
             for e in err.errors()
         )
-        raise UserError(f"bad setting: {msgs}") from None
-    import logging
-
+        raise ConfigError(f"bad setting: {msgs}") from None
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((settings.host, settings.port))
+        except OSError as err:
+            raise ConfigError(
+                f"cannot listen on {settings.host}:{settings.port} ({err.strerror}): "
+                "pick another --port"
+            ) from None
     import uvicorn
 
     from uavfl.planner.service import create_app
@@ -88,10 +85,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
-    try:
-        app = create_app(settings)
-    except ScenarioError as err:
-        raise UserError(str(err)) from None
+    app = create_app(settings)
     print(
         f"uavfl serve: model {settings.model} on http://{settings.host}:{settings.port} "
         "(docs at /docs)",

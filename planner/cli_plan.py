@@ -37,25 +37,11 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     p.set_defaults(func=run)
 
 
-def _explain_422(detail: Any) -> str:
-    if isinstance(detail, dict):
-        out = f"{detail.get('reason')}: {detail.get('message')}"
-        if detail.get("min_feasible_p0") is not None:
-            out += f" (least feasible p0: {detail['min_feasible_p0']})"
-        return out
-    if isinstance(detail, list):
-        return "invalid request: " + "; ".join(
-            f"{d.get('field') or d.get('loc')}: {d.get('msg')}" for d in detail
-        )
-    return str(detail)
-
-
 def run(args: argparse.Namespace) -> int:
-    import httpx
     from rich.console import Console
-    from rich.table import Table
 
-    from uavfl.cli import UserError
+    from uavfl.common.errors import PlanFailure
+    from uavfl.planner.remote import plan_table, request_plan
 
     body: dict[str, Any] = {
         "start": args.start,
@@ -66,57 +52,15 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.budget is not None:
         body["time_budget_s"] = args.budget
-    url = args.url.rstrip("/") + "/plan"
     try:
-        r = httpx.post(url, json=body, timeout=args.timeout)
-    except httpx.ConnectError:
-        raise UserError(
-            f"cannot reach the planning service at {args.url}: is `uavfl serve` running there?"
-        ) from None
-    except httpx.TimeoutException:
-        raise UserError(
-            f"the planning service at {args.url} did not answer within {args.timeout:g} s"
-        ) from None
-    except httpx.HTTPError as err:
-        raise UserError(f"request to {url} failed: {err}") from None
-    try:
-        data = r.json()
-    except ValueError:
-        raise UserError(
-            f"{url} answered {r.status_code} with non-JSON content: is this a uavfl service?"
-        ) from None
-    if r.status_code == 422:
+        data = request_plan(args.url, body, args.timeout)
+    except PlanFailure as err:
         if args.json:
-            print(json.dumps(data, indent=2))
-        raise UserError(_explain_422(data.get("detail")))
-    if r.status_code == 503:
-        raise UserError(
-            f"the service has no model yet: {data.get('detail', {}).get('message', data)}"
-        )
-    if r.status_code != 200:
-        raise UserError(f"{url} answered {r.status_code}: {data}")
+            print(err.detail)
+        raise
     if args.json:
         print(json.dumps(data, indent=2))
         return 0
-    console = Console()
-    t = Table(title=f"path {tuple(args.start)} -> {tuple(args.goal)} at p0 = {args.p0:g}")
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    wp = data["waypoints"]
-    rows = [
-        ("waypoints", str(len(wp))),
-        ("length", f"{data['length_m']:.1f} m"),
-        ("flight time", f"{data['flight_time_s']:.1f} s"),
-        ("max outage", f"{data['max_outage']:.4f}"),
-        ("max step", f"{data['max_step_m']:.2f} m"),
-        ("mode", data["mode"]),
-        ("iterations", str(data["iterations"])),
-        ("planning time", f"{data['planning_ms']:.1f} ms"),
-        ("model", f"{data['model']['version']} (round {data['model']['round']})"),
-        ("first waypoints", ", ".join(f"({x:.0f}, {y:.0f})" for x, y in wp[:3])),
-        ("last waypoints", ", ".join(f"({x:.0f}, {y:.0f})" for x, y in wp[-3:])),
-    ]
-    for k, v in rows:
-        t.add_row(k, v)
-    console.print(t)
+    title = f"path {tuple(args.start)} -> {tuple(args.goal)} at p0 = {args.p0:g}"
+    Console().print(plan_table(data, title))
     return 0

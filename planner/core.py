@@ -288,17 +288,20 @@ def path_valid(
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel once, so no request pays for it."""
-    from uavfl.planner.outage_map import build_map, disks_outage_fn
+    """Compile (or load from numba's cache) the service's kernels once, so no request pays for
+    it: both RRT* modes, refinement, the hop-graph search and connectivity on a tiny raster."""
+    vals = np.full((30, 30), 0.1)
+    vals[:22, 12:16] = 0.9  # a wall to plan around
+    cell = 10.0
 
-    omap = build_map(
-        disks_outage_fn([(100.0, 100.0, 60.0), (200.0, 200.0, 90.0)]), 300.0, 300.0, 10.0
-    )
+    def fn(xy: np.ndarray) -> np.ndarray:
+        ix = np.clip((xy[:, 0] // cell).astype(np.int64), 0, vals.shape[1] - 1)
+        iy = np.clip((xy[:, 1] // cell).astype(np.int64), 0, vals.shape[0] - 1)
+        return vals[iy, ix]
+
+    omap = OutageMap(300.0, 300.0, vals, vals, fn)
     pl = Planner(omap, 25.0)
+    start, goal = (50.0, 50.0), (250.0, 50.0)
     for mode in MODES:
-        pl.plan((100.0, 100.0), (230.0, 230.0), 0.5, mode=mode, seed=1, budget_s=5.0)
-    free = omap.free_mask(0.5)
-    hop_path(free, pl.cell, pl.conn.offsets, (100.0, 100.0), (230.0, 230.0), 25.0)
-    from uavfl.planner.reference import reference_path
-
-    reference_path(free, pl.cell, (100.0, 100.0), (230.0, 230.0))
+        pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=5.0)
+    hop_path(omap.free_mask(0.5), pl.cell, pl.conn.offsets, start, goal, 25.0)

@@ -112,27 +112,3 @@ def model_outage_fn(model: object) -> OutageFn:
         return predict_outage(model, xy)  # type: ignore[arg-type]
 
     return fn
-
-
-def disks_outage_fn(
-    disks: list[tuple[float, float, float]], inside: float = 0.1, outside: float = 0.9
-) -> OutageFn:
-    """See below; `inside`/`outside` swapped gives disk-shaped obstacles."""
-    return _disks(disks, inside, outside)
-
-
-def _disks(disks: list[tuple[float, float, float]], inside: float, outside: float) -> OutageFn:
-    """A synthetic map with a known answer: `inside` in a union of disks, `outside` elsewhere.
-
-    A smooth ramp (about 1 m wide) keeps it a continuous function like a real model.
-    """
-    arr = np.asarray(disks, dtype=np.float64).reshape(-1, 3)
-
-    def fn(xy: np.ndarray) -> np.ndarray:
-        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        d = np.hypot(pts[:, None, 0] - arr[None, :, 0], pts[:, None, 1] - arr[None, :, 1])
-        signed = (d - arr[None, :, 2]).min(axis=1)  # < 0 inside the union
-        w = np.clip(0.5 + signed, 0.0, 1.0)
-        return inside + (outside - inside) * w
-
-    return fn

@@ -9,6 +9,8 @@ Only waypoints are constrained, so edges need no check.
 RRT* shrinking-radius rewiring with subtree cost propagation, goal bias, informed (ellipse)
 sampling once a solution exists, and a final shortcut/corner-cutting pass.
 
+Both run one skeleton (`_grow`: sample, nearest, steer, choose parent, add, connect the goal,
+rewire); the mode picks the sampling, steering and parent policies and whether edges are checked.
 Both are deterministic per seed: the iteration counts are fixed by the seed and the map, the
 clock only cuts a run short (the result says how many iterations were done).
 """
@@ -60,7 +62,112 @@ def _seed(seed: int) -> None:
 
 
 @njit
-def _fast_iterate(
+def _sample_uniform(width, length, gx, gy, goal_bias):  # type: ignore[no-untyped-def]
+    """paper: the goal with probability goal_bias (no draw when it is 0), else uniform."""
+    if goal_bias > 0.0 and np.random.random() < goal_bias:
+        return gx, gy
+    return np.random.random() * width, np.random.random() * length
+
+
+@njit
+def _sample_informed(free, cx, cy, width, length, gx, gy, goal_bias, best, ell):  # type: ignore[no-untyped-def]
+    """fast: goal bias until a solution exists, then samples in the ellipse of paths shorter than
+    `best` (ell = cmin, cos, sin, centre x, centre y); up to 30 tries for a free cell."""
+    qx = gx
+    qy = gy
+    if best < math.inf or np.random.random() >= goal_bias:
+        cmin, ca, sa, mx, my = ell
+        for _t in range(30):
+            if best < math.inf:
+                a = 0.5 * best
+                b = 0.5 * math.sqrt(max(best * best - cmin * cmin, 0.0))
+                r = math.sqrt(np.random.random())
+                th = 2.0 * math.pi * np.random.random()
+                ex = a * r * math.cos(th)
+                ey = b * r * math.sin(th)
+                qx = mx + ca * ex - sa * ey
+                qy = my + sa * ex + ca * ey
+                if qx < 0.0 or qx > width or qy < 0.0 or qy > length:
+                    continue
+            else:
+                qx = np.random.random() * width
+                qy = np.random.random() * length
+            if point_free(free, cx, cy, qx, qy):
+                break
+    return qx, qy
+
+
+@njit
+def _steer_point(free, cx, cy, x, y, dx, dy, d, reach):  # type: ignore[no-untyped-def]
+    """paper: at most one step towards the sample; the new point's cell must be connected."""
+    if d > reach:
+        dx *= reach / d
+        dy *= reach / d
+    tx = x + dx
+    ty = y + dy
+    return point_free(free, cx, cy, tx, ty), tx, ty
+
+
+@njit
+def _steer_edge(free, cx, cy, x, y, dx, dy, d, reach):  # type: ignore[no-untyped-def]
+    """fast: a long edge towards the sample, stopping before the first blocked cell."""
+    if d > reach:
+        dx *= reach / d
+        dy *= reach / d
+        d = reach
+    t = free_prefix(free, cx, cy, x, y, x + dx, y + dy)
+    if t < 0.0:
+        return False, x, y
+    if t <= 1.0:
+        t -= 0.25 * min(cx, cy) / d
+        if t * d < min(cx, cy):
+            return False, x, y
+        dx *= t
+        dy *= t
+    return True, x + dx, y + dy
+
+
+@njit
+def _parent_cheapest(px, py, cost, near, k, tx, ty, nn):  # type: ignore[no-untyped-def]
+    """paper: the cheapest near vertex (waypoints only are constrained: no edge check)."""
+    best_p = nn
+    best_c = cost[nn] + math.hypot(tx - px[nn], ty - py[nn])
+    for m in range(k):
+        j = near[m]
+        c = cost[j] + math.hypot(tx - px[j], ty - py[j])
+        if c < best_c:
+            best_c = c
+            best_p = j
+    return best_p, best_c
+
+
+@njit
+def _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn):  # type: ignore[no-untyped-def]
+    """fast: the cheapest near vertex with a free edge, checking edges cheapest first."""
+    best_p = nn
+    best_c = cost[nn] + math.hypot(tx - px[nn], ty - py[nn])
+    for m in range(k):
+        j = near[m]
+        cc[m] = cost[j] + math.hypot(tx - px[j], ty - py[j])
+    order = np.argsort(cc[:k])
+    for m in range(k):
+        j = near[order[m]]
+        c = cc[order[m]]
+        if c >= best_c - 1e-9:
+            break
+        if segment_free(free, cx, cy, px[j], py[j], tx, ty):
+            return j, c
+    return best_p, best_c
+
+
+@njit
+def _edge_ok(fast, free, cx, cy, ax, ay, bx, by):  # type: ignore[no-untyped-def]
+    return not fast or segment_free(free, cx, cy, ax, ay, bx, by)
+
+
+@njit
+def _grow(
+    fast,
     free,
     cx,
     cy,
@@ -68,7 +175,7 @@ def _fast_iterate(
     length,
     gx,
     gy,
-    eta,
+    reach,
     gamma,
     rmin,
     goal_bias,
@@ -88,16 +195,16 @@ def _fast_iterate(
     nbx,
     nby,
 ):  # type: ignore[no-untyped-def]
+    """n_iter RRT* iterations of either mode; returns the goal vertex (or -1)."""
     cap = px.shape[0]
-    sx = px[0]
-    sy = py[0]
-    cmin = math.hypot(gx - sx, gy - sy)
-    ang = math.atan2(gy - sy, gx - sx)
-    ca = math.cos(ang)
-    sa = math.sin(ang)
-    mx = 0.5 * (sx + gx)
-    my = 0.5 * (sy + gy)
-    cell = min(cx, cy)
+    ang = math.atan2(gy - py[0], gx - px[0])
+    ell = (
+        math.hypot(gx - px[0], gy - py[0]),
+        math.cos(ang),
+        math.sin(ang),
+        0.5 * (px[0] + gx),
+        0.5 * (py[0] + gy),
+    )
     cc = np.empty(near.shape[0])
     for _ in range(n_iter):
         n = meta[0]
@@ -105,112 +212,45 @@ def _fast_iterate(
             break
         meta[2] += 1
         gi = meta[1]
-        # --- sample: goal bias, then informed ellipse once a solution exists, else uniform
-        qx = gx
-        qy = gy
-        if gi >= 0 or np.random.random() >= goal_bias:
-            for _t in range(30):
-                if gi >= 0:
-                    cb = cost[gi]
-                    a = 0.5 * cb
-                    b = 0.5 * math.sqrt(max(cb * cb - cmin * cmin, 0.0))
-                    r = math.sqrt(np.random.random())
-                    th = 2.0 * math.pi * np.random.random()
-                    ex = a * r * math.cos(th)
-                    ey = b * r * math.sin(th)
-                    qx = mx + ca * ex - sa * ey
-                    qy = my + sa * ex + ca * ey
-                    if qx < 0.0 or qx > width or qy < 0.0 or qy > length:
-                        continue
-                else:
-                    qx = np.random.random() * width
-                    qy = np.random.random() * length
-                if point_free(free, cx, cy, qx, qy):
-                    break
-        # --- nearest + steer along a long edge, stopping before the first blocked cell
+        if fast:
+            best = cost[gi] if gi >= 0 else math.inf
+            qx, qy = _sample_informed(free, cx, cy, width, length, gx, gy, goal_bias, best, ell)
+        else:
+            qx, qy = _sample_uniform(width, length, gx, gy, goal_bias)
         nn = buckets.nearest(head, nxt, px, py, qx, qy, bsize, nbx, nby)
         dx = qx - px[nn]
         dy = qy - py[nn]
         d = math.hypot(dx, dy)
         if d < 1e-9:
             continue
-        if d > eta:
-            dx *= eta / d
-            dy *= eta / d
-            d = eta
-        t = free_prefix(free, cx, cy, px[nn], py[nn], px[nn] + dx, py[nn] + dy)
-        if t < 0.0:
+        if fast:
+            ok, tx, ty = _steer_edge(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
+            rad = min(max(gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0)), rmin), reach)
+        else:
+            ok, tx, ty = _steer_point(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
+            rad = reach
+        if not ok:
             continue
-        if t <= 1.0:
-            t -= 0.25 * cell / d
-            if t * d < cell:
-                continue
-            dx *= t
-            dy *= t
-        tx = px[nn] + dx
-        ty = py[nn] + dy
-        # --- choose the cheapest parent among the near vertices (lazy: cheapest first)
-        rad = gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0))
-        rad = min(max(rad, rmin), eta)
         k = buckets.within(head, nxt, px, py, tx, ty, rad, bsize, nbx, nby, near)
-        best_p = nn
-        best_c = cost[nn] + math.hypot(tx - px[nn], ty - py[nn])
-        for m in range(k):
-            j = near[m]
-            cc[m] = cost[j] + math.hypot(tx - px[j], ty - py[j])
-        order = np.argsort(cc[:k])
-        for m in range(k):
-            j = near[order[m]]
-            c = cc[order[m]]
-            if c >= best_c - 1e-9:
-                break
-            if segment_free(free, cx, cy, px[j], py[j], tx, ty):
-                best_p = j
-                best_c = c
-                break
+        if fast:
+            best_p, best_c = _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn)
+        else:
+            best_p, best_c = _parent_cheapest(px, py, cost, near, k, tx, ty, nn)
         i = add_vertex(
-            px,
-            py,
-            parent,
-            cost,
-            first_child,
-            next_sib,
-            head,
-            nxt,
-            meta,
-            tx,
-            ty,
-            best_p,
-            best_c,
-            bsize,
-            nbx,
-            nby,
-        )
+            px, py, parent, cost, first_child, next_sib, head, nxt, meta,
+            tx, ty, best_p, best_c, bsize, nbx, nby,
+        )  # fmt: skip
         # --- goal connection (and improvement of the goal's parent through the new vertex)
         dg = math.hypot(gx - tx, gy - ty)
-        if dg <= eta:
+        if dg <= reach:
             if gi < 0:
-                if segment_free(free, cx, cy, tx, ty, gx, gy):
+                if _edge_ok(fast, free, cx, cy, tx, ty, gx, gy):
                     add_vertex(
-                        px,
-                        py,
-                        parent,
-                        cost,
-                        first_child,
-                        next_sib,
-                        head,
-                        nxt,
-                        meta,
-                        gx,
-                        gy,
-                        i,
-                        best_c + dg,
-                        bsize,
-                        nbx,
-                        nby,
-                    )
+                        px, py, parent, cost, first_child, next_sib, head, nxt, meta,
+                        gx, gy, i, best_c + dg, bsize, nbx, nby,
+                    )  # fmt: skip
                     meta[1] = meta[0] - 1
-            elif best_c + dg < cost[gi] - 1e-9 and segment_free(free, cx, cy, tx, ty, gx, gy):
+            elif best_c + dg < cost[gi] - 1e-9 and _edge_ok(fast, free, cx, cy, tx, ty, gx, gy):
                 reparent(parent, cost, first_child, next_sib, stack, gi, i, best_c + dg)
         # --- rewire the near vertices through the new one
         for m in range(k):
@@ -218,142 +258,9 @@ def _fast_iterate(
             if j in (best_p, i):
                 continue
             c = best_c + math.hypot(px[j] - tx, py[j] - ty)
-            if c < cost[j] - 1e-9 and segment_free(free, cx, cy, tx, ty, px[j], py[j]):
+            if c < cost[j] - 1e-9 and _edge_ok(fast, free, cx, cy, tx, ty, px[j], py[j]):
                 reparent(parent, cost, first_child, next_sib, stack, j, i, c)
     return meta[1]
-
-
-@njit
-def _paper_iterate(
-    free,
-    cx,
-    cy,
-    width,
-    length,
-    gx,
-    gy,
-    step,
-    goal_bias,
-    n_iter,
-    px,
-    py,
-    parent,
-    cost,
-    first_child,
-    next_sib,
-    head,
-    nxt,
-    stack,
-    near,
-    meta,
-    bsize,
-    nbx,
-    nby,
-):  # type: ignore[no-untyped-def]
-    cap = px.shape[0]
-    for _ in range(n_iter):
-        n = meta[0]
-        if n >= cap - 2:
-            break
-        meta[2] += 1
-        gi = meta[1]
-        if goal_bias > 0.0 and np.random.random() < goal_bias:
-            qx = gx
-            qy = gy
-        else:
-            qx = np.random.random() * width
-            qy = np.random.random() * length
-        nn = buckets.nearest(head, nxt, px, py, qx, qy, bsize, nbx, nby)
-        dx = qx - px[nn]
-        dy = qy - py[nn]
-        d = math.hypot(dx, dy)
-        if d < 1e-9:
-            continue
-        if d > step:
-            dx *= step / d
-            dy *= step / d
-        tx = px[nn] + dx
-        ty = py[nn] + dy
-        if not point_free(free, cx, cy, tx, ty):
-            continue
-        k = buckets.within(head, nxt, px, py, tx, ty, step, bsize, nbx, nby, near)
-        best_p = nn
-        best_c = cost[nn] + math.hypot(tx - px[nn], ty - py[nn])
-        for m in range(k):
-            j = near[m]
-            c = cost[j] + math.hypot(tx - px[j], ty - py[j])
-            if c < best_c:
-                best_c = c
-                best_p = j
-        i = add_vertex(
-            px,
-            py,
-            parent,
-            cost,
-            first_child,
-            next_sib,
-            head,
-            nxt,
-            meta,
-            tx,
-            ty,
-            best_p,
-            best_c,
-            bsize,
-            nbx,
-            nby,
-        )
-        dg = math.hypot(gx - tx, gy - ty)
-        if dg <= step:
-            if gi < 0:
-                add_vertex(
-                    px,
-                    py,
-                    parent,
-                    cost,
-                    first_child,
-                    next_sib,
-                    head,
-                    nxt,
-                    meta,
-                    gx,
-                    gy,
-                    i,
-                    best_c + dg,
-                    bsize,
-                    nbx,
-                    nby,
-                )
-                meta[1] = meta[0] - 1
-            elif best_c + dg < cost[gi] - 1e-9:
-                reparent(parent, cost, first_child, next_sib, stack, gi, i, best_c + dg)
-        for m in range(k):
-            j = near[m]
-            if j in (best_p, i):
-                continue
-            c = best_c + math.hypot(px[j] - tx, py[j] - ty)
-            if c < cost[j] - 1e-9:
-                reparent(parent, cost, first_child, next_sib, stack, j, i, c)
-    return meta[1]
-
-
-def _tree_args(t: Tree) -> tuple:  # type: ignore[type-arg]
-    return (
-        t.px,
-        t.py,
-        t.parent,
-        t.cost,
-        t.first_child,
-        t.next_sib,
-        t.head,
-        t.nxt,
-        t.stack,
-        t.near,
-        t.meta,
-        t.bsize,
-        t.nbx,
-        t.nby,
-    )
 
 
 def run_rrt(
@@ -371,41 +278,24 @@ def run_rrt(
     """Grow the tree until the iteration cap (or, for `fast`, convergence) or the deadline."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    fast = mode == "fast"
     cx, cy = float(cell[0]), float(cell[1])
     width, length = float(area[0]), float(area[1])
-    hop = step_m * (1.0 - 1e-9)
     free = np.ascontiguousarray(free, dtype=np.bool_)
-    if mode == "fast":
-        max_it = cfg.fast_max_iterations
-        cap = max_it + 8
-        eta = cfg.fast_eta_frac * max(width, length)
-        tree = Tree.empty(cap, width, length, bsize=max(width, length) / 50.0, near_cap=4096)
+    if fast:
+        max_it, chunk, patience = cfg.fast_max_iterations, _CHUNK, cfg.fast_patience
+        reach = cfg.fast_eta_frac * max(width, length)  # the longest edge
+        tree = Tree.empty(max_it + 8, width, length, bsize=max(width, length) / 50.0, near_cap=4096)
         free_area = float(free.mean()) * width * length
         gamma = 2.0 * math.sqrt(1.5) * math.sqrt(free_area / math.pi)
+        rmin, goal_bias = 2.0 * step_m, cfg.fast_goal_bias
     else:
-        max_it = cfg.paper_max_iterations
-        cap = max_it + 8
-        tree = Tree.empty(cap, width, length, bsize=4.0 * step_m, near_cap=1024)
-    add_vertex(
-        tree.px,
-        tree.py,
-        tree.parent,
-        tree.cost,
-        tree.first_child,
-        tree.next_sib,
-        tree.head,
-        tree.nxt,
-        tree.meta,
-        float(start[0]),
-        float(start[1]),
-        -1,
-        0.0,
-        tree.bsize,
-        tree.nbx,
-        tree.nby,
-    )
+        max_it, chunk, patience = cfg.paper_max_iterations, 16 * _CHUNK, None
+        reach = step_m * (1.0 - 1e-9)  # one step, and the fixed near radius
+        tree = Tree.empty(max_it + 8, width, length, bsize=4.0 * step_m, near_cap=1024)
+        gamma, rmin, goal_bias = 0.0, reach, cfg.paper_goal_bias
+    tree.add_root(float(start[0]), float(start[1]))
     _seed(int(seed) % (2**32))
-    chunk = _CHUNK if mode == "fast" else 16 * _CHUNK
     best = math.inf
     last_gain_at = 0
     timed_out = False
@@ -414,44 +304,30 @@ def run_rrt(
             timed_out = True
             break
         n_it = min(chunk, max_it - int(tree.meta[2]))
-        if mode == "fast":
-            gi = _fast_iterate(
-                free,
-                cx,
-                cy,
-                width,
-                length,
-                float(goal[0]),
-                float(goal[1]),
-                eta,
-                gamma,
-                2.0 * step_m,
-                cfg.fast_goal_bias,
-                n_it,
-                *_tree_args(tree),
-            )
-        else:
-            gi = _paper_iterate(
-                free,
-                cx,
-                cy,
-                width,
-                length,
-                float(goal[0]),
-                float(goal[1]),
-                hop,
-                cfg.paper_goal_bias,
-                n_it,
-                *_tree_args(tree),
-            )
-        if int(tree.meta[0]) >= cap - 2:
+        gi = _grow(
+            fast,
+            free,
+            cx,
+            cy,
+            width,
+            length,
+            float(goal[0]),
+            float(goal[1]),
+            reach,
+            gamma,
+            rmin,
+            goal_bias,
+            n_it,
+            *tree.kernel_args(),
+        )
+        if int(tree.meta[0]) >= tree.px.shape[0] - 2:
             break
-        if mode == "fast" and gi >= 0:
+        if patience is not None and gi >= 0:
             c = float(tree.cost[gi])
             if c < best * (1.0 - 1e-4):
                 best = c
                 last_gain_at = int(tree.meta[2])
-            elif int(tree.meta[2]) - last_gain_at >= cfg.fast_patience:
+            elif int(tree.meta[2]) - last_gain_at >= patience:
                 break
     gi = int(tree.meta[1])
     path = tree.path_to(gi) if gi >= 0 else None

@@ -50,6 +50,45 @@ class Tree:
             nby=nby,
         )
 
+    def kernel_args(self) -> tuple:  # type: ignore[type-arg]
+        """The arrays and bucket grid in the order the growth kernels take them."""
+        return (
+            self.px,
+            self.py,
+            self.parent,
+            self.cost,
+            self.first_child,
+            self.next_sib,
+            self.head,
+            self.nxt,
+            self.stack,
+            self.near,
+            self.meta,
+            self.bsize,
+            self.nbx,
+            self.nby,
+        )
+
+    def add_root(self, x: float, y: float) -> None:
+        add_vertex(
+            self.px,
+            self.py,
+            self.parent,
+            self.cost,
+            self.first_child,
+            self.next_sib,
+            self.head,
+            self.nxt,
+            self.meta,
+            x,
+            y,
+            -1,
+            0.0,
+            self.bsize,
+            self.nbx,
+            self.nby,
+        )
+
     def path_to(self, i: int) -> np.ndarray:
         """Vertices from the root to vertex i."""
         out = []

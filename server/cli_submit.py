@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uavfl.server.cli_train import add_training_flags, settings_from_args
+from uavfl.common.runconfig import add_training_options, settings_from_args
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -19,7 +19,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "compose stack), print progress per round, and exit 0 when the run completed. "
         "With --register-key only (no --rounds), register SuperNode public keys and exit.",
     )
-    add_training_flags(p)
+    add_training_options(p)
     p.add_argument("--superlink", required=True, help="SuperLink address HOST:PORT")
     p.add_argument(
         "--root-certificates",
@@ -46,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
     import tomli_w
     from rich.console import Console
 
-    from uavfl.cli import UserError
+    from uavfl.common.errors import FlowerCommandError
     from uavfl.server.flwrctl import FlwrHome, write_app_dir
-    from uavfl.server.output import read_metrics
+    from uavfl.server.watch import follow_run
 
     console = Console(stderr=True)
     home_dir = Path(tempfile.mkdtemp(prefix="uavfl-flwr-"))
@@ -67,7 +67,12 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"SuperNode key {key} was already registered")
             continue
         if res.returncode != 0:
-            raise UserError(f"could not register {key}: {said}")
+            last = said.splitlines()[-1] if said else f"exit {res.returncode}"
+            raise FlowerCommandError(
+                f"could not register {key} at {args.superlink} ({last[:200]}); check the "
+                "SuperLink runs with TLS and --enable-supernode-auth",
+                detail=said,
+            )
         console.print(f"registered SuperNode key {key}")
     if args.register_key and args.num_server_rounds is None:
         return 0
@@ -75,30 +80,16 @@ def run(args: argparse.Namespace) -> int:
     app_dir = write_app_dir(home_dir / "app", rs)
     rc_path = home_dir / "run-config.toml"
     rc_path.write_text(tomli_w.dumps(rs.to_run_config()))
-    try:
-        run_id = home.submit(app_dir, rc_path)
-    except RuntimeError as err:
-        raise UserError(f"{err}\nIs the SuperLink at {args.superlink} up?") from None
+    run_id = home.submit(app_dir, rc_path)
     console.print(f"run {run_id} submitted to {args.superlink} ({rs.num_server_rounds} rounds)")
     limit = args.timeout or (rs.node_wait_timeout + 120 + rs.num_server_rounds * rs.round_timeout)
-    deadline = time.monotonic() + limit
-    out = Path(rs.out_dir)
-    seen = 0
-    while time.monotonic() < deadline:
-        status = home.status(run_id)
-        rows = read_metrics(out) if out.is_dir() else []  # visible when the folder is shared
-        for row in rows[seen:]:
-            console.print(
-                f"round {row['round']}/{rs.num_server_rounds}  loss "
-                f"{row['train_loss']:.4f}  MAE {row['mae']:.4f}  "
-                f"({row['uavs_answered']} UAVs)"
-            )
-        seen = len(rows)
-        if status.startswith("finished"):
-            if status != "finished:completed":
-                raise UserError(f"run {run_id} ended as {status}:\n{home.log(run_id)[-3000:]}")
-            console.print(f"run {run_id} completed")
-            return 0
-        time.sleep(2.0)
-    home.stop(run_id)
-    raise UserError(f"run {run_id} did not finish within {limit:.0f} s; it was stopped")
+
+    def show(row: dict[str, Any]) -> None:
+        console.print(
+            f"round {row['round']}/{rs.num_server_rounds}  loss {row['train_loss']:.4f}  "
+            f"MAE {row['mae']:.4f}  ({row['uavs_answered']} UAVs)"
+        )
+
+    follow_run(home, run_id, rs.num_server_rounds, Path(rs.out_dir), time.monotonic() + limit, show)
+    console.print(f"run {run_id} completed")
+    return 0

@@ -3,34 +3,25 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
-import sys
-import tomllib
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from uavfl.common.procenv import flower_env
+import tomli_w
+
+from uavfl.common.errors import FlowerCommandError
+from uavfl.common.flower import flower_bin, flower_env
 from uavfl.common.runconfig import RunSettings
 
 CONNECTION = "uavfl"
 
-_SHIM_SERVER = (
-    '"""uavfl ServerApp, imported from the installed package."""\n'
-    "from server.app import app as _app\n\napp = _app\n"
-)
-_SHIM_CLIENT = (
-    '"""uavfl ClientApp, imported from the installed package."""\n'
-    "from client.app import app as _app\n\napp = _app\n"
-)
-
-
-def flwr_bin() -> str:
-    """The `flwr` executable next to this interpreter (works in a venv that is not on PATH)."""
-    local = Path(sys.executable).with_name("flwr")
-    return str(local) if local.exists() else (shutil.which("flwr") or "flwr")
+# The FAB's two modules: each imports one app from the installed uavfl package.
+_SHIMS = {
+    "server_app.py": ("ServerApp", "uavfl.server.app"),
+    "client_app.py": ("ClientApp", "uavfl.client.app"),
+}
 
 
 def write_app_dir(folder: Path, settings: RunSettings) -> Path:
@@ -38,47 +29,42 @@ def write_app_dir(folder: Path, settings: RunSettings) -> Path:
 
     Every UAV machine and the SuperLink already have uavfl installed (they run its worker and
     ServerApp), so shipping only shims keeps the FAB a few kB and the per-message unpack cheap.
+    The run-config table is the run's settings (Flower accepts only keys declared there).
     """
     folder.mkdir(parents=True, exist_ok=True)
     pkg = folder / "uavfl_fab"
     pkg.mkdir(exist_ok=True)
     (pkg / "__init__.py").write_text('"""uavfl Flower app bundle."""\n')
-    (pkg / "server_app.py").write_text(_SHIM_SERVER)
-    (pkg / "client_app.py").write_text(_SHIM_CLIENT)
-    version = metadata.version("uavfl")
-    lines = [
-        "[build-system]",
-        'requires = ["hatchling"]',
-        'build-backend = "hatchling.build"',
-        "",
-        "[project]",
-        'name = "uavfl-fab"',
-        f'version = "{version}"',
-        "dependencies = []",
-        "",
-        "[tool.hatch.build.targets.wheel]",
-        'packages = ["uavfl_fab"]',
-        "",
-        "[tool.flwr.app]",
-        'publisher = "uavfl"',
-        "",
-        "[tool.flwr.app.components]",
-        'serverapp = "uavfl_fab.server_app:app"',
-        'clientapp = "uavfl_fab.client_app:app"',
-        "",
-        "[tool.flwr.app.config]",
-    ]
-    lines += [f"{k} = {_toml_value(v)}" for k, v in settings.to_run_config().items()]
-    (folder / "pyproject.toml").write_text("\n".join(lines) + "\n")
+    for name, (kind, module) in _SHIMS.items():
+        (pkg / name).write_text(
+            f'"""uavfl {kind}, imported from the installed package."""\n'
+            f"from {module} import app as _app\n\napp = _app\n"
+        )
+    project: dict[str, Any] = {
+        "build-system": {"requires": ["hatchling"], "build-backend": "hatchling.build"},
+        "project": {
+            "name": "uavfl-fab",
+            "version": metadata.version("uavfl"),
+            "description": "uavfl's Flower app bundle: import shims into the installed uavfl",
+            "license": "Apache-2.0",
+            "dependencies": [],
+        },
+        "tool": {
+            "hatch": {"build": {"targets": {"wheel": {"packages": ["uavfl_fab"]}}}},
+            "flwr": {
+                "app": {
+                    "publisher": "uavfl",
+                    "components": {
+                        "serverapp": "uavfl_fab.server_app:app",
+                        "clientapp": "uavfl_fab.client_app:app",
+                    },
+                    "config": settings.to_run_config(),
+                }
+            },
+        },
+    }
+    (folder / "pyproject.toml").write_text(tomli_w.dumps(project))
     return folder
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    return json.dumps(str(v))
 
 
 @dataclass
@@ -93,35 +79,34 @@ class FlwrHome:
 
     def write(self) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
-        lines = [
-            "[superlink]",
-            f'default = "{CONNECTION}"',
-            "",
-            f"[superlink.{CONNECTION}]",
-            f'address = "{self.address}"',
-        ]
+        conn: dict[str, Any] = {"address": self.address}
         if self.insecure:
-            lines.append("insecure = true")
+            conn["insecure"] = True
         if self.root_certificates:
-            lines.append(f'root-certificates = "{self.root_certificates}"')
+            conn["root-certificates"] = str(self.root_certificates)
         if self.num_supernodes is not None:
             # One CPU per ClientApp: Ray runs as many actors as there are cores (2 here) instead
             # of Flower's default of 2 CPUs per ClientApp, which serialises all UAVs on 2 cores.
-            lines += [
-                f"options.num-supernodes = {self.num_supernodes}",
-                'options.backend.name = "ray"',
-                "options.backend.client-resources.num-cpus = 1",
-                "options.backend.client-resources.num-gpus = 0.0",
-            ]
-        (self.path / "config.toml").write_text("\n".join(lines) + "\n")
-        tomllib.loads((self.path / "config.toml").read_text())  # fail here, not in flwr
+            conn["options"] = {
+                "num-supernodes": self.num_supernodes,
+                "backend": {
+                    "name": "ray",
+                    "client-resources": {"num-cpus": 1, "num-gpus": 0.0},
+                },
+            }
+        doc = {"superlink": {"default": CONNECTION, CONNECTION: conn}}
+        (self.path / "config.toml").write_text(tomli_w.dumps(doc))
 
     def env(self) -> dict[str, str]:
         return flower_env(FLWR_HOME=str(self.path))
 
     def cli(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [flwr_bin(), *args], env=self.env(), capture_output=True, text=True, timeout=timeout
+            [flower_bin("flwr"), *args],
+            env=self.env(),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
         )
 
     def submit(self, app_dir: Path, run_config: Path) -> int:
@@ -141,8 +126,14 @@ class FlwrHome:
         except ValueError:
             data = {}
         if res.returncode != 0 or "run-id" not in data:
-            detail = (res.stdout + res.stderr).strip()[-2000:]
-            raise RuntimeError(f"`flwr run` failed (exit {res.returncode}): {detail}")
+            said = str(data.get("error-message") or (res.stdout + res.stderr)).strip()
+            lines = [ln.strip() for ln in said.splitlines() if ln.strip()]
+            last = lines[-1] if lines else f"exit {res.returncode}"
+            raise FlowerCommandError(
+                f"could not submit the run to the SuperLink at {self.address}: {last[:200]} "
+                "(check that it is up and the address, TLS and certificates are right)",
+                detail=(res.stdout + res.stderr)[-3000:],
+            )
         return int(data["run-id"])
 
     def status(self, run_id: int) -> str:

@@ -16,17 +16,13 @@ from typing import IO, Any
 
 import tomli_w
 
-from uavfl.client.executor import EXECUTORS
-from uavfl.common.procenv import flower_env
+from uavfl.common.errors import FederationError, LaunchError
+from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
 from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
-from uavfl.server.output import read_metrics
+from uavfl.server.watch import follow_run
 
 ENGINES = ("deployment", "simulation")
-
-
-class LaunchError(RuntimeError):
-    """Something in the federation failed; the message says what."""
 
 
 @dataclass
@@ -70,11 +66,6 @@ def port_is_free(port: int) -> bool:
     return True
 
 
-def _bin(name: str) -> str:
-    local = Path(sys.executable).with_name(name)
-    return str(local) if local.exists() else name
-
-
 class LocalFederation:
     """Owns every process it starts; `close()` stops nodes first, then the SuperLink."""
 
@@ -102,9 +93,7 @@ class LocalFederation:
         return proc
 
     def _env(self, home: str) -> dict[str, str]:
-        env = flower_env(FLWR_HOME=str(self.flwr_root / home), PYTHONUNBUFFERED="1")
-        env.setdefault("FLWR_TELEMETRY_ENABLED", "0")
-        return env
+        return flower_env(FLWR_HOME=str(self.flwr_root / home), PYTHONUNBUFFERED="1")
 
     def start_superlink(self, port: int = 0, simulation: bool = False) -> str:
         if port and not port_is_free(port):
@@ -114,7 +103,7 @@ class LocalFederation:
             )
         port = port or free_port()
         cmd = [
-            _bin("flower-superlink"),
+            flower_bin("flower-superlink"),
             "--insecure",
             "--disable-runtime-dependency-installation",
             "--host",
@@ -135,7 +124,8 @@ class LocalFederation:
         while time.monotonic() < deadline:
             if not proc.alive():
                 raise LaunchError(
-                    f"{proc.name} exited with code {proc.popen.returncode}:\n{proc.tail()}"
+                    f"{proc.name} exited with code {proc.popen.returncode}; see {proc.log_path}",
+                    detail=proc.tail(),
                 )
             with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.5):
                 return
@@ -186,7 +176,8 @@ class LocalFederation:
                 if not proc.alive():
                     raise LaunchError(
                         f"UAV {proc.uav_id} failed to start (exit "
-                        f"{proc.popen.returncode}):\n{proc.tail()}"
+                        f"{proc.popen.returncode}); see {proc.log_path}",
+                        detail=proc.tail(),
                     )
                 if time.monotonic() > deadline:
                     raise LaunchError(f"UAV {proc.uav_id} did not become ready within 180 s")
@@ -310,67 +301,34 @@ def train_local(
         limit = timeout_s or (
             settings.node_wait_timeout + 120.0 + settings.num_server_rounds * settings.round_timeout
         )
-        lost = _watch(fed, home, run_id, settings, out_dir, on_round, emit, t0 + limit)
-        rows = read_metrics(out_dir)
+        lost: list[int] = []
+
+        def check() -> None:
+            for p in fed.uav_procs():
+                if not p.alive() and p.uav_id is not None and p.uav_id not in lost:
+                    lost.append(p.uav_id)
+                    emit(
+                        f"UAV {p.uav_id} was lost (process exited with code "
+                        f"{p.popen.returncode}); training goes on while >= "
+                        f"{settings.min_uavs} UAV(s) answer"
+                    )
+            assert fed.superlink is not None
+            if not fed.superlink.alive():
+                raise LaunchError(
+                    f"the SuperLink died (exit {fed.superlink.popen.returncode}); "
+                    f"see {fed.superlink.log_path}",
+                    detail=fed.superlink.tail(),
+                )
+
+        try:
+            rows = follow_run(
+                home, run_id, settings.num_server_rounds, out_dir, t0 + limit, on_round, check
+            )
+        except FederationError as err:
+            if isinstance(err, LaunchError):
+                raise
+            raise LaunchError(f"{err} (logs: {fed.logs})", detail=err.detail) from None
         return TrainResult(out_dir, rows, run_id, lost, time.monotonic() - t0)
     finally:
         fed.close()
         emit("all federation processes stopped")
-
-
-def _watch(
-    fed: LocalFederation,
-    home: FlwrHome,
-    run_id: int,
-    settings: RunSettings,
-    out_dir: Path,
-    on_round: Callable[[dict[str, Any]], None] | None,
-    emit: Callable[[str], None],
-    deadline: float,
-) -> list[int]:
-    seen = 0
-    lost: list[int] = []
-    next_status = 0.0
-    while True:
-        rows = read_metrics(out_dir)
-        for row in rows[seen:]:
-            if on_round:
-                on_round(row)
-        seen = len(rows)
-        for p in fed.uav_procs():
-            if not p.alive() and p.uav_id not in lost:
-                lost.append(p.uav_id)  # type: ignore[arg-type]
-                emit(
-                    f"UAV {p.uav_id} was lost (process exited with code {p.popen.returncode}); "
-                    f"training goes on while >= {settings.min_uavs} UAV(s) answer"
-                )
-        assert fed.superlink is not None
-        if not fed.superlink.alive():
-            raise LaunchError(
-                f"the SuperLink died (exit {fed.superlink.popen.returncode}):\n"
-                f"{fed.superlink.tail()}"
-            )
-        now = time.monotonic()
-        if now >= next_status:
-            status = home.status(run_id)
-            # Each `flwr ls` costs ~0.8 CPU-s (it imports flwr): poll rarely until the last row.
-            next_status = now + (0.5 if seen >= settings.num_server_rounds else 5.0)
-            if status.startswith("finished"):
-                rows = read_metrics(out_dir)
-                for row in rows[seen:]:
-                    if on_round:
-                        on_round(row)
-                if status != "finished:completed" or len(rows) < settings.num_server_rounds:
-                    raise LaunchError(
-                        f"run {run_id} ended as {status!r} after {len(rows)} "
-                        f"round(s):\n{_tail(home.log(run_id), 25)}"
-                    )
-                return lost
-        if now > deadline:
-            home.stop(run_id)
-            raise LaunchError(f"run {run_id} did not finish in time ({seen} round(s) done)")
-        time.sleep(0.25)
-
-
-def _tail(text: str, n: int) -> str:
-    return "\n".join(text.strip().splitlines()[-n:])

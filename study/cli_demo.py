@@ -12,8 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from uavfl.common.runconfig import RunSettings
-from uavfl.server.cli_train import add_training_flags, settings_from_args
+from uavfl.common.runconfig import RunSettings, add_training_options, settings_from_args
 
 # A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along
 # the southern chain of cells to GBS 14 (7.0, 1.0 km), ~7 km apart.
@@ -21,7 +20,7 @@ DEFAULT_START = (1000.0, 3400.0)
 DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
 
-# Rounds that give a usable map in about ten minutes here (see README: "What it costs").
+# Rounds that give a usable map (MAE vs truth ~0.03) in a few minutes here.
 DEMO_SETTINGS = RunSettings(
     num_uavs=10, num_server_rounds=40, local_steps=10, measurements_per_round=500
 )
@@ -38,7 +37,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "start the planning API, POST a start/goal pair over HTTP, print the answer, draw the "
         "learned coverage map with the GBSs and the path, and shut everything down.",
     )
-    add_training_flags(p)
+    add_training_options(p)
     p.add_argument(
         "--paper",
         action="store_true",
@@ -75,16 +74,12 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     p.set_defaults(func=run)
 
 
-def free_port() -> int:
-    from uavfl.server.launcher import free_port as fp
-
-    return fp()
-
-
 @contextlib.contextmanager
 def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) -> Iterator[str]:
     """Run `uavfl serve` for a training folder on a free 127.0.0.1 port; stop it by PID."""
     import httpx
+
+    from uavfl.server.launcher import free_port
 
     port = free_port()
     url = f"http://127.0.0.1:{port}"
@@ -134,23 +129,23 @@ def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) ->
 def run(args: argparse.Namespace) -> int:
     import httpx
     import numpy as np
-    from rich.table import Table
 
-    from uavfl.cli import UserError
+    from uavfl.common.errors import ConfigError, PlanFailure, UavflError
     from uavfl.common.model import predict_outage
     from uavfl.common.modelfile import load_model
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
-    from uavfl.study.figures import save_map_with_path
-    from uavfl.server.launcher import LaunchError, train_local
+    from uavfl.planner.remote import plan_table, request_plan
+    from uavfl.server.launcher import train_local
     from uavfl.server.progress import RoundProgress
+    from uavfl.study.figures import save_map_with_path
 
     base = PAPER_SETTINGS if args.paper else DEMO_SETTINGS
     rs = settings_from_args(args, base=base)
     if args.out_dir is None:
         rs = replace(rs, out_dir=f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     if not 0.0 < args.p0 < 1.0:
-        raise UserError(f"--p0 must be in (0, 1), got {args.p0}")
+        raise ConfigError(f"--p0 must be in (0, 1), got {args.p0}")
     scn = load_scenario(rs.scenario or None)
     out = Path(rs.out_dir)
     with RoundProgress(rs.num_server_rounds, f"training ({args.engine})") as progress:
@@ -158,24 +153,24 @@ def run(args: argparse.Namespace) -> int:
             f"demo: {rs.num_uavs} UAVs, {rs.num_server_rounds} rounds, "
             f"H = {rs.local_steps}, output {out}"
         )
-        try:
-            res = train_local(
-                rs, engine=args.engine, on_round=progress.round, on_event=progress.event
-            )
-        except LaunchError as err:
-            raise UserError(f"training failed: {err}\n(logs: {out / 'logs'})") from None
+        res = train_local(rs, engine=args.engine, on_round=progress.round, on_event=progress.event)
         last = res.rows[-1]
         progress.event(
             f"trained: MAE vs ground truth {last['mae']:.4f} after "
             f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
         )
         body = {"start": list(args.start), "goal": list(args.goal), "p0": args.p0}
+        plan: dict[str, Any] | None = None
+        refusal: PlanFailure | None = None
         try:
             with planning_service(out, out / "logs" / "planner.log") as url:
                 progress.event(f"planning API up at {url} (docs: {url}/docs)")
-                reply = httpx.post(f"{url}/plan", json=body, timeout=60.0)
+                try:
+                    plan = request_plan(url, body)
+                except PlanFailure as err:
+                    refusal = err
         except (RuntimeError, httpx.HTTPError) as err:
-            raise UserError(f"planning service failed: {err}") from None
+            raise UavflError(f"the planning service failed: {err}") from None
         progress.event("planning API stopped")
     console = progress.console
     model, meta = load_model(out / "global_model.safetensors")
@@ -185,23 +180,9 @@ def run(args: argparse.Namespace) -> int:
         gy.shape
     )
     png = out / "demo_map.png"
-    if reply.status_code == 200:
-        plan = reply.json()
-        table = Table(
-            title=f"POST /plan  start {tuple(args.start)}  goal {tuple(args.goal)}  P0 = {args.p0}"
-        )
-        table.add_column("quantity")
-        table.add_column("value", justify="right")
-        table.add_row("path length", f"{plan['length_m']:.0f} m")
-        table.add_row(
-            "flight time", f"{plan['flight_time_s']:.0f} s ({plan['flight_time_s'] / 60:.1f} min)"
-        )
-        table.add_row("waypoints", str(len(plan["waypoints"])))
-        table.add_row("max predicted outage", f"{plan['max_outage']:.3f}")
-        table.add_row("longest step", f"{plan['max_step_m']:.1f} m")
-        table.add_row("planning time", f"{plan['planning_ms']:.0f} ms")
-        table.add_row("model", f"{plan['model']['version']} (round {plan['model']['round']})")
-        console.print(table)
+    if plan is not None:
+        title = f"POST /plan  start {tuple(args.start)}  goal {tuple(args.goal)}  P0 = {args.p0}"
+        console.print(plan_table(plan, title))
         save_map_with_path(
             png,
             scn,
@@ -212,15 +193,8 @@ def run(args: argparse.Namespace) -> int:
         )
         console.print(f"map with the path: {png}")
         return 0
-    detail = reply.json().get("detail", reply.text)
     save_map_with_path(png, scn, coverage, None, args.p0, f"learned coverage (round {meta.round})")
     console.print(f"map: {png}")
-    if isinstance(detail, dict):
-        hint = (
-            f" The least P0 that connects them is {detail['min_feasible_p0']}: try "
-            f"--p0 {detail['min_feasible_p0']}."
-            if detail.get("min_feasible_p0")
-            else ""
-        )
-        raise UserError(f"no path: {detail.get('reason')}: {detail.get('message')}.{hint}")
-    raise UserError(f"the planner answered {reply.status_code}: {detail}")
+    assert refusal is not None
+    hint = f": try --p0 {refusal.min_feasible_p0}" if refusal.min_feasible_p0 else ""
+    raise PlanFailure(refusal.reason, f"no path: {refusal}{hint}", refusal.min_feasible_p0)

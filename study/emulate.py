@@ -27,6 +27,7 @@ class Trained:
 
 
 def _uavs(scn: Scenario, rs: RunSettings, root: Path, trainer: Trainer) -> list[UAV]:
+    """The federation's UAVs, rebuilt in this process."""
     # Same (seed, uav_id, num_uavs) as the federation's UAVs: the same flights, fading draws
     # and mini-batch streams.
     return [
@@ -35,7 +36,13 @@ def _uavs(scn: Scenario, rs: RunSettings, root: Path, trainer: Trainer) -> list[
     ]
 
 
-def _init(scn: Scenario, rs: RunSettings) -> tuple[RoundConfig, Weights]:
+def model_spec(scn: Scenario, rs: RunSettings) -> ModelSpec:
+    """The model architecture (and input encoding) every run with these settings trains."""
+    return RoundConfig.build(rs, scn.width_m, scn.length_m, 1).spec
+
+
+def initial_model(scn: Scenario, rs: RunSettings) -> tuple[RoundConfig, Weights]:
+    """Round 1's config and the initial weights, seeded as the ServerApp seeds them."""
     rc = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
     return rc, get_weights(build_model(rc.spec, init_seed=rs.seed))
 
@@ -49,8 +56,8 @@ def federated(
     """FedAvg exactly as the ServerApp does it (m_u / M weights), without Flower."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
-    rc, w = _init(scn, rs)
-    losses = []
+    rc, w = initial_model(scn, rs)
+    losses: list[float] = []
     for r in range(1, rs.num_server_rounds + 1):
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         res = [u.train_round(rc.spec, w, rc.train, rc.measurements_per_round) for u in uavs]
@@ -77,9 +84,9 @@ def centralised(
     """All UAVs' data pooled at one place, H steps per round on the pool (R x H steps in all)."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
-    rc, w = _init(scn, rs)
+    rc, w = initial_model(scn, rs)
     rng = np.random.default_rng([rs.seed, 0xCE17])
-    losses = []
+    losses: list[float] = []
     for r in range(1, rs.num_server_rounds + 1):
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         for u in uavs:
@@ -102,7 +109,7 @@ def local_only(
     """Each UAV alone on its own data, the same R x H steps, no averaging; one model per UAV."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
-    rc, w0 = _init(scn, rs)
+    rc, w0 = initial_model(scn, rs)
     ws = [w0 for _ in uavs]
     losses: list[list[float]] = [[] for _ in uavs]
     for r in range(1, rs.num_server_rounds + 1):

@@ -1,14 +1,24 @@
-"""The `uavfl` command: one entry point, one subcommand per job, heavy imports deferred."""
+"""The `uavfl` command: one entry point, one subcommand per job, heavy imports deferred.
+
+This is the top of the layers: it is the only module that imports every package's CLI.
+Every failure reaches the user as one line on stderr (`uavfl CMD: error: ...`) and a
+non-zero exit code; `uavfl --debug CMD ...` adds the details and, for an unexpected error,
+the traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+import traceback
 from collections.abc import Sequence
+from typing import NoReturn
 
-# subcommand -> module that defines `add_parser(subparsers)`; imported only when needed so
-# `uavfl --help` and `uavfl plan` stay fast (no torch, no flwr).
+from uavfl.common.errors import UavflError
+
+# subcommand -> module that defines `add_parser(subparsers, name, help)`; imported only when
+# needed so `uavfl --help` and `uavfl plan` stay fast (no torch, no flwr).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("uavfl.server.cli_train", "train the global outage model with real Flower processes"),
     "node": ("uavfl.client.cli_node", "run one UAV: its UAV process and its Flower SuperNode"),
@@ -20,17 +30,25 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
-    """An error the user can fix; printed without a traceback, exit code 2."""
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: what was wrong and where the help is."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def build_parser(only: str | None = None) -> Parser:
+    parser = Parser(
         prog="uavfl",
         description="Federated radio mapping and connectivity-aware path planning for "
         "cellular-connected UAVs (Khamidehi & Sousa 2020).",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="on an error, print its details and the traceback as well as the one-line message",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for name, (module, help_text) in SUBCOMMANDS.items():
         if name == only:
             importlib.import_module(module).add_parser(sub, name, help_text)
@@ -48,11 +66,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    prog = f"uavfl {args.command}"
     try:
         return int(args.func(args) or 0)
-    except UserError as err:
-        print(f"uavfl {args.command}: error: {err}", file=sys.stderr)
-        return 2
+    except UavflError as err:
+        if args.debug and err.detail:
+            print(err.detail, file=sys.stderr)
+        if args.debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {_one_line(str(err))}", file=sys.stderr)
+        return err.exit_code
     except KeyboardInterrupt:
-        print(f"uavfl {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # a bug: still one line, the traceback on request
+        if args.debug:
+            traceback.print_exc()
+        print(
+            f"{prog}: internal error: {type(err).__name__}: {_one_line(str(err))} "
+            "(run with `uavfl --debug` for the traceback and report it)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())

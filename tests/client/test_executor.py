@@ -2,12 +2,20 @@
 
 A purpose-built Flower app sends three messages to one node; the second makes the ClientApp
 raise. The executor must answer it with Flower's Error reply and go on serving in the same
-process, with the ClientApp module loaded once.
+process, with the ClientApp module loaded once; also over a TLS Runtime API (the SuperNode's
+`--ssl-certfile`, the executor's `--root-certificates`).
+
+The executor is built on Flower 1.42.0 internals (client/flower_internals.py): under any other
+Flower version it must refuse to start with one line that names `--executor flower`, and no
+other uavfl module may import Flower internals.
 """
 
 from __future__ import annotations
 
+import ast
 import json
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,10 +23,11 @@ from typing import Any
 
 import pytest
 
+from uavfl.common.errors import UnsupportedFlowerError
 from uavfl.server.flwrctl import FlwrHome
 from uavfl.server.launcher import LocalFederation, free_port
 
-pytestmark = pytest.mark.federation
+ROOT = Path(__file__).resolve().parents[2]
 
 _APP = '''
 """Test app: the ClientApp raises when told to; replies say which process served them."""
@@ -95,12 +104,27 @@ def _write_app(folder: Path, result: Path) -> Path:
     return folder
 
 
+@pytest.mark.federation
+@pytest.mark.parametrize("runtime_api", ["insecure", "tls"])
 def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
-    tmp_path: Path, leftover_processes: Any
+    tmp_path: Path, leftover_processes: Any, runtime_api: str
 ) -> None:
     out = tmp_path / "exec"
     fed = LocalFederation(out)
     result = tmp_path / "result.json"
+    node_tls: list[str] = []
+    exec_tls: list[str] = []
+    if runtime_api == "tls":  # the SuperNode's Runtime API serves TLS; the executor verifies it
+        certs = _make_certs(tmp_path / "certs")
+        node_tls = [
+            "--ssl-certfile",
+            str(certs / "server.pem"),
+            "--ssl-keyfile",
+            str(certs / "server.key"),
+            "--ssl-ca-certfile",
+            str(certs / "ca.crt"),
+        ]
+        exec_tls = ["--root-certificates", str(certs / "ca.crt")]
     try:
         fed.start_superlink()
         port = free_port()
@@ -114,8 +138,11 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
                 fed.address,
                 "--isolation",
                 "process",
+                "--host",
+                "127.0.0.1",
                 "--port",
                 str(port),
+                *node_tls,
             ],
             env,
             uav_id=0,
@@ -128,6 +155,7 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
                 "uavfl.client.executor",
                 "--runtime-api-address",
                 f"127.0.0.1:{port}",
+                *exec_tls,
             ],
             env,
             uav_id=0,
@@ -154,3 +182,86 @@ def _empty_toml(tmp_path: Path) -> Path:
     p = tmp_path / "run-config.toml"
     p.write_text("")
     return p
+
+
+def _make_certs(folder: Path) -> Path:
+    if not (shutil.which("openssl") and shutil.which("ssh-keygen")):
+        pytest.skip("scripts/make-certs needs openssl and ssh-keygen")
+    made = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "make-certs"), str(folder), "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert made.returncode == 0, made.stderr
+    return folder
+
+
+# -- the Flower internals the executor borrows -----------------------------------------------
+
+
+def test_the_internals_refuse_another_flower_version(monkeypatch: pytest.MonkeyPatch) -> None:
+    from uavfl.client import flower_internals as fi
+
+    fi.require_supported_flower()  # the installed one (pyproject pins flwr==1.42.0)
+    monkeypatch.setattr(fi, "installed_flower_version", lambda: "1.43.0")
+    with pytest.raises(UnsupportedFlowerError, match="1.42.0 internals.*1.43.0.*--executor flower"):
+        fi.require_supported_flower()
+
+
+def test_the_executor_main_refuses_another_flower_version_in_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from uavfl.client import executor
+    from uavfl.client import flower_internals as fi
+
+    monkeypatch.setattr(fi, "installed_flower_version", lambda: "1.43.0")
+    # Port 9 (discard) is never asked: the version check comes before any connection.
+    assert executor.main(["--runtime-api-address", "127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("executor: "), err
+    assert "Flower 1.43.0 is installed" in err and "--executor flower" in err
+
+
+_FAKE_VERSION_RUN = """
+import importlib.metadata as m, runpy, sys
+real = m.version
+m.version = lambda name: "1.41.0" if name == "flwr" else real(name)
+sys.argv = ["executor", "--runtime-api-address", "127.0.0.1:9"]
+try:
+    runpy.run_module("uavfl.client.executor", run_name="__main__")
+finally:
+    print(sorted(k for k in sys.modules if k.startswith(("flwr.supercore", "flwr.supernode"))))
+"""
+
+
+def test_a_fresh_executor_process_exits_2_with_one_line_under_another_flower() -> None:
+    """Module-level guard: no Flower internal is even imported under another version."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _FAKE_VERSION_RUN], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "Flower 1.41.0 is installed" in proc.stderr and "--executor flower" in proc.stderr
+    assert proc.stdout.strip() == "[]"  # nothing of flwr.supercore / flwr.supernode was loaded
+
+
+PUBLIC_FLOWER = {"flwr", "flwr.app", "flwr.clientapp", "flwr.serverapp", "flwr.serverapp.strategy"}
+
+
+def test_only_flower_internals_imports_non_public_flower_modules() -> None:
+    folders = ["uavfl", "common", "client", "server", "planner", "study"]
+    offenders = []
+    for path in sorted(p for f in folders for p in (ROOT / f).rglob("*.py")):
+        if path == ROOT / "client" / "flower_internals.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for name in names:
+                if name.split(".")[0] == "flwr" and name not in PUBLIC_FLOWER:
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
+    assert offenders == []

@@ -1,4 +1,9 @@
-"""End-to-end federation: a real SuperLink and real SuperNode processes on 127.0.0.1."""
+"""End-to-end federation: a real SuperLink and real SuperNode processes on 127.0.0.1.
+
+In the shared 3-UAV run, UAVs 1 and 2 flew before it: their own data logs already hold 300
+and 700 measurements (as a UAV restarted mid-mission resumes its log), so the UAVs' m_u differ
+every round and the m_u-weighted FedAvg is told apart from the plain mean of the updates.
+"""
 
 from __future__ import annotations
 
@@ -14,8 +19,10 @@ import numpy as np
 import pytest
 from safetensors import safe_open
 
+from uavfl.client.uav import UAV
 from uavfl.common.modelfile import load_model
 from uavfl.common.runconfig import RunSettings
+from uavfl.common.scenario import load_scenario
 from uavfl.server.launcher import LaunchError, LocalFederation, train_local
 
 pytestmark = pytest.mark.federation
@@ -43,6 +50,37 @@ def _fault_settings(
     )
 
 
+# Measurements in a UAV's data log before the run (UAV id -> count); 200 more come each round.
+PREFLOWN = {0: 0, 1: 300, 2: 700}
+# Deployment vs simulation vs Flower's SuperExec: the UAVs compute the same updates, but FedAvg
+# sums them in the order the replies arrive, and float32 addition is not associative; so the
+# models agree to float32 rounding (~1e-7 relative per sum), kept through round 2's training.
+SAME_MODEL = dict(rtol=1e-5, atol=1e-6)
+
+
+def _preflown(out: Path, rs: RunSettings) -> Path:
+    """Fill the UAVs' data folders as if they had flown PREFLOWN[u] steps before this run."""
+    scn = load_scenario(rs.scenario or None)
+    for uav, n in PREFLOWN.items():
+        UAV(scn, uav, rs.num_uavs, out / "uavs" / f"uav-{uav:02d}", seed=rs.seed).measure(n)
+    return out
+
+
+def _weights(path: Path) -> dict[str, np.ndarray]:
+    model, _ = load_model(path)
+    return {k: v.detach().numpy() for k, v in model.state_dict().items()}
+
+
+def _assert_same_models(a: Path, b: Path, rounds: int) -> None:
+    """The per-round model files and the latest model of two runs agree (SAME_MODEL)."""
+    files = [f"models/round-{r:04d}.safetensors" for r in range(1, rounds + 1)]
+    for name in [*files, "global_model.safetensors"]:
+        wa, wb = _weights(a / name), _weights(b / name)
+        assert wa.keys() == wb.keys()
+        for k in wa:
+            np.testing.assert_allclose(wb[k], wa[k], **SAME_MODEL, err_msg=f"{name} {k}")
+
+
 def _updates(out: Path, r: int) -> list[tuple[int, dict[str, np.ndarray]]]:
     found = []
     for path in sorted(out.glob(f"uavs/uav-*/updates/round-{r:04d}.safetensors")):
@@ -56,6 +94,7 @@ def _updates(out: Path, r: int) -> list[tuple[int, dict[str, np.ndarray]]]:
 def deployment_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
     out = tmp_path_factory.mktemp("fed") / "run"
     rs = RunSettings(num_uavs=3, num_server_rounds=2, out_dir=str(out), seed=3, **SMALL)
+    _preflown(out, rs)
     events: list[str] = []
     res = train_local(rs, "deployment", keep_updates=True, on_event=events.append)
     return res, rs, events
@@ -78,27 +117,33 @@ def test_each_uav_data_set_grew_between_rounds(deployment_run: Any) -> None:
     res, rs, _ = deployment_run
     per_round = [row["uav_examples"] for row in res.rows]
     assert set(per_round[0]) == {"0", "1", "2"}
-    for uav in ("0", "1", "2"):
-        assert per_round[0][uav] == 200 and per_round[1][uav] == 400
-    for i in range(3):  # on each UAV's own storage, not only in what it reported
+    for uav, before in PREFLOWN.items():
+        assert per_round[0][str(uav)] == before + 200 and per_round[1][str(uav)] == before + 400
+    for i, before in PREFLOWN.items():  # on each UAV's own storage, not only in what it reported
         rows = (res.out_dir / "uavs" / f"uav-{i:02d}" / "measurements.bin").stat().st_size // 12
-        assert rows == 400
+        assert rows == before + 400
 
 
 def test_global_model_is_the_m_u_weighted_mean(deployment_run: Any) -> None:
+    """The round model equals sum(m_u / M * w_u) of what the UAVs sent, not their plain mean."""
     res, _, _ = deployment_run
     for r in (1, 2):
-        updates = _updates(res.out_dir, r)
-        assert len(updates) == 3
-        total = sum(m for m, _ in updates)
-        model, _ = load_model(res.out_dir / "models" / f"round-{r:04d}.safetensors")
-        got = {k: v.detach().numpy() for k, v in model.state_dict().items()}
+        updates = _updates(res.out_dir, r)  # UAV 0, 1, 2: (m_u, weights) as each one sent them
+        m = [m_u for m_u, _ in updates]
+        assert m == [before + 200 * r for before in PREFLOWN.values()]  # unequal m_u
+        total = sum(m)
+        assert total == res.rows[r - 1]["num_examples"]
+        got = _weights(res.out_dir / "models" / f"round-{r:04d}.safetensors")
+        gap_to_weighted = gap_to_plain = 0.0
         for k, v in got.items():
-            want = sum(m / total * w[k].astype(np.float64) for m, w in updates)
+            want = sum(m_u / total * w[k].astype(np.float64) for m_u, w in updates)
             plain = sum(w[k].astype(np.float64) for _, w in updates) / len(updates)
-            assert np.allclose(v, want, atol=1e-6), k
-            if k == "mlp.0.weight" and r == 2:  # weighting is visible: m_u differ per round?
-                assert np.allclose(v, plain, atol=1e-6) == bool(len({m for m, _ in updates}) == 1)
+            gap_to_weighted = max(gap_to_weighted, float(np.abs(v - want).max()))
+            gap_to_plain = max(gap_to_plain, float(np.abs(v - plain).max()))
+        # float32 aggregation of float32 updates: within 1e-6 of the exact weighted mean ...
+        assert gap_to_weighted <= 1e-6, (r, gap_to_weighted)
+        # ... and far (>= 100x that) from the plain mean, so the weighting is what is checked
+        assert gap_to_plain >= 1e-4, (r, gap_to_plain)
 
 
 def test_no_process_left_behind(deployment_run: Any, leftover_processes: Any) -> None:
@@ -112,12 +157,15 @@ def test_simulation_runtime_gives_the_same_model(
 ) -> None:
     res, rs, _ = deployment_run
     out = tmp_path / "sim"
-    sim = train_local(RunSettings(**{**rs.__dict__, "out_dir": str(out)}), "simulation")
+    sim_rs = RunSettings(**{**rs.__dict__, "out_dir": str(out)})
+    _preflown(out, sim_rs)
+    sim = train_local(sim_rs, "simulation")
     assert [r["round"] for r in sim.rows] == [1, 2]
     for a, b in zip(res.rows, sim.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
         assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
         assert a["mae"] == pytest.approx(b["mae"], rel=1e-5)
+    _assert_same_models(res.out_dir, sim.out_dir, rounds=2)
     assert leftover_processes(str(out)) == []
 
 
@@ -127,14 +175,15 @@ def test_flower_superexec_gives_the_same_model(
     """Flower's own SuperExec (a process per message) and the warm executor agree."""
     res, rs, _ = deployment_run
     out = tmp_path / "flower"
-    cold = train_local(
-        RunSettings(**{**rs.__dict__, "out_dir": str(out)}), "deployment", executor="flower"
-    )
+    cold_rs = RunSettings(**{**rs.__dict__, "out_dir": str(out)})
+    _preflown(out, cold_rs)
+    cold = train_local(cold_rs, "deployment", executor="flower")
     for a, b in zip(res.rows, cold.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
         # the same updates; FedAvg sums them in arrival order, so equal up to float rounding
         assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-6)
         assert a["mae"] == pytest.approx(b["mae"], rel=1e-6)
+    _assert_same_models(res.out_dir, cold.out_dir, rounds=2)
     warm_pids = {int(t) for row in res.rows for t in row["clientapp_pids"]}
     cold_pids = [int(t) for row in cold.rows for t in row["clientapp_pids"]]
     assert len(warm_pids) == 3  # one executor per UAV served every round

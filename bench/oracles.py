@@ -1,20 +1,25 @@
-"""Reference optimum for tests and the bench: Theta* (any-angle A*) on the free-cell raster.
+"""Known answers for the planner tests and the bench; never imported by the service.
 
-Vertices are cell centres (start and goal at their exact positions); an edge to any earlier
-vertex is taken whenever the straight segment stays inside free cells, so the path is not
-restricted to grid directions. Result edges are inside free cells; cut into one-step waypoints
-it satisfies both constraints on the raster.
+- `reference_path`: the reference optimum, Theta* (any-angle A*) on the free-cell raster.
+  Vertices are cell centres (start and goal at their exact positions); an edge to any earlier
+  vertex is taken whenever the straight segment stays inside free cells, so the path is not
+  restricted to grid directions. Result edges are inside free cells; cut into one-step waypoints
+  it satisfies both constraints on the raster.
+- `disks_outage_fn`: a synthetic outage map with a known shape (a union of disks).
+- `train_model`: an OutageNet fitted centrally to the paper scenario's truth grid (no Flower).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+from pathlib import Path
 
 import numpy as np
 
 from uavfl.planner.geometry import segment_free
 from uavfl.planner.jit import njit
+from uavfl.planner.outage_map import OutageFn
 
 
 @njit
@@ -108,3 +113,56 @@ def reference_path(
         float(goal[1]),
     )
     return out if out.shape[0] >= 2 else None
+
+
+def disks_outage_fn(
+    disks: list[tuple[float, float, float]], inside: float = 0.1, outside: float = 0.9
+) -> OutageFn:
+    """A synthetic map with a known answer: `inside` in a union of disks, `outside` elsewhere
+    (swapped, disk-shaped obstacles). A smooth ramp (about 1 m wide) keeps it a continuous
+    function like a real model."""
+    arr = np.asarray(disks, dtype=np.float64).reshape(-1, 3)
+
+    def fn(xy: np.ndarray) -> np.ndarray:
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        d = np.hypot(pts[:, None, 0] - arr[None, :, 0], pts[:, None, 1] - arr[None, :, 1])
+        signed = (d - arr[None, :, 2]).min(axis=1)  # < 0 inside the union
+        w = np.clip(0.5 + signed, 0.0, 1.0)
+        return inside + (outside - inside) * w
+
+    return fn
+
+
+def train_model(path: Path, round_: int = 1, steps: int = 150, seed: int = 0) -> None:
+    """Fit an OutageNet to the paper scenario's 50 x 50 truth grid (soft labels, Adam) and save."""
+    import torch
+
+    from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage
+    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import truth_grid
+
+    scn = load_scenario()
+    truth = truth_grid(scn, n=50, draws=500)
+    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
+    model = build_model(spec, init_seed=seed)
+    x = torch.tensor(truth.points, dtype=torch.float32)
+    y = torch.tensor(truth.outage.ravel(), dtype=torch.float32)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(steps):
+            logp = torch.log_softmax(model(x), dim=-1)
+            loss = -(y * logp[:, 0] + (1 - y) * logp[:, 1]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    mae = float(np.abs(predict_outage(model, truth.points) - truth.outage.ravel()).mean())
+    meta = ModelMeta(
+        round=round_,
+        scenario_name=scn.name,
+        scenario_sha256=scn.sha256,
+        spec=spec,
+        metrics={"mae": mae, "train_loss": float(loss.detach())},
+    )
+    save_model(path, get_weights(model), meta)

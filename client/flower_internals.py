@@ -1,0 +1,135 @@
+"""Every non-public Flower piece uavfl uses, in one place; mirrors Flower 1.42.0 exactly.
+
+The warm ClientApp executor (client/executor.py) performs the steps of Flower's
+`flwr-clientapp` process (flwr/supernode/runtime/run_clientapp.py, `run_clientapp`) for task
+after task in one process. Flower has no public API for that, so it borrows these internals of
+Flower 1.42.0; their names, signatures and protocol may change in any other release, which is
+why importing this module under another Flower version raises
+`uavfl.common.errors.UnsupportedFlowerError` before any of them is touched. A UAV node can
+always run with `--executor flower` (Flower's own SuperExec), which uses none of this.
+
+Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
+
+- `flwr.supercore.runtime.RuntimeHttpClient`: the HTTP client of the SuperNode's Runtime
+  API (AcquireTask, PullMessage, PushMessage, SendTaskHeartbeat, ...).
+- `flwr.supercore.retry.make_simple_http_retry_invoker`: the retry policy Flower's own
+  processes give that client (its `max_tries` is lowered to 1 to stop quickly).
+- `flwr.supercore.interceptors.RuntimeVersionHttpInterceptor` / `RuntimeTokenHttpInterceptor`:
+  the headers every Runtime API call carries (component name + Flower version; task token).
+- `flwr.proto.runtime_pb2.AcquireTaskRequest` and `flwr.supercore.constant.TaskType`: ask
+  the SuperNode for the next ClientApp task, as `flower-superexec` does.
+- `flwr.supernode.runtime.run_clientapp.pull_task_input` / `push_message` /
+  `push_task_output`: pull a task's Message, Context, Run and FAB; push the reply; report the
+  task's final status (the same calls `run_clientapp` makes).
+- `flwr.supercore.heartbeat.HeartbeatSender` and `flwr.proto.runtime_pb2.SendTaskHeartbeatRequest`:
+  the task heartbeat thread and its request. `task_heartbeat_fn` below is a copy of
+  `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in one place: a refused
+  heartbeat is logged instead of raising SIGINT (which would kill the warm process).
+- `flwr.cli.install.install_from_fab`, `flwr.common.config.get_project_dir`,
+  `flwr.clientapp.utils.get_load_client_app_fn`: install a FAB once and load its ClientApp.
+- `flwr.clientapp.client_app.LoadClientAppError`, `flwr.common.constant.ErrorCode` /
+  `SubStatus`: classify a failed task the way `run_clientapp` does.
+
+`flwr.app.Error` and `flwr.app.Message` are public API and are imported from `flwr.app`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from importlib import metadata
+from typing import Any
+
+from uavfl.common.errors import UnsupportedFlowerError
+
+MIRRORED_FLOWER_VERSION = "1.42.0"
+
+_LOG = logging.getLogger("uavfl.executor")
+
+
+def installed_flower_version() -> str:
+    """The installed `flwr` distribution's version ('' if it is not installed)."""
+    try:
+        return metadata.version("flwr")
+    except metadata.PackageNotFoundError:
+        return ""
+
+
+def require_supported_flower() -> None:
+    """Raise UnsupportedFlowerError (a one-line message) unless Flower 1.42.0 is installed."""
+    found = installed_flower_version()
+    if found != MIRRORED_FLOWER_VERSION:
+        raise UnsupportedFlowerError(
+            f"uavfl's warm executor is built on Flower {MIRRORED_FLOWER_VERSION} internals, but "
+            f"Flower {found or '(not installed)'} is installed: start the node with "
+            f"`--executor flower` or install flwr=={MIRRORED_FLOWER_VERSION}"
+        )
+
+
+# Nothing below may be imported under another Flower version.
+require_supported_flower()
+
+import httpx  # noqa: E402
+from flwr.cli.install import install_from_fab  # noqa: E402
+from flwr.clientapp.client_app import LoadClientAppError  # noqa: E402
+from flwr.clientapp.utils import get_load_client_app_fn  # noqa: E402
+from flwr.common.config import get_project_dir  # noqa: E402
+from flwr.common.constant import ErrorCode, SubStatus  # noqa: E402
+from flwr.proto.runtime_pb2 import AcquireTaskRequest, SendTaskHeartbeatRequest  # noqa: E402
+from flwr.supercore.constant import TaskType  # noqa: E402
+from flwr.supercore.heartbeat import HeartbeatSender  # noqa: E402
+from flwr.supercore.interceptors import (  # noqa: E402
+    RuntimeTokenHttpInterceptor,
+    RuntimeVersionHttpInterceptor,
+)
+from flwr.supercore.retry import make_simple_http_retry_invoker  # noqa: E402
+from flwr.supercore.runtime import RuntimeHttpClient  # noqa: E402
+from flwr.supernode.runtime.run_clientapp import (  # noqa: E402
+    pull_task_input,
+    push_message,
+    push_task_output,
+)
+
+__all__ = [
+    "MIRRORED_FLOWER_VERSION",
+    "AcquireTaskRequest",
+    "ErrorCode",
+    "HeartbeatSender",
+    "LoadClientAppError",
+    "RuntimeHttpClient",
+    "RuntimeTokenHttpInterceptor",
+    "RuntimeVersionHttpInterceptor",
+    "SubStatus",
+    "TaskType",
+    "UnsupportedFlowerError",
+    "get_load_client_app_fn",
+    "get_project_dir",
+    "install_from_fab",
+    "installed_flower_version",
+    "make_simple_http_retry_invoker",
+    "pull_task_input",
+    "push_message",
+    "push_task_output",
+    "require_supported_flower",
+    "task_heartbeat_fn",
+]
+
+
+def task_heartbeat_fn(client: Any) -> Callable[[], bool]:
+    """Flower 1.42.0's `make_task_heartbeat_fn_http`, but a refused heartbeat is only logged."""
+    req = SendTaskHeartbeatRequest()
+
+    def fn() -> bool:
+        try:
+            res = client.SendTaskHeartbeat(req)
+        except httpx.TransportError:
+            return False
+        except httpx.HTTPStatusError as err:
+            if err.response.status_code in (503, 504):
+                return False
+            raise
+        if not res.success:  # Flower: signal.raise_signal(SIGINT), ending flwr-clientapp
+            _LOG.warning("the SuperNode no longer knows this task (heartbeat refused)")
+        return True
+
+    return fn

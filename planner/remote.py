@@ -1,0 +1,92 @@
+"""Asking a running planning service for a path over HTTP, and showing its answer as a table."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from uavfl.common.errors import ConfigError, ModelUnavailable, PlanFailure, UavflError
+
+
+def explain_refusal(detail: Any) -> str:
+    """One line for a 422 body: the planner's reason, or the invalid fields."""
+    if isinstance(detail, dict):
+        out = f"{detail.get('reason')}: {detail.get('message')}"
+        if detail.get("min_feasible_p0") is not None:
+            out += f"; the least P0 that connects them is {detail['min_feasible_p0']}"
+        return out
+    if isinstance(detail, list):
+        return "invalid request: " + "; ".join(
+            f"{d.get('field') or d.get('loc')}: {d.get('msg')}"
+            for d in detail
+            if isinstance(d, dict)
+        )
+    return str(detail)
+
+
+def request_plan(base_url: str, body: dict[str, Any], timeout: float = 60.0) -> dict[str, Any]:
+    """POST /plan; the answer on 200, else the one-line error that says what to do."""
+    import httpx
+
+    url = base_url.rstrip("/") + "/plan"
+    try:
+        r = httpx.post(url, json=body, timeout=timeout)
+    except httpx.ConnectError:
+        raise UavflError(
+            f"cannot reach the planning service at {base_url}: is `uavfl serve` running there?"
+        ) from None
+    except httpx.TimeoutException:
+        raise UavflError(
+            f"the planning service at {base_url} did not answer within {timeout:g} s"
+        ) from None
+    except httpx.HTTPError as err:
+        raise UavflError(f"request to {url} failed: {err}") from None
+    try:
+        data = r.json()
+    except ValueError:
+        raise UavflError(
+            f"{url} answered {r.status_code} with non-JSON content: is this a uavfl service?"
+        ) from None
+    detail = data.get("detail") if isinstance(data, dict) else None
+    if r.status_code == 200:
+        return dict(data)
+    if r.status_code == 422 and isinstance(detail, dict) and "reason" in detail:
+        err = PlanFailure(
+            str(detail["reason"]), explain_refusal(detail), detail.get("min_feasible_p0")
+        )
+        err.detail = json.dumps(data, indent=2)
+        raise err
+    if r.status_code == 422:
+        raise ConfigError(explain_refusal(detail))
+    if r.status_code == 401:
+        raise ConfigError(f"{base_url} refused the request (401): give the service's API key")
+    if r.status_code == 503:
+        msg = detail.get("message", data) if isinstance(detail, dict) else data
+        raise ModelUnavailable(f"the service has no model yet: {msg}")
+    raise UavflError(f"{url} answered {r.status_code}: {str(data)[:300]}")
+
+
+def plan_table(data: dict[str, Any], title: str) -> Any:
+    """A rich Table of a /plan answer."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    wp = data["waypoints"]
+    rows = [
+        ("waypoints", str(len(wp))),
+        ("length", f"{data['length_m']:.1f} m"),
+        ("flight time", f"{data['flight_time_s']:.1f} s ({data['flight_time_s'] / 60:.1f} min)"),
+        ("max predicted outage", f"{data['max_outage']:.4f}"),
+        ("longest step", f"{data['max_step_m']:.2f} m"),
+        ("mode", str(data["mode"])),
+        ("iterations", str(data["iterations"])),
+        ("planning time", f"{data['planning_ms']:.1f} ms"),
+        ("model", f"{data['model']['version']} (round {data['model']['round']})"),
+        ("first waypoints", ", ".join(f"({x:.0f}, {y:.0f})" for x, y in wp[:3])),
+        ("last waypoints", ", ".join(f"({x:.0f}, {y:.0f})" for x, y in wp[-3:])),
+    ]
+    for k, v in rows:
+        table.add_row(k, v)
+    return table

@@ -1,0 +1,70 @@
+"""Following a submitted run to its end: new metrics rows as they land, then the final status."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from uavfl.common.errors import FederationError
+from uavfl.server.flwrctl import FlwrHome
+from uavfl.server.output import read_metrics
+
+
+def follow_run(
+    home: FlwrHome,
+    run_id: int,
+    rounds: int,
+    out_dir: Path,
+    deadline: float,
+    on_round: Callable[[dict[str, Any]], None] | None = None,
+    check: Callable[[], None] | None = None,
+    idle_poll_s: float = 5.0,
+) -> list[dict[str, Any]]:
+    """Block until run `run_id` is finished; return the metrics rows of `out_dir`.
+
+    Rows are read from `out_dir/metrics.jsonl` (visible when the folder is shared with the
+    ServerApp) and passed to `on_round` once each. `check` runs every pass and may raise to
+    stop following (e.g. a local process died). Each `flwr ls` costs ~0.8 CPU-s (it imports
+    flwr), so the status is asked every `idle_poll_s` until the last round's row is there.
+    Raises FederationError when the run fails, or is stopped at `deadline` (monotonic time).
+    """
+    seen = 0
+    next_status = 0.0
+    rows: list[dict[str, Any]] = []
+
+    def drain() -> None:
+        nonlocal seen, rows
+        rows = read_metrics(out_dir) if out_dir.is_dir() else []
+        for row in rows[seen:]:
+            if on_round:
+                on_round(row)
+        seen = len(rows)
+
+    while True:
+        drain()
+        if check:
+            check()
+        now = time.monotonic()
+        if now >= next_status:
+            status = home.status(run_id)
+            next_status = now + (0.5 if seen >= rounds else idle_poll_s)
+            if status.startswith("finished"):
+                drain()
+                if status != "finished:completed" or (out_dir.is_dir() and seen < rounds):
+                    log = home.log(run_id)
+                    last = [ln for ln in log.strip().splitlines() if ln.strip()][-1:] or [""]
+                    raise FederationError(
+                        f"run {run_id} ended as {status!r} after {seen} round(s): "
+                        f"{last[0].strip()[:200]}",
+                        detail=log[-3000:],
+                    )
+                return rows
+        if now > deadline:
+            home.stop(run_id)
+            raise FederationError(
+                f"run {run_id} did not finish in time ({seen} of {rounds} round(s) done); "
+                "it was stopped: raise --round-timeout or check the UAVs' logs"
+            )
+        time.sleep(0.25)

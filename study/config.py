@@ -1,0 +1,115 @@
+"""The study's sizes (`StudyConfig`, validated on construction) and its per-run settings."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from uavfl.common.runconfig import OPTIMIZERS, RunSettings
+
+ENGINES = ("simulation", "inprocess")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Every size of the study; `quick_defaults()` is the reduced version the CI test runs."""
+
+    out: Path
+    work: Path
+    seed: int = 0
+    scenario: str = ""
+    num_uavs: int = 10
+    rounds: int = 40
+    local_steps: int = 10
+    measurements: int = 500
+    # The project's training defaults (Adam + cosine decay); `--optimizer sgd --lr 0.05` is the
+    # paper's plain SGD, which needs far more than 40 rounds for a usable map.
+    optimizer: str = RunSettings().optimizer
+    learning_rate: float = RunSettings().learning_rate
+    fl_check: bool = True
+    fl_engine: str = "simulation"
+    sweep_engine: str = "simulation"
+    sweep_rounds: int = 20
+    h_values: tuple[int, ...] = (1, 5, 10, 20)
+    u_values: tuple[int, ...] = (2, 5, 10, 20)
+    truth_n: int = 100
+    truth_draws: int = 2000
+    eval_grid: int = 40
+    eval_draws: int = 1000
+    raster_m: float = 10.0
+    pairs: int = 50
+    p0s: tuple[float, ...] = (0.2, 0.3, 0.4)
+    margins: tuple[float, ...] = (0.02, 0.05, 0.1)
+    waypoint_draws: int = 2000
+    min_pair_m: float = 500.0
+    plan_budget_s: float = 2.0
+    quick: bool = False
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ValueError(msg)
+
+        need(self.fl_engine in ENGINES, f"--fl-engine must be one of {ENGINES}")
+        need(self.sweep_engine in ENGINES, f"--sweep-engine must be one of {ENGINES}")
+        need(self.num_uavs >= 1, "--uavs must be >= 1")
+        need(self.rounds >= 1 and self.sweep_rounds >= 1, "--rounds/--sweep-rounds must be >= 1")
+        need(self.local_steps >= 1 and self.measurements >= 1, "--local-steps/--measurements >= 1")
+        need(self.optimizer in OPTIMIZERS, f"--optimizer must be one of {OPTIMIZERS}")
+        need(math.isfinite(self.learning_rate) and self.learning_rate > 0, "--lr must be > 0")
+        need(bool(self.h_values) and min(self.h_values) >= 1, "--h-values: integers >= 1")
+        need(bool(self.u_values) and min(self.u_values) >= 1, "--u-values: integers >= 1")
+        need(self.truth_n >= 10, "--truth-grid must be >= 10")
+        need(self.truth_draws >= 100 and self.waypoint_draws >= 100, "draws must be >= 100")
+        need(self.pairs >= 1, "--pairs must be >= 1")
+        need(all(0 < p < 1 for p in self.p0s), "--p0s must lie in (0, 1)")
+        need(all(0 < m < min(self.p0s) for m in self.margins), "--margins in (0, min P0)")
+        need(math.isfinite(self.raster_m) and 5 <= self.raster_m <= 200, "--raster in [5, 200] m")
+        need(self.plan_budget_s > 0 and self.min_pair_m >= 0, "budget > 0, min pair distance >= 0")
+
+    @classmethod
+    def quick_defaults(cls, out: Path, work: Path) -> StudyConfig:
+        """A few minutes here: one small Flower run, sweeps in one process, few pairs."""
+        return cls(
+            out=out,
+            work=work,
+            num_uavs=4,
+            rounds=5,
+            local_steps=10,
+            measurements=200,
+            # Adam: 200 steps give a map with real contrast; SGD at 0.05 stays nearly flat.
+            optimizer="adam",
+            learning_rate=0.003,
+            fl_engine="simulation",
+            sweep_engine="inprocess",
+            sweep_rounds=3,
+            truth_n=40,
+            truth_draws=400,
+            eval_grid=10,
+            eval_draws=100,
+            raster_m=50.0,
+            pairs=3,
+            margins=(0.05,),
+            waypoint_draws=300,
+            plan_budget_s=1.0,
+            quick=True,
+        )
+
+
+def run_settings(cfg: StudyConfig, uavs: int, steps: int, rounds: int, out: Path) -> RunSettings:
+    """The RunSettings of one training run of the study: U UAVs, H local steps, R rounds."""
+    return RunSettings(
+        num_uavs=uavs,
+        num_server_rounds=rounds,
+        local_steps=steps,
+        measurements_per_round=cfg.measurements,
+        optimizer=cfg.optimizer,
+        learning_rate=cfg.learning_rate,
+        seed=cfg.seed,
+        scenario=cfg.scenario,
+        out_dir=str(out),
+        eval_grid=cfg.eval_grid,
+        eval_draws=cfg.eval_draws,
+    )

@@ -1,0 +1,332 @@
+"""The study's report.md: one function per section, all fed from one `StudyResults`."""
+
+from __future__ import annotations
+
+import math
+import platform
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from uavfl.common.scenario import Scenario
+from uavfl.study.config import StudyConfig
+from uavfl.study.safety import Fig5Path, SafetyRow, SafetyStudy
+from uavfl.study.training import ERR_KEYS, Comparison, Curve
+
+SAFETY_HEADER = [
+    "P0",
+    "pairs",
+    "planned",
+    "not planned (reason: n)",
+    "waypoints",
+    "frac > P0",
+    "frac > P0+0.02",
+    "frac > P0+0.05",
+    "paths with a waypoint > P0+0.05",
+    "mean flight time s",
+    "time / straight line",
+]
+
+
+@dataclass
+class StudyResults:
+    """Everything the report shows, as the study computed it."""
+
+    cfg: StudyConfig
+    scn: Scenario
+    main_curve: Curve
+    sweeps: dict[str, dict[int, Curve]]
+    comparison: Comparison
+    fig5: list[Fig5Path]
+    safety: SafetyStudy
+    figs: dict[str, str]
+    elapsed_s: float
+    n_areas: int
+
+
+def fmt(x: float | None, nd: int = 4) -> str:
+    """A number with nd decimals; 'n/a' for None, NaN and infinities."""
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def final_loss(losses: Sequence[float], k: int = 3) -> float:
+    """Mean of the last k rounds' training loss (one round is noisy)."""
+    return float(np.mean(losses[-k:]))
+
+
+def header_section(res: StudyResults) -> list[str]:
+    """Title, command, date and the sizes of every part of the study."""
+    cfg, scn = res.cfg, res.scn
+    now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    L = [f"# uavfl reproduce{' (--quick)' if cfg.quick else ''}", ""]
+    L.append(f"Command: `{cfg.command or 'uavfl reproduce'}`  ")
+    L.append(f"Date: {now}; wall time {res.elapsed_s / 60:.1f} min on {platform.node()}.")
+    L.append("")
+    L.append(
+        f"Scenario {scn.name} ({len(scn.gbs)} GBSs, sha256 {scn.sha256[:12]}). Main federation: "
+        f"U = {cfg.num_uavs}, R = {cfg.rounds}, H = {cfg.local_steps}, "
+        f"{cfg.measurements} new measurements per UAV per round, optimizer {cfg.optimizer} "
+        f"(lr {cfg.learning_rate:g}), seed {cfg.seed}, engine "
+        f"{cfg.fl_engine}. Sweeps: R = {cfg.sweep_rounds}, engine {cfg.sweep_engine}. Ground "
+        f"truth: {cfg.truth_n} x {cfg.truth_n} grid, {cfg.truth_draws} Monte Carlo draws per "
+        f"point. Planner raster {cfg.raster_m:g} m; waypoints checked with "
+        f"{cfg.waypoint_draws} draws each."
+    )
+    if cfg.quick:
+        L.append("")
+        L.append(
+            "**--quick**: reduced sizes for CI; the numbers below show the pipeline works, "
+            "not the paper's results."
+        )
+    L.append("")
+    return L
+
+
+def fig2_section(res: StudyResults) -> list[str]:
+    """Fig. 2a/2b and the federation's own last evaluation."""
+    L = ["## Fig. 2", "", f"![Fig. 2a]({res.figs['fig2a']})", ""]
+    L += [f"![Fig. 2b]({res.figs['fig2b']})", ""]
+    last = res.main_curve.rows[-1] if res.main_curve.rows else None
+    if last:
+        L.append(
+            f"The federation's own evaluation after round {last['round']} "
+            f"({res.cfg.eval_grid} x {res.cfg.eval_grid} grid): "
+            + ", ".join(f"{k} {fmt(float(last[k]))}" for k in ("mae", "max_err", "brier"))
+            + "."
+        )
+        L.append("")
+    return L
+
+
+def loss_section(res: StudyResults) -> list[str]:
+    """Fig. 3/4, the final-loss table of the sweeps and their trends."""
+    cfg, sweeps = res.cfg, res.sweeps
+    L = ["## Fig. 3 and Fig. 4: training loss", "", f"![Fig. 3]({res.figs['fig3']})", ""]
+    L += [f"![Fig. 4]({res.figs['fig4']})", ""]
+    k = min(3, cfg.sweep_rounds)
+    L += [f"Final training loss (mean of the last {k} rounds):", ""]
+    rows = []
+    for key in ("H", "U"):
+        for v, c in sweeps[key].items():
+            rows.append([key, str(v), c.label, c.engine, fmt(final_loss(c.losses, k))])
+    L.append(md_table(["sweep", "value", "run", "engine", "final loss"], rows))
+    L.append("")
+    for key, trend in (("H", "falls as H grows"), ("U", "falls as U grows")):
+        vals = [final_loss(c.losses, k) for _, c in sorted(sweeps[key].items())]
+        if len(vals) >= 2:
+            mono = all(b <= a for a, b in zip(vals, vals[1:], strict=False))
+            L.append(
+                f"- Loss {trend}: {'yes' if mono else 'not monotonically'} "
+                f"(from {fmt(vals[0])} at {key} = {min(sweeps[key])} to {fmt(vals[-1])} at "
+                f"{key} = {max(sweeps[key])})."
+            )
+    inproc = res.comparison.fl_inprocess_losses
+    if inproc is not None and res.main_curve.losses:
+        a = np.asarray(res.main_curve.losses)
+        b = np.asarray(inproc)
+        L.append(
+            f"- The in-process FedAvg (used for the baselines) against the Flower run, same "
+            f"seeds: largest per-round loss difference {fmt(float(np.max(np.abs(a - b))))}."
+        )
+    L.append("")
+    return L
+
+
+def comparison_section(res: StudyResults) -> list[str]:
+    """Federated vs centralised vs local-only, against the ground truth."""
+    cfg = res.cfg
+    L = ["## Federated vs centralised vs local-only (against the ground truth)", ""]
+    L.append(
+        f"Same data streams and seeds; every model gets R x H = {cfg.rounds * cfg.local_steps} "
+        f"{cfg.optimizer} steps of batch 500 (the federation: per UAV, then averaged). "
+        f"'Outside own area' is the mean over the {res.n_areas} UAVs of the "
+        "error over the part of the map that UAV never visited (its mission area removed); for "
+        "a local-only model that is exactly where it has no data."
+    )
+    L.append("")
+    hdr = [
+        "model",
+        "MAE",
+        "max error",
+        "Brier",
+        "MAE outside own area",
+        "max error outside",
+        "Brier outside",
+    ]
+    rows = [
+        [r.name] + [fmt(r.whole[k]) for k in ERR_KEYS] + [fmt(r.outside[k]) for k in ERR_KEYS]
+        for r in res.comparison.rows
+    ]
+    L += [md_table(hdr, rows), ""]
+    L.append(
+        "Brier is the expected Brier score of a one-draw connectivity label, "
+        "E[(P - l)^2] with l ~ Bernoulli(true outage); it is bounded below by the label "
+        "noise, not by 0."
+    )
+    L.append("")
+    return L
+
+
+def fig5_section(res: StudyResults) -> list[str]:
+    """Fig. 5 at each P0, with what the shown path measured in truth."""
+    v_max = res.scn.v_max_mps
+    L = ["## Fig. 5: paths on the learned map", ""]
+    for f in res.fig5:
+        po = f.chosen
+        L += [f"![Fig. 5, P0 = {f.p0:g}]({f.fig})", ""]
+        if po is not None and po.true_outage is not None and po.waypoints is not None:
+            L.append(
+                f"- P0 = {f.p0:g}: start ({po.start[0]:.0f}, {po.start[1]:.0f}) m, goal "
+                f"({po.goal[0]:.0f}, {po.goal[1]:.0f}) m, feasible in truth; path "
+                f"{po.length_m:.0f} m ({po.length_m / v_max:.0f} s, straight line "
+                f"{math.dist(po.start, po.goal):.0f} m), {len(po.waypoints)} waypoints, max TRUE "
+                f"outage {fmt(float(po.true_outage.max()))}, "
+                f"{int(np.sum(po.true_outage > f.p0))} waypoint(s) above P0 in truth."
+            )
+            if f.tried > 1:
+                L.append(
+                    f"  The learned map disagrees with the truth on the {f.tried - 1} "
+                    f"farther pair(s) tried first."
+                )
+        elif f.fail is not None:
+            o = f.fail
+            L.append(
+                f"- P0 = {f.p0:g}: the learned map disagrees with the truth: none of the "
+                f"{f.tried} truth-feasible pairs tried is feasible on it (first: "
+                f"{o.failure}, start ({o.start[0]:.0f}, {o.start[1]:.0f}), goal "
+                f"({o.goal[0]:.0f}, {o.goal[1]:.0f}))."
+            )
+        else:
+            L.append(f"- P0 = {f.p0:g}: no connected cell in the truth grid.")
+        L.append("")
+    return L
+
+
+def safety_cells(s: SafetyRow, with_margin: bool) -> list[str]:
+    """One row of the safety table; with_margin adds the margin and the like-for-like columns."""
+    fails = ", ".join(f"{k}: {v}" for k, v in sorted(s.failures.items())) or "-"
+    head = [f"{s.p0:g}"] + ([f"{s.margin:g}"] if with_margin else [])
+    cells = head + [
+        str(s.pairs),
+        str(s.planned),
+        fails,
+        str(s.waypoints),
+        fmt(s.frac_over[0]),
+        fmt(s.frac_over[1]),
+        fmt(s.frac_over[2]),
+        fmt(s.paths_over_005),
+        fmt(s.flight_s, 1),
+        fmt(s.ratio, 3),
+    ]
+    if with_margin:
+        cells.append(str(s.common))
+        pairs = zip(s.common_base, s.common_margin, strict=True)
+        cells += [fmt(x) for pair in pairs for x in pair]
+        cells.append(fmt(s.rel_time, 3))
+    return cells
+
+
+def safety_section(res: StudyResults) -> list[str]:
+    """Path safety without a margin: planned on the learned map, checked in truth."""
+    cfg, st = res.cfg, res.safety
+    L = ["## Path safety (planned on the learned map, checked against the truth)", ""]
+    L.append(
+        f"Up to {cfg.pairs} random start/goal pairs per P0, each feasible in truth (both in "
+        f"one connected region of the truth grid, >= {cfg.min_pair_m:.0f} m apart), planned "
+        "with the RRT* (fast mode) on the learned model; the TRUE outage of every waypoint "
+        f"by Monte Carlo ({cfg.waypoint_draws} draws, std error <= "
+        f"{0.5 / math.sqrt(cfg.waypoint_draws):.3f}). Fractions are over all waypoints of "
+        "the planned paths; time ratio = path length / straight line."
+    )
+    L.append("")
+    L += [md_table(SAFETY_HEADER, [safety_cells(s, False) for s in st.safety]), ""]
+    short = [p for p, n in st.pair_counts.items() if n < cfg.pairs]
+    if short:
+        L.append(
+            f"Fewer truth-feasible pairs than asked at P0 = {', '.join(f'{p:g}' for p in short)} "
+            f"(regions smaller than {cfg.min_pair_m:.0f} m on this grid)."
+        )
+        L.append("")
+    return L
+
+
+def margin_section(res: StudyResults) -> list[str]:
+    """The same pairs planned at P0 - margin, judged against P0, like for like."""
+    st = res.safety
+    L = ["### Safety margin: plan at P0 - margin, judge against P0", ""]
+    worst = max((s.frac_over[1] for s in st.safety if math.isfinite(s.frac_over[1])), default=0.0)
+    L.append(
+        f"Without a margin, up to {fmt(worst)} of the waypoints exceed P0 + 0.02 in truth"
+        + "; the same pairs were planned again below P0. A margin also needs the endpoints "
+        "below P0 - margin on the learned map, so it loses pairs: the '(common)' columns and "
+        "'time vs no margin' compare the pairs planned both ways."
+    )
+    L.append("")
+    mhdr = (
+        SAFETY_HEADER[:1]
+        + ["margin"]
+        + SAFETY_HEADER[1:]
+        + ["common pairs"]
+        + [
+            f"{w}: frac > {t} (common)"
+            for t in ("P0", "P0+0.02", "P0+0.05")
+            for w in ("no margin", "margin")
+        ]
+        + ["time vs no margin"]
+    )
+    L += [md_table(mhdr, [safety_cells(s, True) for s in st.margin_rows]), ""]
+    for m in st.margin_rows:
+        if m.common and math.isfinite(m.common_base[1]):
+            L.append(
+                f"- P0 = {m.p0:g}, margin {m.margin:g}: on the {m.common} pairs planned both "
+                f"ways, waypoints above P0 in truth {fmt(m.common_base[0])} -> "
+                f"{fmt(m.common_margin[0])}, above P0 + 0.02 {fmt(m.common_base[1])} -> "
+                f"{fmt(m.common_margin[1])}, above P0 + 0.05 {fmt(m.common_base[2])} -> "
+                f"{fmt(m.common_margin[2])}; flight time x {fmt(m.rel_time, 3)}; "
+                f"{m.planned}/{m.pairs} pairs planned (without margin: "
+                f"{next(s.planned for s in st.safety if s.p0 == m.p0)})."
+            )
+    L.append("")
+    return L
+
+
+def footer_section(res: StudyResults) -> list[str]:
+    """Where the report comes from."""
+    return [
+        f"Generated by `uavfl reproduce` (Python {platform.python_version()}); every number "
+        "above is computed by the run."
+    ]
+
+
+SECTIONS = (
+    header_section,
+    fig2_section,
+    loss_section,
+    comparison_section,
+    fig5_section,
+    safety_section,
+    margin_section,
+    footer_section,
+)
+
+
+def render_report(res: StudyResults) -> str:
+    """The whole report as Markdown text."""
+    return "\n".join(line for section in SECTIONS for line in section(res)) + "\n"
+
+
+def write_report(res: StudyResults) -> Path:
+    """Write report.md into the study's output folder; returns its path."""
+    path = res.cfg.out / "report.md"
+    path.write_text(render_report(res))
+    return path
