@@ -1,6 +1,6 @@
 """Bench: planning time and length/reference of `fast`, `paper`, OMPL RRT*; infeasible latency.
 
-Run: python bench/planner.py [--model PATH] [--seeds 5] [--budget 2]
+Run from the repository root: python -m bench.planner [--model PATH] [--seeds 5] [--budget 2]
 Maps: a synthetic 10 km union-of-disks raster (10 m cells, ~50% connected) and a trained model
 of the paper scenario (--model FILE or training output folder; default: a model fitted centrally
 to the truth grid, cached). The reference optimum is Theta* (any-angle) over the same raster.
@@ -15,16 +15,13 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from uavfl.planner.core import PlanFailure, Planner, warm_up  # noqa: E402
-from uavfl.planner.geometry import path_length  # noqa: E402
-from uavfl.planner.outage_map import OutageMap, build_map, disks_outage_fn, model_outage_fn  # noqa: E402
-from uavfl.planner.reference import reference_path  # noqa: E402
+from bench.oracles import disks_outage_fn, reference_path, train_model
+from uavfl.planner.core import PlanFailure, Planner, warm_up
+from uavfl.planner.geometry import path_length
+from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 
 STEP = 25.0
 
@@ -103,9 +100,6 @@ def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
         path = cache_dir() / "bench-planner-model-v1.safetensors"
         if not path.is_file():
             print("fitting a model centrally to the truth grid (once, cached) ...", flush=True)
-            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "planner"))
-            from plannertest_support import train_model
-
             train_model(path, round_=1, steps=300)
     model, meta = load_model(path)
     omap = build_map(model_outage_fn(model), meta.spec.width_m, meta.spec.length_m, raster_m)

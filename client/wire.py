@@ -1,7 +1,8 @@
 """Local wire format between the thin ClientApp and its UAV worker: JSON header + raw arrays.
 
-Only stdlib and numpy are imported here: the ClientApp process starts fresh for every Flower
-message, and importing torch there would cost ~3 CPU-seconds per UAV per round. No pickle: the
+Only stdlib and numpy are imported here: the ClientApp may run in a process of its own (Flower's
+SuperExec starts one per message with `--executor flower`; the warm executor keeps one), and
+importing torch there would cost ~3 CPU-seconds per UAV per round. No pickle: the
 header is JSON, the arrays are raw little-endian float32 bytes, and the socket is authenticated
 with a per-UAV key (multiprocessing.connection's HMAC challenge).
 """

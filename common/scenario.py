@@ -1,4 +1,10 @@
-"""Scenario: the area, the UAV kinematics, the channel constants and the GBS layout."""
+"""Scenario: the area, the UAV kinematics, the channel model and constants, the GBS layout.
+
+`[channel] model` chooses the large-scale world: "paper" (the default: free space times the LoS/NLoS
+excess loss, Khamidehi & Sousa 2020), "uma-av" (3GPP TR 36.777 aerial UMa with frozen LoS state and
+shadowing) or "city" (TR 36.777 path loss, LoS by ray against ITU-R P.1410 buildings). `[antenna]`
+makes each site 3 sectors (cells); `[shadowing]` and `[city]` hold the seeds of the frozen world.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +12,43 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from uavfl.common.antenna import Antenna
+from uavfl.common.city import CitySpec, build_city, write_buildings_csv
 from uavfl.common.errors import ScenarioError
+from uavfl.common.uma_av import (
+    H_MAX_M,
+    H_MIN_M,
+    LOS_STATE_DECORRELATION_M,
+    SF_DECORRELATION_LOS_M,
+    SF_DECORRELATION_NLOS_M,
+)
 
 DEFAULT_SCENARIO_NAME = "paper-18"
+# Embedded scenarios by name (package data in uavfl/common/scenarios/).
+EMBEDDED = {"paper-18": "paper18.toml", "uma-av-18": "uma_av18.toml", "city-18": "city18.toml"}
+CHANNEL_MODELS = ("paper", "uma-av", "city")
+
+
+@dataclass(frozen=True)
+class Shadowing:
+    """Frozen log-normal shadowing and LoS-state maps (one per site), seeded.
+
+    Decorrelation distances: TR 38.901 Table 7.5-6 (UMa SF: 37 m LoS, 50 m NLoS) and
+    Table 7.6.3.1-2 (UMa LoS state: 50 m). Sigmas are TR 36.777's (see uavfl.common.uma_av).
+    """
+
+    enabled: bool = True
+    seed: int = 0
+    los_decorrelation_m: float = SF_DECORRELATION_LOS_M
+    nlos_decorrelation_m: float = SF_DECORRELATION_NLOS_M
+    los_state_decorrelation_m: float = LOS_STATE_DECORRELATION_M
 
 
 @dataclass(frozen=True)
@@ -47,6 +80,10 @@ class Scenario:
     los_model: str = "los"
     los_a: float = 5.0
     los_b: float = 0.5
+    model: str = "paper"
+    antenna: Antenna = Antenna()
+    shadowing: Shadowing = Shadowing()
+    city: CitySpec | None = None
     source: str = field(default="<embedded>", compare=False)
 
     @property
@@ -67,11 +104,48 @@ class Scenario:
     def gbs_power(self) -> np.ndarray:
         return np.array([g.power_w for g in self.gbs], dtype=np.float64)
 
+    @property
+    def sectors(self) -> int:
+        """Cells per site (1: the paper's isotropic GBS)."""
+        return self.antenna.sectors
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.gbs) * self.sectors
+
+    @property
+    def cell_site(self) -> np.ndarray:
+        """Site index of every cell (site-major: cell = site * sectors + sector)."""
+        return np.repeat(np.arange(len(self.gbs)), self.sectors)
+
+    @property
+    def cell_xy(self) -> np.ndarray:
+        """Cell positions (their site's), shape (J * sectors, 2)."""
+        return self.gbs_xy[self.cell_site]
+
+    @property
+    def cell_power(self) -> np.ndarray:
+        """Transmit power of every cell: each sector sends its site's power_w."""
+        return self.gbs_power[self.cell_site]
+
     def to_dict(self) -> dict[str, Any]:
-        """Canonical, source-free dictionary (the sha256 is taken over it)."""
+        """Canonical, source-free dictionary (the sha256 is taken over it).
+
+        The world options (model, antenna, shadowing, city) enter only when they differ from the
+        paper's defaults, so the paper scenarios keep their hash (and their cached truth/models).
+        """
         d = asdict(self)
         d.pop("source")
         d["gbs"] = [asdict(g) for g in self.gbs]
+        if self.model == "paper":
+            d.pop("model")
+        if self.antenna == Antenna():
+            d.pop("antenna")
+        if self.model == "paper" or not self.shadowing.enabled:
+            d.pop("shadowing")
+        d.pop("city")
+        if self.city is not None:
+            d["city"] = self.city.world_key()
         return d
 
     @property
@@ -96,6 +170,7 @@ _TABLES: dict[str, dict[str, str]] = {
     "area": {"width_m": "width_m", "length_m": "length_m"},
     "uav": {"altitude_m": "altitude_m", "v_max_mps": "v_max_mps", "delta_s": "delta_s"},
     "channel": {
+        "model": "model",
         "gamma_th": "gamma_th",
         "noise_w": "noise_w",
         "carrier_hz": "carrier_hz",
@@ -119,6 +194,33 @@ _POSITIVE = {
     "eta_nlos",
 }
 _GBS_KEYS = {"x_m", "y_m", "height_m", "power_w"}
+# Sub-tables that build a dataclass: key -> kind ("int", "bool", "pos" = number > 0, "num",
+# "str", "angles" = list of numbers).
+_SUBTABLES: dict[str, dict[str, str]] = {
+    "shadowing": {
+        "enabled": "bool",
+        "seed": "int",
+        "los_decorrelation_m": "pos",
+        "nlos_decorrelation_m": "pos",
+        "los_state_decorrelation_m": "pos",
+    },
+    "antenna": {
+        "sectors": "int",
+        "boresight_deg": "angles",
+        "elements": "int",
+        "spacing_wavelengths": "pos",
+        "downtilt_deg": "num",
+    },
+    "city": {
+        "alpha": "pos",
+        "beta_per_km2": "pos",
+        "gamma_m": "pos",
+        "seed": "int",
+        "max_height_m": "pos",
+        "resolution_m": "pos",
+        "buildings_file": "str",
+    },
+}
 
 
 def _number(value: Any, where: str) -> float:
@@ -130,14 +232,87 @@ def _number(value: Any, where: str) -> float:
     return out
 
 
-def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
-    """Validate a parsed TOML document and build a Scenario; errors name the key."""
+def _typed(kind: str, value: Any, where: str) -> Any:
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, got {value!r}")
+        return value
+    if kind == "angles":
+        if not isinstance(value, list) or not value:
+            raise ScenarioError(f"{where}: expected a list of angles in degrees")
+        return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
+    val = _number(value, where)
+    if kind == "pos" and val <= 0:
+        raise ScenarioError(f"{where}: must be > 0, got {val}")
+    return val
+
+
+def _subtable(data: dict[str, Any], table: str, source: str) -> dict[str, Any]:
+    section = data.get(table, {})
+    if not isinstance(section, dict):
+        raise ScenarioError(f"{source}: [{table}] must be a table")
+    keys = _SUBTABLES[table]
+    bad = set(section) - set(keys)
+    if bad:
+        raise ScenarioError(
+            f"{source}: unknown key(s) {sorted(bad)} in [{table}]; allowed: {sorted(keys)}"
+        )
+    return {k: _typed(keys[k], v, f"{source}: {table}.{k}") for k, v in section.items()}
+
+
+def _antenna(data: dict[str, Any], source: str) -> Antenna:
+    ant = Antenna(**_subtable(data, "antenna", source))
+    where = f"{source}: antenna"
+    if ant.sectors < 1 or ant.sectors > len(ant.boresight_deg) and ant.sectors != 1:
+        raise ScenarioError(
+            f"{where}.sectors: must be 1 or at most len(boresight_deg), got {ant.sectors}"
+        )
+    if ant.elements < 1:
+        raise ScenarioError(f"{where}.elements: must be >= 1, got {ant.elements}")
+    if not -90.0 < ant.downtilt_deg < 90.0:
+        raise ScenarioError(f"{where}.downtilt_deg: must be in (-90, 90), got {ant.downtilt_deg}")
+    return ant
+
+
+def _city(data: dict[str, Any], source: str, base: Path | None) -> CitySpec:
+    kw = _subtable(data, "city", source)
+    where = f"{source}: city"
+    if not 0.0 < kw.get("alpha", 0.3) < 1.0:
+        raise ScenarioError(f"{where}.alpha: must be in (0, 1), got {kw['alpha']}")
+    path = ""
+    if kw.get("buildings_file"):
+        p = Path(kw["buildings_file"])
+        if not p.is_absolute():
+            if base is None:
+                raise ScenarioError(f"{where}.buildings_file: a relative path needs a scenario file")
+            p = base / p
+        if not p.is_file():
+            raise ScenarioError(f"{where}.buildings_file: {p} does not exist")
+        path = str(p)
+    return CitySpec(buildings_path=path, **kw)
+
+
+def scenario_from_dict(
+    data: dict[str, Any], source: str = "<dict>", base_dir: str | Path | None = None
+) -> Scenario:
+    """Validate a parsed TOML document and build a Scenario; errors name the key.
+
+    base_dir: the folder relative paths (city.buildings_file) are read from.
+    """
     kwargs: dict[str, Any] = {}
-    unknown = set(data) - set(_TABLES) - {"name", "gbs"}
+    unknown = set(data) - set(_TABLES) - set(_SUBTABLES) - {"name", "gbs"}
     if unknown:
         raise ScenarioError(
             f"{source}: unknown top-level key(s) {sorted(unknown)}; "
-            f"allowed: name, gbs, {', '.join(sorted(_TABLES))}"
+            f"allowed: name, gbs, {', '.join(sorted([*_TABLES, *_SUBTABLES]))}"
         )
     name = data.get("name")
     if not isinstance(name, str) or not name.strip():
@@ -161,10 +336,22 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
                     raise ScenarioError(f"{where}: must be 'los' or 'elevation'")
                 kwargs[attr] = section[key]
                 continue
+            if attr == "model":
+                if section[key] not in CHANNEL_MODELS:
+                    raise ScenarioError(f"{where}: must be one of {', '.join(CHANNEL_MODELS)}")
+                kwargs[attr] = section[key]
+                continue
             val = _number(section[key], where)
             if attr in _POSITIVE and val <= 0:
                 raise ScenarioError(f"{where}: must be > 0, got {val}")
             kwargs[attr] = val
+    kwargs["antenna"] = _antenna(data, source)
+    kwargs["shadowing"] = Shadowing(**_subtable(data, "shadowing", source))
+    model = kwargs.get("model", "paper")
+    if "city" in data and model != "city":
+        raise ScenarioError(f"{source}: [city] needs channel.model = 'city'")
+    if model == "city":
+        kwargs["city"] = _city(data, source, Path(base_dir) if base_dir is not None else None)
     gbs_list = data.get("gbs")
     if not isinstance(gbs_list, list) or not gbs_list:
         raise ScenarioError(f"{source}: needs at least one [[gbs]] entry with x_m and y_m")
@@ -197,19 +384,98 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
     scn = Scenario(source=source, **kwargs)
     if np.any(scn.gbs_height >= scn.altitude_m):
         raise ScenarioError(f"{source}: every gbs.height_m must be below uav.altitude_m")
+    if model != "paper" and not H_MIN_M < scn.altitude_m <= H_MAX_M:
+        raise ScenarioError(
+            f"{source}: uav.altitude_m: channel.model = '{model}' (TR 36.777 aerial formulas) "
+            f"needs {H_MIN_M} < altitude <= {H_MAX_M} m, got {scn.altitude_m}"
+        )
+    if scn.city is not None:
+        scn = _with_buildings(scn, source)
     return scn
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load a scenario TOML file; None or "" gives the embedded paper layout."""
-    if path is None or str(path) == "":
-        text = resources.files("uavfl.common").joinpath("scenarios/paper18.toml").read_text()
-        return scenario_from_dict(tomllib.loads(text), source="<embedded paper-18>")
-    p = Path(path)
-    if not p.is_file():
-        raise ScenarioError(f"scenario file {p} does not exist (omit --scenario for the default)")
+def _with_buildings(scn: Scenario, source: str) -> Scenario:
+    """Check the city against the UAV and the sites, and pin its buildings' hash."""
+    assert scn.city is not None
+    if scn.city.max_height_m >= scn.altitude_m:
+        raise ScenarioError(
+            f"{source}: city.max_height_m ({scn.city.max_height_m}) must be below "
+            f"uav.altitude_m ({scn.altitude_m}): the UAV must fly above every building"
+        )
+    arr, sha = build_city(scn.city, scn.width_m, scn.length_m, scn.gbs_xy)
+    for i, g in enumerate(scn.gbs):
+        inside = (arr[:, 0] <= g.x_m) & (g.x_m <= arr[:, 2]) & (arr[:, 1] <= g.y_m)
+        inside &= (g.y_m <= arr[:, 3]) & (arr[:, 4] > g.height_m)
+        if np.any(inside):
+            raise ScenarioError(
+                f"{source}: gbs[{i}] at ({g.x_m}, {g.y_m}) is inside a building taller than its "
+                f"height_m ({g.height_m}); move it or raise it above the roof"
+            )
+    return replace(scn, city=replace(scn.city, buildings_sha256=sha))
+
+
+def city_buildings(scn: Scenario) -> np.ndarray:
+    """The (clipped, read-only) buildings of a city scenario, rows x0, y0, x1, y1, height_m."""
+    if scn.city is None:
+        raise ScenarioError(f"{scn.source}: scenario '{scn.name}' has no [city]")
+    return build_city(scn.city, scn.width_m, scn.length_m, scn.gbs_xy)[0]
+
+
+def _read_toml(p: Path) -> dict[str, Any]:
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{p}: not valid TOML: {err}") from err
-    return scenario_from_dict(data, source=str(p))
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load a scenario: an embedded name (EMBEDDED: "paper-18", "uma-av-18", "city-18"), or a
+    TOML file; None or "" gives the embedded paper layout."""
+    key = DEFAULT_SCENARIO_NAME if path is None or str(path) == "" else str(path)
+    if key in EMBEDDED:
+        res = resources.files("uavfl.common").joinpath("scenarios", EMBEDDED[key])
+        text = res.read_text(encoding="utf-8")
+        base = Path(str(res)).parent
+        return scenario_from_dict(tomllib.loads(text), source=f"<embedded {key}>", base_dir=base)
+    p = Path(path)  # type: ignore[arg-type]
+    if not p.is_file():
+        raise ScenarioError(
+            f"scenario file {p} does not exist (omit --scenario for the default, or use one of "
+            f"the embedded names {', '.join(EMBEDDED)})"
+        )
+    return scenario_from_dict(_read_toml(p), source=str(p), base_dir=p.parent)
+
+
+def scenario_to_toml(scn: Scenario, buildings_file: str = "") -> dict[str, Any]:
+    """The TOML document of a scenario (every value explicit), as load_scenario reads it."""
+    doc: dict[str, Any] = {
+        "name": scn.name,
+        "area": {"width_m": scn.width_m, "length_m": scn.length_m},
+        "uav": {"altitude_m": scn.altitude_m, "v_max_mps": scn.v_max_mps, "delta_s": scn.delta_s},
+        "channel": {k: getattr(scn, a) for k, a in _TABLES["channel"].items()},
+        "antenna": {**asdict(scn.antenna), "boresight_deg": list(scn.antenna.boresight_deg)},
+        "shadowing": asdict(scn.shadowing),
+    }
+    if scn.city is not None:
+        c = asdict(scn.city)
+        for k in ("buildings_path", "buildings_sha256"):
+            c.pop(k)
+        c["buildings_file"] = buildings_file
+        doc["city"] = c
+    doc["gbs"] = [asdict(g) for g in scn.gbs]
+    return doc
+
+
+def save_scenario(scn: Scenario, path: str | Path) -> Path:
+    """Write scn as TOML; a city's buildings go beside it (<stem>-buildings.csv, referenced
+    relatively), so load_scenario(path) gives the same world: same sha256, same labels."""
+    import tomli_w
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    rel = ""
+    if scn.city is not None:
+        rel = f"{p.stem}-buildings.csv"
+        write_buildings_csv(p.parent / rel, city_buildings(scn))
+    p.write_text(tomli_w.dumps(scenario_to_toml(scn, rel)), encoding="utf-8")
+    return p

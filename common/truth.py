@@ -1,4 +1,9 @@
-"""Ground-truth outage maps on a regular grid (Monte Carlo over fading), cached on disk."""
+"""Ground-truth outage maps on a regular grid (Monte Carlo over fading), cached on disk.
+
+On every world (paper, 3GPP UMa-AV, city) the large-scale effects (LoS state, shadowing, antenna
+gains) are frozen functions of the scenario and only the fast fading is averaged over, so the
+cache key, the scenario's sha256, pins the whole world.
+"""
 
 from __future__ import annotations
 
@@ -41,6 +46,15 @@ def cache_dir() -> Path:
     return Path(os.environ.get("UAVFL_CACHE", Path.home() / ".cache" / "uavfl"))
 
 
+def compute_truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> TruthGrid:
+    """Monte Carlo outage on the n x n grid (no cache): draws fading draws per point."""
+    xs, ys = grid_axes(scn, n)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    out, se = outage_monte_carlo(scn, pts, draws=draws, rng=np.random.default_rng(seed))
+    return TruthGrid(xs, ys, out.reshape(n, n), se.reshape(n, n))
+
+
 def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> TruthGrid:
     """The ground-truth outage on an n x n grid; deterministic, cached by scenario hash."""
     path = cache_dir() / f"truth-{scn.sha256[:16]}-n{n}-d{draws}-s{seed}.npz"
@@ -50,13 +64,9 @@ def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345
                 return TruthGrid(z["xs"], z["ys"], z["outage"], z["stderr"])
         except (OSError, ValueError, KeyError):
             path.unlink(missing_ok=True)  # a damaged cache is recomputed, never trusted
-    xs, ys = grid_axes(scn, n)
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    out, se = outage_monte_carlo(scn, pts, draws=draws, rng=np.random.default_rng(seed))
-    grid = TruthGrid(xs, ys, out.reshape(n, n), se.reshape(n, n))
+    grid = compute_truth_grid(scn, n, draws, seed)
     buf = io.BytesIO()
-    np.savez(buf, xs=xs, ys=ys, outage=grid.outage, stderr=grid.stderr)
+    np.savez(buf, xs=grid.xs, ys=grid.ys, outage=grid.outage, stderr=grid.stderr)
     with contextlib.suppress(OSError):  # a read-only cache only costs time
         atomic_write_bytes(path, buf.getvalue())
     return grid

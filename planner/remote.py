@@ -51,11 +51,11 @@ def request_plan(base_url: str, body: dict[str, Any], timeout: float = 60.0) -> 
     if r.status_code == 200:
         return dict(data)
     if r.status_code == 422 and isinstance(detail, dict) and "reason" in detail:
-        err = PlanFailure(
+        refusal = PlanFailure(
             str(detail["reason"]), explain_refusal(detail), detail.get("min_feasible_p0")
         )
-        err.detail = json.dumps(data, indent=2)
-        raise err
+        refusal.detail = json.dumps(data, indent=2)
+        raise refusal
     if r.status_code == 422:
         raise ConfigError(explain_refusal(detail))
     if r.status_code == 401:

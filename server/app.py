@@ -17,6 +17,7 @@ from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, R
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAvg
 
+from uavfl.common.errors import RoundFailed
 from uavfl.common.model import build_model, get_weights
 from uavfl.common.modelfile import ModelMeta
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
@@ -32,10 +33,6 @@ POLL_MIN_S = 0.05
 POLL_MAX_S = 0.5
 
 app = ServerApp()
-
-
-class RoundFailed(RuntimeError):
-    """Too few UAVs answered a round; the last good model stays in place."""
 
 
 def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> list[int]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -54,10 +55,9 @@ def follow_run(
                 drain()
                 if status != "finished:completed" or (out_dir.is_dir() and seen < rounds):
                     log = home.log(run_id)
-                    last = [ln for ln in log.strip().splitlines() if ln.strip()][-1:] or [""]
                     raise FederationError(
                         f"run {run_id} ended as {status!r} after {seen} round(s): "
-                        f"{last[0].strip()[:200]}",
+                        f"{cause(log)[:300]}",
                         detail=log[-3000:],
                     )
                 return rows
@@ -68,3 +68,16 @@ def follow_run(
                 "it was stopped: raise --round-timeout or check the UAVs' logs"
             )
         time.sleep(0.25)
+
+
+_EXCEPTION_LINE = re.compile(r"^\s*(?:[\w.]+\.)?(\w+(?:Error|Exception|Failed|Failure)): (.+)$")
+
+
+def cause(log: str) -> str:
+    """The last exception line of a ServerApp log (`Class: message`), else its last line."""
+    lines = [ln.strip() for ln in log.splitlines() if ln.strip()]
+    for line in reversed(lines):
+        m = _EXCEPTION_LINE.match(line)
+        if m:
+            return f"{m.group(1)}: {m.group(2)}"
+    return lines[-1] if lines else "the ServerApp printed nothing"

@@ -1,4 +1,4 @@
-"""`uavfl reproduce`: command-line flags for the study in server/reproduce.py."""
+"""`uavfl reproduce`: command-line flags for the study in study/reproduce.py."""
 
 from __future__ import annotations
 

@@ -88,6 +88,7 @@ CHECK = textwrap.dedent(
     """
     import importlib.util, pathlib, sys
     import uavfl.planner, uavfl.common.scenario
+    import uavfl.common.runconfig  # reads the packaged project.toml on import
     from uavfl.common.scenario import load_scenario
     where = pathlib.Path(uavfl.planner.__file__).resolve().parent
     assert where == pathlib.Path(sys.argv[1]).resolve(), (where, sys.argv[1])

@@ -33,3 +33,41 @@ def test_cosine_schedule_and_round_config_round_trip() -> None:
     assert rs.learning_rate_at(11) == pytest.approx(0.01)
     rc = RoundConfig.build(rs, 10_000.0, 10_000.0, 6)
     assert RoundConfig.from_mapping(rc.to_mapping()) == rc
+
+
+def test_one_table_of_defaults_nothing_drifts(tmp_path: Path) -> None:
+    """pyproject's [tool.flwr.app.config] is what the package reads; README and FAB follow it."""
+    import re
+
+    from uavfl.common.runconfig import TrainConfig, app_config_defaults
+    from uavfl.server.flwrctl import write_app_dir
+
+    repo = Path(__file__).parents[2]
+    table = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
+    assert app_config_defaults() == table  # the shipped copy is the project's own table
+    assert RunSettings().to_run_config() == table
+    tc, rs = TrainConfig(), RunSettings()
+    assert (tc.local_steps, tc.batch_size, tc.learning_rate, tc.optimizer, tc.momentum) == (
+        rs.local_steps,
+        rs.batch_size,
+        rs.learning_rate,
+        rs.optimizer,
+        rs.momentum,
+    )
+    # The README's run-config table: "| `key` | default |" or "| `k1` / `k2` | d1 / d2 |".
+    readme = (repo / "README.md").read_text()
+    seen = {}
+    for keys, values in re.findall(
+        r"^\| (`[a-z0-9-]+`(?: / `[a-z0-9-]+`)*) \| ([^|]+) \|", readme, re.M
+    ):
+        names = re.findall(r"`([a-z0-9-]+)`", keys)
+        vals = [v.strip() for v in values.split(" / ")]
+        if all(n in table for n in names) and len(vals) == len(names):
+            seen.update(zip(names, vals, strict=True))
+    assert set(seen) == set(table), set(table) ^ set(seen)
+    for key, text in seen.items():
+        assert text.strip('"') == str(table[key]) or float(text) == table[key], key
+    # The generated FAB declares the run's values under the same keys.
+    fab = write_app_dir(tmp_path / "app", rs)
+    fab_table = tomllib.loads((fab / "pyproject.toml").read_text())["tool"]["flwr"]["app"]
+    assert fab_table["config"] == table

@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-# pytest runs with --import-mode=importlib (no sys.path entry per test folder): make the shared
-# helper module importable by the test modules here.
-sys.path.insert(0, str(Path(__file__).parent))
-
-from plannertest_support import TrainedModels, derive_model, train_model  # noqa: E402
-
-from uavfl.planner.outage_map import OutageMap, build_map, disks_outage_fn  # noqa: E402
+from bench.oracles import disks_outage_fn, train_model
+from tests.planner.plannertest_support import TrainedModels, derive_model
+from uavfl.planner.outage_map import OutageMap, build_map
 
 
 @pytest.fixture(scope="session")

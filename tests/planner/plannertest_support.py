@@ -1,4 +1,7 @@
-"""Helpers shared by the planner tests: a small trained model, a real `uavfl serve` process."""
+"""Helpers shared by the planner tests: a second model from a first, a real `uavfl serve`.
+
+The first model is fitted centrally by `bench.oracles.train_model` (conftest `trained`).
+"""
 
 from __future__ import annotations
 
@@ -19,41 +22,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 UAVFL = [sys.executable, "-m", "uavfl"]
 TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model load stays ~1 s
-
-
-def train_model(path: Path, round_: int = 1, steps: int = 150, seed: int = 0) -> None:
-    """Fit an OutageNet to the paper scenario's 50 x 50 truth grid (soft labels, Adam) and save."""
-    import torch
-
-    from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage
-    from uavfl.common.modelfile import ModelMeta, save_model
-    from uavfl.common.scenario import load_scenario
-    from uavfl.common.truth import truth_grid
-
-    scn = load_scenario()
-    truth = truth_grid(scn, n=50, draws=500)
-    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
-    model = build_model(spec, init_seed=seed)
-    x = torch.tensor(truth.points, dtype=torch.float32)
-    y = torch.tensor(truth.outage.ravel(), dtype=torch.float32)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-        for _ in range(steps):
-            logp = torch.log_softmax(model(x), dim=-1)
-            loss = -(y * logp[:, 0] + (1 - y) * logp[:, 1]).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-    mae = float(np.abs(predict_outage(model, truth.points) - truth.outage.ravel()).mean())
-    meta = ModelMeta(
-        round=round_,
-        scenario_name=scn.name,
-        scenario_sha256=scn.sha256,
-        spec=spec,
-        metrics={"mae": mae, "train_loss": float(loss.detach())},
-    )
-    save_model(path, get_weights(model), meta)
 
 
 def derive_model(src: Path, dst: Path, round_: int, outage_logit_shift: float) -> None:

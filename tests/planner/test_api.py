@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -12,10 +13,11 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
 
+from tests.planner.plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
+from uavfl.planner.core import Planner
 from uavfl.planner.model_store import ModelStore
 from uavfl.planner.service import STATIC_DIR, create_app
 from uavfl.planner.settings import Settings
@@ -31,7 +33,8 @@ class Api:
     start: list[float]
     goal: list[float]
     p0: float
-    infeasible: tuple[list[float], list[float], float, float] | None
+    near: tuple[list[float], list[float], float]  # a feasible pair 1.5-3.5 km apart, its P0
+    split: tuple[list[float], list[float], float, float]  # ends in coverage, a ridge between
 
 
 def _settings(folder: Path) -> Settings:
@@ -40,18 +43,47 @@ def _settings(folder: Path) -> Settings:
     )
 
 
-def _low_points(store: ModelStore, n: int = 12) -> list[list[float]]:
-    """Well-connected points spread over the map (the lowest outage per 2.5 km block)."""
-    om = store.current().planner.omap  # type: ignore[union-attr]
+def _low_points(planner: Planner, blocks: int = 4) -> list[list[float]]:
+    """Well-connected points spread over the map (the lowest outage per block of a grid)."""
+    om = planner.omap
+    ny, nx = om.shape
     pts = []
-    for by in range(4):
-        for bx in range(4):
-            ys = slice(by * 100, (by + 1) * 100)
-            xs = slice(bx * 100, (bx + 1) * 100)
+    for by in range(blocks):
+        for bx in range(blocks):
+            ys = slice(by * ny // blocks, (by + 1) * ny // blocks)
+            xs = slice(bx * nx // blocks, (bx + 1) * nx // blocks)
             block = om.upper[ys, xs]
             iy, ix = np.unravel_index(np.argmin(block), block.shape)
-            pts.append(list(om.cell_center(by * 100 + int(iy), bx * 100 + int(ix))))
-    return pts[:n] if n < len(pts) else pts
+            pts.append(list(om.cell_center(ys.start + int(iy), xs.start + int(ix))))
+    return pts
+
+
+def _pairs(planner: Planner) -> tuple[Any, Any, Any]:
+    """Pairs with known answers on the fixture model, in a fixed order (no skips): the longest
+    pair joined below P0 0.6, a short feasible pair, a pair split by an outage ridge."""
+    pts = _low_points(planner, 4)
+    mfp = {
+        (i, j): planner.min_feasible_p0(tuple(a), tuple(b))
+        for i, a in enumerate(pts)
+        for j, b in enumerate(pts)
+        if i != j
+    }
+    ok = [(ij, p) for ij, p in mfp.items() if p is not None and p <= 0.6]
+    (i, j), p = max(ok, key=lambda t: math.dist(pts[t[0][0]], pts[t[0][1]]))
+    cross = (pts[i], pts[j], min(0.95, p + 0.05))
+    short = [(ij, p) for ij, p in ok if 1500.0 <= math.dist(pts[ij[0]], pts[ij[1]]) <= 3500.0]
+    assert short, "the fixture model has no short feasible pair"
+    (i, j), p = short[0]
+    near = (pts[i], pts[j], min(0.95, p + 0.05))
+    many = _low_points(planner, 10)
+    ex = planner.omap.exact(np.array(many))
+    for i, a in enumerate(many):
+        for j, b in enumerate(many):
+            m = planner.min_feasible_p0(tuple(a), tuple(b))
+            ends = float(max(ex[i], ex[j]))
+            if m is not None and m > ends + 0.05:
+                return cross, near, (a, b, ends + 0.02, m)
+    raise AssertionError("the fixture model has no pair split by an outage ridge")
 
 
 @pytest.fixture(scope="module")
@@ -61,29 +93,9 @@ def api(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) -> Ite
     settings = _settings(folder)
     store = ModelStore(folder, settings.raster_m, 25.0)
     assert store.poll()
-    planner = store.current().planner  # type: ignore[union-attr]
-    pts = _low_points(store)
-    # A feasible cross-map pair, and (if the map has one) a pair split by an outage ridge.
-    best = max(
-        ((a, b) for a in pts for b in pts),
-        key=lambda ab: (
-            np.hypot(ab[0][0] - ab[1][0], ab[0][1] - ab[1][1])
-            - 1e5 * ((planner.min_feasible_p0(tuple(ab[0]), tuple(ab[1])) or 1.0) > 0.6)
-        ),
-    )
-    p0 = min(0.95, (planner.min_feasible_p0(tuple(best[0]), tuple(best[1])) or 0.9) + 0.05)
-    infeasible = None
-    for a in pts:
-        for b in pts:
-            ends = float(planner.omap.exact(np.array([a, b])).max())
-            mfp = planner.min_feasible_p0(tuple(a), tuple(b))
-            if mfp is not None and mfp > ends + 0.05:
-                infeasible = (a, b, ends + 0.02, mfp)
-                break
-        if infeasible:
-            break
+    cross, near, split = _pairs(store.current().planner)  # type: ignore[union-attr]
     with TestClient(create_app(settings, store=store)) as client:
-        yield Api(client, store, folder, best[0], best[1], p0, infeasible)
+        yield Api(client, store, folder, *cross, near, split)
 
 
 def _plan(api: Api, **kw: Any) -> Any:
@@ -110,19 +122,27 @@ def test_plan_returns_a_verified_path(api: Api, trained: TrainedModels) -> None:
     assert d["length_m"] >= np.hypot(api.goal[0] - api.start[0], api.goal[1] - api.start[1])
 
 
-def test_plan_is_deterministic_per_seed_and_paper_mode_works(api: Api) -> None:
+def test_plan_is_deterministic_per_seed(api: Api) -> None:
     a = _plan(api, seed=5).json()
     b = _plan(api, seed=5).json()
-    assert a["waypoints"] == b["waypoints"]
-    p = _plan(api, mode="paper", seed=1, time_budget_s=3.0)
-    assert p.status_code in (200, 422), p.text
-    if p.status_code == 200:
-        d = p.json()
-        assert d["mode"] == "paper" and d["max_step_m"] <= 25.0 and d["max_outage"] <= api.p0
-        # The literal algorithm is not shorter than the fast one on a cross-map query.
-        assert d["length_m"] >= a["length_m"] * 0.99
-    else:
-        assert p.json()["detail"]["reason"] == "budget_exhausted"
+    assert a["waypoints"] == b["waypoints"] and a["iterations"] == b["iterations"]
+
+
+def test_paper_mode_returns_a_verified_path(api: Api, trained: TrainedModels) -> None:
+    start, goal, p0 = api.near
+    body = {"start": start, "goal": goal, "p0": p0, "seed": 1, "time_budget_s": 5.0}
+    r = api.client.post("/plan", json={**body, "mode": "paper"})
+    assert r.status_code == 200, r.text  # a 1.5-3.5 km pair: found well within the budget
+    d = r.json()
+    wp = np.asarray(d["waypoints"])
+    assert d["mode"] == "paper" and wp[0].tolist() == start and wp[-1].tolist() == goal
+    assert np.hypot(*np.diff(wp, axis=0).T).max() <= 25.0 and d["max_step_m"] <= 25.0
+    model, _ = load_model(trained.round1)
+    assert np.all(predict_outage(model, wp) <= p0) and d["max_outage"] <= p0
+    fast = api.client.post("/plan", json={**body, "mode": "fast"})
+    assert fast.status_code == 200, fast.text
+    # The literal algorithm is not shorter than the fast one (which is near the optimum).
+    assert d["length_m"] >= fast.json()["length_m"] * 0.99
 
 
 def test_domain_failures_say_why_and_from_which_p0(api: Api) -> None:
@@ -140,9 +160,7 @@ def test_domain_failures_say_why_and_from_which_p0(api: Api) -> None:
     r = api.client.post("/plan", json={"start": [10_000.5, 10.0], "goal": api.goal, "p0": 0.5})
     d = r.json()["detail"]
     assert r.status_code == 422 and d["reason"] == "out_of_area" and "start" in d["message"]
-    if api.infeasible is None:
-        pytest.skip("this trained map has no pair split by a ridge")
-    a, b, p0, mfp = api.infeasible
+    a, b, p0, mfp = api.split  # chosen in a fixed order on the fixture model: never skipped
     r = api.client.post("/plan", json={"start": a, "goal": b, "p0": p0})
     d = r.json()["detail"]
     assert r.status_code == 422 and d["reason"] == "infeasible"
@@ -274,24 +292,49 @@ def test_static_console_does_not_shadow_the_api(api: Api) -> None:
     assert api.client.get("/healthz").json()["status"] == "ok"
 
 
-def test_swap_to_a_newer_model_and_refuse_a_corrupt_one(api: Api, trained: TrainedModels) -> None:
-    target = api.folder / "global_model.safetensors"
-    tmp = api.folder / ".incoming"
-    shutil.copyfile(trained.round2, tmp)
-    tmp.replace(target)  # what the training run does: an atomic rename
-    assert api.store.poll()
-    assert api.client.get("/model").json()["round"] == 2
-    r = _plan(api)
-    assert r.status_code in (200, 422) and r.json().get("model", {"round": 2})["round"] == 2
-    blob = bytearray(target.read_bytes())
-    blob[len(blob) // 2] ^= 0xFF
-    tmp.write_bytes(bytes(blob))
-    tmp.replace(target)
-    assert not api.store.poll()
-    h = api.client.get("/healthz").json()
-    assert h["status"] == "ok" and h["model"]["round"] == 2 and "corrupt" in h["last_error"]
-    assert api.client.get("/model").json()["round"] == 2
-    assert "uavfl_model_load_failures_total 1.0" in api.client.get("/metrics").text
+def test_swap_to_a_newer_model_and_refuse_a_corrupt_one(
+    api: Api, trained: TrainedModels, tmp_path: Path
+) -> None:
+    """On its own app and folder (the module's `api` stays on round 1 whatever the order)."""
+    folder = tmp_path / "out"
+    folder.mkdir()
+    target = folder / "global_model.safetensors"
+    shutil.copyfile(trained.round1, target)
+    settings = _settings(folder)
+    store = ModelStore(folder, settings.raster_m, 25.0)
+    assert store.poll()
+    m1, meta1 = load_model(trained.round1)
+    m2, meta2 = load_model(trained.round2)
+    assert meta1.version != meta2.version
+    with TestClient(create_app(settings, store=store)) as client:
+        body = {"start": api.start, "goal": api.goal, "p0": api.p0}
+        before = client.post("/plan", json=body)
+        assert before.status_code == 200 and before.json()["model"]["round"] == 1, before.text
+        tmp = folder / ".incoming"
+        shutil.copyfile(trained.round2, tmp)
+        tmp.replace(target)  # what the training run does: an atomic rename
+        assert store.poll()
+        assert client.get("/model").json()["version"] == meta2.version
+        # Round 2 predicts more outage: ask at the P0 the new model needs for this pair.
+        p0 = store.current().planner.min_feasible_p0(tuple(api.start), tuple(api.goal))  # type: ignore[union-attr]
+        assert p0 is not None
+        r = client.post("/plan", json={**body, "p0": p0})
+        assert r.status_code == 200, r.text
+        d = r.json()
+        assert d["model"] == {"version": meta2.version, "round": 2}
+        wp = np.asarray(d["waypoints"])
+        assert np.allclose(d["outage"], predict_outage(m2, wp), atol=1e-6)  # the new model's
+        assert not np.allclose(d["outage"], predict_outage(m1, wp), atol=1e-3)
+        blob = bytearray(target.read_bytes())
+        blob[len(blob) // 2] ^= 0xFF
+        tmp.write_bytes(bytes(blob))
+        tmp.replace(target)
+        assert not store.poll()
+        h = client.get("/healthz").json()
+        assert h["status"] == "ok" and h["model"]["round"] == 2 and "corrupt" in h["last_error"]
+        assert client.get("/model").json()["round"] == 2
+        assert client.post("/plan", json={**body, "p0": p0}).json()["model"]["round"] == 2
+        assert "uavfl_model_load_failures_total 1.0" in client.get("/metrics").text
 
 
 def test_no_model_yet_gives_503_then_picks_it_up(trained: TrainedModels, tmp_path: Path) -> None:

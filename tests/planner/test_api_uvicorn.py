@@ -13,19 +13,21 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from plannertest_support import (
+
+from tests.planner.plannertest_support import (
     BAD_PLAN,
     RAW_PLAN,
     REPO,
+    TEST_RASTER_M,
     UAVFL,
     Server,
     TrainedModels,
     free_port,
     run_server,
 )
-
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
+from uavfl.planner.model_store import ModelStore
 
 
 @pytest.fixture(scope="module")
@@ -186,56 +188,92 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
     assert dead.returncode == 2 and "cannot reach" in dead.stderr and "Traceback" not in dead.stderr
 
 
+def _min_p0(model: Path, start: list[float], goal: list[float]) -> float:
+    """The least P0 for the pair as a service serving `model` computes it."""
+    store = ModelStore(model, TEST_RASTER_M, 25.0)
+    assert store.poll()
+    p = store.current().planner.min_feasible_p0(tuple(start), tuple(goal))  # type: ignore[union-attr]
+    assert p is not None
+    return p
+
+
 def test_model_swap_while_requests_run(
-    server: Server, pair: dict[str, Any], folder: Path, trained: TrainedModels
+    pair: dict[str, Any], trained: TrainedModels, tmp_path: Path
 ) -> None:
-    """Atomically replace the served file during a stream of requests: none may fail."""
-    results: list[tuple[int, int | None]] = []
+    """Atomically replace the served file during a stream of requests: none may fail, and every
+    request sent once the swap is visible is answered by the new round. Own server and folder,
+    so the module's server stays on round 1 whatever the test order."""
+    folder = tmp_path / "OUT"
+    folder.mkdir()
+    shutil.copyfile(trained.round1, folder / "global_model.safetensors")
+    _, meta1 = load_model(trained.round1)
+    _, meta2 = load_model(trained.round2)
+    # A P0 at which both models join the pair: every answer must be a 200 naming its model.
+    p0 = min(
+        0.999,
+        max(_min_p0(m, pair["start"], pair["goal"]) for m in (trained.round1, trained.round2))
+        + 0.01,
+    )
+    body = {**pair, "p0": p0, "time_budget_s": 10.0}
+    # (sent, done, status, model version)
+    results: list[tuple[float, float, int, str | None]] = []
     errors: list[str] = []
     stop = threading.Event()
 
-    def hammer() -> None:
-        with httpx.Client(timeout=30) as c:
-            while not stop.is_set() and len(results) < 2000:
-                try:
-                    r = c.post(server.base + "/plan", json=pair)
-                    d = r.json()
-                    results.append((r.status_code, d.get("model", {}).get("round")))
-                except (httpx.HTTPError, ValueError) as err:
-                    errors.append(repr(err))
+    with run_server(folder, tmp_path / "serve.log") as srv:
 
-    threads = [threading.Thread(target=hammer) for _ in range(2)]
-    for t in threads:
-        t.start()
-    try:
-        time.sleep(1.0)
-        shutil.copyfile(trained.round2, folder / ".tmp")
+        def hammer() -> None:
+            with httpx.Client(timeout=30) as c:
+                while not stop.is_set() and len(results) < 2000:
+                    t0 = time.monotonic()
+                    try:
+                        r = c.post(srv.base + "/plan", json=body)
+                        version = r.json().get("model", {}).get("version")
+                        results.append((t0, time.monotonic(), r.status_code, version))
+                    except (httpx.HTTPError, ValueError) as err:
+                        errors.append(repr(err))
+
+        def version() -> str:
+            return str(httpx.get(srv.base + "/model", timeout=10).json()["version"])
+
+        threads = [threading.Thread(target=hammer) for _ in range(2)]
+        for t in threads:
+            t.start()
+        try:
+            _wait(lambda: len(results) >= 2 or bool(errors), "answers before the swap", srv)
+            t_swap = time.monotonic()
+            shutil.copyfile(trained.round2, folder / ".tmp")
+            (folder / ".tmp").replace(folder / "global_model.safetensors")
+            _wait(lambda: version() == meta2.version, "swap", srv)
+            t_seen = time.monotonic()
+            _wait(
+                lambda: sum(s > t_seen for s, *_ in results) >= 4 or bool(errors),
+                "answers after the swap",
+                srv,
+            )
+        finally:
+            stop.set()
+            for t in threads:
+                t.join(timeout=60)
+        assert not errors, errors[:3]
+        assert all(code == 200 for _, _, code, _ in results), results[:5]
+        before = [v for _, done, _, v in results if done < t_swap]
+        after = [v for sent, _, _, v in results if sent > t_seen]
+        assert before and set(before) == {meta1.version}, before
+        assert len(after) >= 4 and set(after) == {meta2.version}, after
+        assert {v for *_, v in results} <= {meta1.version, meta2.version}
+        # A corrupt newer file is refused; round 2 keeps serving.
+        blob = bytearray((folder / "global_model.safetensors").read_bytes())
+        blob[-100] ^= 0xFF
+        (folder / ".tmp").write_bytes(bytes(blob))
         (folder / ".tmp").replace(folder / "global_model.safetensors")
         _wait(
-            lambda: httpx.get(server.base + "/model", timeout=10).json()["round"] == 2,
-            "swap",
-            server,
+            lambda: httpx.get(srv.base + "/healthz", timeout=10).json()["last_error"],
+            "refusal",
+            srv,
         )
-        time.sleep(1.0)
-    finally:
-        stop.set()
-        for t in threads:
-            t.join(timeout=60)
-    assert not errors, errors[:3]
-    assert results and all(code in (200, 422) for code, _ in results), results[:5]
-    rounds = {rnd for code, rnd in results if code == 200}
-    assert 1 in rounds or 2 in rounds
-    # A corrupt newer file is refused; round 2 keeps serving.
-    blob = bytearray((folder / "global_model.safetensors").read_bytes())
-    blob[-100] ^= 0xFF
-    (folder / ".tmp").write_bytes(bytes(blob))
-    (folder / ".tmp").replace(folder / "global_model.safetensors")
-    _wait(
-        lambda: httpx.get(server.base + "/healthz", timeout=10).json()["last_error"],
-        "refusal",
-        server,
-    )
-    h = httpx.get(server.base + "/healthz", timeout=10).json()
-    assert h["status"] == "ok" and h["model"]["round"] == 2
-    assert httpx.get(server.base + "/model", timeout=10).json()["round"] == 2
-    assert server.proc.poll() is None
+        h = httpx.get(srv.base + "/healthz", timeout=10).json()
+        assert h["status"] == "ok" and h["model"]["round"] == 2
+        r = httpx.post(srv.base + "/plan", json=body, timeout=30)
+        assert r.status_code == 200 and r.json()["model"]["version"] == meta2.version, r.text
+        assert srv.proc.poll() is None

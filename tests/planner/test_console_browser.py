@@ -19,7 +19,8 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from plannertest_support import TrainedModels, run_server
+
+from tests.planner.plannertest_support import TrainedModels, run_server
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")

@@ -9,9 +9,10 @@ from collections import deque
 import numpy as np
 import pytest
 
+from bench.oracles import disks_outage_fn
 from uavfl.planner.connectivity import Connectivity, hop_offsets
 from uavfl.planner.geometry import max_step, resample, segment_free
-from uavfl.planner.outage_map import OutageMap, build_map, disks_outage_fn
+from uavfl.planner.outage_map import OutageMap, build_map
 
 
 def _touched_cells_dense(free: np.ndarray, c: float, a: np.ndarray, b: np.ndarray) -> bool:

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from bench.oracles import reference_path
 from uavfl.planner.core import FEASIBILITY_MARGIN, PlanFailure, Planner
 from uavfl.planner.geometry import path_length
 from uavfl.planner.outage_map import OutageMap
-from uavfl.planner.reference import reference_path
 from uavfl.planner.rrt import RRTConfig
 
 STEP = 25.0

@@ -54,7 +54,9 @@ def _fault_settings(
 PREFLOWN = {0: 0, 1: 300, 2: 700}
 # Deployment vs simulation vs Flower's SuperExec: the UAVs compute the same updates, but FedAvg
 # sums them in the order the replies arrive, and float32 addition is not associative; so the
-# models agree to float32 rounding (~1e-7 relative per sum), kept through round 2's training.
+# models agree to float32 rounding, not bit for bit (measured: max |difference| 7e-9 after
+# round 1, 2.2e-7 after round 2, whose training starts from the rounded round-1 model). atol
+# covers weights near zero, where the relative difference of a rounding is large.
 SAME_MODEL = dict(rtol=1e-5, atol=1e-6)
 
 
@@ -140,9 +142,11 @@ def test_global_model_is_the_m_u_weighted_mean(deployment_run: Any) -> None:
             plain = sum(w[k].astype(np.float64) for _, w in updates) / len(updates)
             gap_to_weighted = max(gap_to_weighted, float(np.abs(v - want).max()))
             gap_to_plain = max(gap_to_plain, float(np.abs(v - plain).max()))
-        # float32 aggregation of float32 updates: within 1e-6 of the exact weighted mean ...
+        # float32 aggregation of float32 updates: within 1e-6 of the exact weighted mean
+        # (measured 1e-8) ...
         assert gap_to_weighted <= 1e-6, (r, gap_to_weighted)
-        # ... and far (>= 100x that) from the plain mean, so the weighting is what is checked
+        # ... and >= 100x that away from the plain mean (measured 4e-3 in round 1, 3e-4 in
+        # round 2, where the cosine schedule is at lr-final), so the weighting is what is checked
         assert gap_to_plain >= 1e-4, (r, gap_to_plain)
 
 

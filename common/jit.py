@@ -1,0 +1,43 @@
+"""The numba decorator of every numba kernel: cached on disk where a cache can be written."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numba
+from numba.core import config
+
+
+def _writable(d: Path) -> bool:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=d):
+            return True
+    except OSError:
+        return False
+
+
+def _cache_enabled() -> bool:
+    # numba caches next to the source, else in NUMBA_CACHE_DIR; in a container with a read-only
+    # site-packages and no cache folder it would refuse to import the kernels at all, so point it
+    # at a private temporary folder instead, and compile without a cache if even that fails.
+    if getattr(config, "CACHE_DIR", "") or _writable(Path(__file__).parent / "__pycache__"):
+        return True
+    fallback = Path(tempfile.gettempdir()) / f"uavfl-numba-{os.getuid()}"
+    if _writable(fallback):
+        os.environ["NUMBA_CACHE_DIR"] = str(fallback)
+        config.reload_config()
+        return True
+    return False
+
+
+CACHE = _cache_enabled()
+
+
+def njit(fn: Callable[..., Any]) -> Any:
+    """numba.njit(cache=..., nogil=True): kernels release the GIL so requests run in parallel."""
+    return numba.njit(cache=CACHE, nogil=True)(fn)
