@@ -41,12 +41,16 @@ def main() -> None:
         rows.append((name, scn.n_cells, t_world, t_labels, t_grid, float(np.mean(g.outage <= 0.3))))
     base = rows[0][4]
     print(f"truth grid {args.n} x {args.n}, {args.draws} draws (budget {BUDGET_S:.0f} s)")
-    print(f"{'scenario':<12} {'cells':>5} {'world s':>8} {'500 labels ms':>14} {'grid s':>8} "
-          f"{'ratio':>6} {'P_out<=0.3':>10} {'ok':>3}")
+    print(
+        f"{'scenario':<12} {'cells':>5} {'world s':>8} {'500 labels ms':>14} {'grid s':>8} "
+        f"{'ratio':>6} {'P_out<=0.3':>10} {'ok':>3}"
+    )
     for name, cells, tw, tl, tg, frac in rows:
         ok = "yes" if tg <= BUDGET_S else "NO"
-        print(f"{name:<12} {cells:>5} {tw:>8.2f} {tl * 1e3:>14.1f} {tg:>8.2f} {tg / base:>6.2f} "
-              f"{frac:>10.3f} {ok:>3}")
+        print(
+            f"{name:<12} {cells:>5} {tw:>8.2f} {tl * 1e3:>14.1f} {tg:>8.2f} {tg / base:>6.2f} "
+            f"{frac:>10.3f} {ok:>3}"
+        )
 
 
 if __name__ == "__main__":

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavfl.common.jit import njit
 from uavfl.planner.geometry import segment_free
-from uavfl.planner.jit import njit
 from uavfl.planner.outage_map import OutageFn
 
 

@@ -33,7 +33,11 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     p.add_argument("--data-dir", type=Path, required=True, help="this UAV's own data folder")
     p.add_argument("--port", type=int, default=9094, help="SuperNode's local Runtime API port")
     p.add_argument("--seed", type=int, default=0, help="seed of the flight and fading draws")
-    p.add_argument("--scenario", default="", help="scenario TOML (default: embedded paper-18)")
+    p.add_argument(
+        "--scenario",
+        default="",
+        help="embedded scenario (paper-18, uma-av-18, city-18) or TOML file (default: paper-18)",
+    )
     p.add_argument(
         "--root-certificates",
         default=None,

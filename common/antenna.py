@@ -1,4 +1,4 @@
-"""Sectorised GBS antennas: 3GPP TR 38.901 element pattern times an electrically tilted vertical ULA.
+"""Sectorised GBS antennas: the TR 38.901 element pattern times an electrically tilted ULA.
 
 Element (TR 38.901 V16.1.0 Table 7.3-1; theta = zenith angle, 90 deg = horizon; phi = azimuth
 from the sector boresight, both in degrees):

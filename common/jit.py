@@ -1,4 +1,4 @@
-"""The numba decorator of every numba kernel: cached on disk where a cache can be written."""
+"""The numba decorator of every kernel (planner, channel): cached on disk where writable."""
 
 from __future__ import annotations
 

@@ -199,7 +199,12 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("fourier-scale", "--fourier-scale", "std of the Fourier frequencies (per area/2)", "S"),
     Option("measurements-per-round", "--measurements", "new measurements per UAV per round", "N"),
     Option("seed", "--seed", "seed of model init, flights and fading", "N"),
-    Option("scenario", "--scenario", "scenario TOML file ('' = the embedded paper-18)", "FILE"),
+    Option(
+        "scenario",
+        "--scenario",
+        "embedded scenario (paper-18, uma-av-18, city-18) or TOML file ('' = paper-18)",
+        "NAME|FILE",
+    ),
     Option("out-dir", "--out", "output folder (must not hold a run yet)", "DIR"),
     Option("save-every", "--save-every", "keep a model file every k rounds (latest always)", "K"),
     Option("eval-grid", "--eval-grid", "ground-truth grid n (n x n points) for the MAE", "N"),

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
@@ -20,8 +19,17 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.antenna import Antenna
-from uavfl.common.city import CitySpec, build_city, write_buildings_csv
+from uavfl.common.city import CitySpec, build_city
 from uavfl.common.errors import ScenarioError
+from uavfl.common.scenario_tables import (
+    GBS_KEYS,
+    POSITIVE_KEYS,
+    SUBTABLES,
+    antenna_from,
+    city_from,
+    number,
+    subtable,
+)
 from uavfl.common.uma_av import (
     H_MAX_M,
     H_MIN_M,
@@ -181,123 +189,6 @@ _TABLES: dict[str, dict[str, str]] = {
         "los_b": "los_b",
     },
 }
-_POSITIVE = {
-    "width_m",
-    "length_m",
-    "altitude_m",
-    "v_max_mps",
-    "delta_s",
-    "gamma_th",
-    "noise_w",
-    "carrier_hz",
-    "eta_los",
-    "eta_nlos",
-}
-_GBS_KEYS = {"x_m", "y_m", "height_m", "power_w"}
-# Sub-tables that build a dataclass: key -> kind ("int", "bool", "pos" = number > 0, "num",
-# "str", "angles" = list of numbers).
-_SUBTABLES: dict[str, dict[str, str]] = {
-    "shadowing": {
-        "enabled": "bool",
-        "seed": "int",
-        "los_decorrelation_m": "pos",
-        "nlos_decorrelation_m": "pos",
-        "los_state_decorrelation_m": "pos",
-    },
-    "antenna": {
-        "sectors": "int",
-        "boresight_deg": "angles",
-        "elements": "int",
-        "spacing_wavelengths": "pos",
-        "downtilt_deg": "num",
-    },
-    "city": {
-        "alpha": "pos",
-        "beta_per_km2": "pos",
-        "gamma_m": "pos",
-        "seed": "int",
-        "max_height_m": "pos",
-        "resolution_m": "pos",
-        "buildings_file": "str",
-    },
-}
-
-
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ScenarioError(f"{where}: must be finite, got {value!r}")
-    return out
-
-
-def _typed(kind: str, value: Any, where: str) -> Any:
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where}: expected a string, got {value!r}")
-        return value
-    if kind == "angles":
-        if not isinstance(value, list) or not value:
-            raise ScenarioError(f"{where}: expected a list of angles in degrees")
-        return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
-    val = _number(value, where)
-    if kind == "pos" and val <= 0:
-        raise ScenarioError(f"{where}: must be > 0, got {val}")
-    return val
-
-
-def _subtable(data: dict[str, Any], table: str, source: str) -> dict[str, Any]:
-    section = data.get(table, {})
-    if not isinstance(section, dict):
-        raise ScenarioError(f"{source}: [{table}] must be a table")
-    keys = _SUBTABLES[table]
-    bad = set(section) - set(keys)
-    if bad:
-        raise ScenarioError(
-            f"{source}: unknown key(s) {sorted(bad)} in [{table}]; allowed: {sorted(keys)}"
-        )
-    return {k: _typed(keys[k], v, f"{source}: {table}.{k}") for k, v in section.items()}
-
-
-def _antenna(data: dict[str, Any], source: str) -> Antenna:
-    ant = Antenna(**_subtable(data, "antenna", source))
-    where = f"{source}: antenna"
-    if ant.sectors < 1 or ant.sectors > len(ant.boresight_deg) and ant.sectors != 1:
-        raise ScenarioError(
-            f"{where}.sectors: must be 1 or at most len(boresight_deg), got {ant.sectors}"
-        )
-    if ant.elements < 1:
-        raise ScenarioError(f"{where}.elements: must be >= 1, got {ant.elements}")
-    if not -90.0 < ant.downtilt_deg < 90.0:
-        raise ScenarioError(f"{where}.downtilt_deg: must be in (-90, 90), got {ant.downtilt_deg}")
-    return ant
-
-
-def _city(data: dict[str, Any], source: str, base: Path | None) -> CitySpec:
-    kw = _subtable(data, "city", source)
-    where = f"{source}: city"
-    if not 0.0 < kw.get("alpha", 0.3) < 1.0:
-        raise ScenarioError(f"{where}.alpha: must be in (0, 1), got {kw['alpha']}")
-    path = ""
-    if kw.get("buildings_file"):
-        p = Path(kw["buildings_file"])
-        if not p.is_absolute():
-            if base is None:
-                raise ScenarioError(f"{where}.buildings_file: a relative path needs a scenario file")
-            p = base / p
-        if not p.is_file():
-            raise ScenarioError(f"{where}.buildings_file: {p} does not exist")
-        path = str(p)
-    return CitySpec(buildings_path=path, **kw)
 
 
 def scenario_from_dict(
@@ -308,11 +199,11 @@ def scenario_from_dict(
     base_dir: the folder relative paths (city.buildings_file) are read from.
     """
     kwargs: dict[str, Any] = {}
-    unknown = set(data) - set(_TABLES) - set(_SUBTABLES) - {"name", "gbs"}
+    unknown = set(data) - set(_TABLES) - set(SUBTABLES) - {"name", "gbs"}
     if unknown:
         raise ScenarioError(
             f"{source}: unknown top-level key(s) {sorted(unknown)}; "
-            f"allowed: name, gbs, {', '.join(sorted([*_TABLES, *_SUBTABLES]))}"
+            f"allowed: name, gbs, {', '.join(sorted([*_TABLES, *SUBTABLES]))}"
         )
     name = data.get("name")
     if not isinstance(name, str) or not name.strip():
@@ -341,17 +232,17 @@ def scenario_from_dict(
                     raise ScenarioError(f"{where}: must be one of {', '.join(CHANNEL_MODELS)}")
                 kwargs[attr] = section[key]
                 continue
-            val = _number(section[key], where)
-            if attr in _POSITIVE and val <= 0:
+            val = number(section[key], where)
+            if attr in POSITIVE_KEYS and val <= 0:
                 raise ScenarioError(f"{where}: must be > 0, got {val}")
             kwargs[attr] = val
-    kwargs["antenna"] = _antenna(data, source)
-    kwargs["shadowing"] = Shadowing(**_subtable(data, "shadowing", source))
+    kwargs["antenna"] = antenna_from(data, source)
+    kwargs["shadowing"] = Shadowing(**subtable(data, "shadowing", source))
     model = kwargs.get("model", "paper")
     if "city" in data and model != "city":
         raise ScenarioError(f"{source}: [city] needs channel.model = 'city'")
     if model == "city":
-        kwargs["city"] = _city(data, source, Path(base_dir) if base_dir is not None else None)
+        kwargs["city"] = city_from(data, source, Path(base_dir) if base_dir is not None else None)
     gbs_list = data.get("gbs")
     if not isinstance(gbs_list, list) or not gbs_list:
         raise ScenarioError(f"{source}: needs at least one [[gbs]] entry with x_m and y_m")
@@ -362,15 +253,15 @@ def scenario_from_dict(
         where = f"{source}: gbs[{i}]"
         if not isinstance(entry, dict):
             raise ScenarioError(f"{where}: must be a table")
-        bad = set(entry) - _GBS_KEYS
+        bad = set(entry) - GBS_KEYS
         if bad:
             raise ScenarioError(
-                f"{where}: unknown key(s) {sorted(bad)}; allowed {sorted(_GBS_KEYS)}"
+                f"{where}: unknown key(s) {sorted(bad)}; allowed {sorted(GBS_KEYS)}"
             )
         for req in ("x_m", "y_m"):
             if req not in entry:
                 raise ScenarioError(f"{where}: missing key '{req}'")
-        g = GBS(**{k: _number(v, f"{where}.{k}") for k, v in entry.items()})
+        g = GBS(**{k: number(v, f"{where}.{k}") for k, v in entry.items()})
         if not (0 <= g.x_m <= width and 0 <= g.y_m <= length):
             raise ScenarioError(
                 f"{where}: position ({g.x_m}, {g.y_m}) is outside the {width} x {length} m area"
@@ -444,38 +335,3 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
             f"the embedded names {', '.join(EMBEDDED)})"
         )
     return scenario_from_dict(_read_toml(p), source=str(p), base_dir=p.parent)
-
-
-def scenario_to_toml(scn: Scenario, buildings_file: str = "") -> dict[str, Any]:
-    """The TOML document of a scenario (every value explicit), as load_scenario reads it."""
-    doc: dict[str, Any] = {
-        "name": scn.name,
-        "area": {"width_m": scn.width_m, "length_m": scn.length_m},
-        "uav": {"altitude_m": scn.altitude_m, "v_max_mps": scn.v_max_mps, "delta_s": scn.delta_s},
-        "channel": {k: getattr(scn, a) for k, a in _TABLES["channel"].items()},
-        "antenna": {**asdict(scn.antenna), "boresight_deg": list(scn.antenna.boresight_deg)},
-        "shadowing": asdict(scn.shadowing),
-    }
-    if scn.city is not None:
-        c = asdict(scn.city)
-        for k in ("buildings_path", "buildings_sha256"):
-            c.pop(k)
-        c["buildings_file"] = buildings_file
-        doc["city"] = c
-    doc["gbs"] = [asdict(g) for g in scn.gbs]
-    return doc
-
-
-def save_scenario(scn: Scenario, path: str | Path) -> Path:
-    """Write scn as TOML; a city's buildings go beside it (<stem>-buildings.csv, referenced
-    relatively), so load_scenario(path) gives the same world: same sha256, same labels."""
-    import tomli_w
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    rel = ""
-    if scn.city is not None:
-        rel = f"{p.stem}-buildings.csv"
-        write_buildings_csv(p.parent / rel, city_buildings(scn))
-    p.write_text(tomli_w.dumps(scenario_to_toml(scn, rel)), encoding="utf-8")
-    return p

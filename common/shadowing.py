@@ -19,9 +19,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 import numba
+import numpy as np
 
 from uavfl.common.jit import CACHE
 
@@ -107,9 +106,7 @@ def evaluate(waves: WaveSet, xy: np.ndarray, index: np.ndarray) -> np.ndarray:
     if idx.size and (idx.min() < 0 or idx.max() >= waves.kx.shape[0]):
         raise ValueError("map index out of range")
     return np.asarray(
-        _select_kernel(
-            waves.kx, waves.ky, waves.phase, pts[:, 0].copy(), pts[:, 1].copy(), idx
-        )
+        _select_kernel(waves.kx, waves.ky, waves.phase, pts[:, 0].copy(), pts[:, 1].copy(), idx)
     )
 
 

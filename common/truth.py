@@ -46,7 +46,9 @@ def cache_dir() -> Path:
     return Path(os.environ.get("UAVFL_CACHE", Path.home() / ".cache" / "uavfl"))
 
 
-def compute_truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> TruthGrid:
+def compute_truth_grid(
+    scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345
+) -> TruthGrid:
     """Monte Carlo outage on the n x n grid (no cache): draws fading draws per point."""
     xs, ys = grid_axes(scn, n)
     gx, gy = np.meshgrid(xs, ys)

@@ -64,7 +64,11 @@ def pathloss_nlos_db(d3d_m: np.ndarray, h_ut: float | np.ndarray, fc_ghz: float)
     """
     h = _height(h_ut)
     d = np.maximum(np.asarray(d3d_m, dtype=np.float64), 1.0)
-    return -17.5 + (46.0 - 7.0 * np.log10(h)) * np.log10(d) + 20.0 * np.log10(40.0 * np.pi * fc_ghz / 3.0)
+    return (
+        -17.5
+        + (46.0 - 7.0 * np.log10(h)) * np.log10(d)
+        + 20.0 * np.log10(40.0 * np.pi * fc_ghz / 3.0)
+    )
 
 
 def shadow_sigma_db(h_ut: float | np.ndarray, los: np.ndarray | bool) -> np.ndarray:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from uavfl.planner.jit import njit
+from uavfl.common.jit import njit
 
 
 @njit

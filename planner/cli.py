@@ -41,7 +41,12 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     opt("--max-batch", "max_batch", int, "most points per POST /outage")
     opt("--raster-m", "raster_m", float, "raster cell size of the search in metres")
     opt("--poll", "poll_s", float, "seconds between checks for a newer model file")
-    opt("--scenario", "scenario", str, "scenario TOML for the step bound and speed ('' = paper)")
+    opt(
+        "--scenario",
+        "scenario",
+        str,
+        "scenario name or TOML file: the area, step bound and speed ('' = paper-18)",
+    )
     p.add_argument(
         "--log-level",
         default="info",

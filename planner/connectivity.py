@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from uavfl.planner.jit import njit
+from uavfl.common.jit import njit
 from uavfl.planner.outage_map import OutageMap
 
 

@@ -9,31 +9,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from uavfl.common.errors import PlanFailure
 from uavfl.planner.connectivity import Connectivity
 from uavfl.planner.geometry import max_step, path_length, point_free, resample, segment_free
 from uavfl.planner.graph_search import hop_path
 from uavfl.planner.outage_map import OutageMap
 from uavfl.planner.rrt import MODES, RRTConfig, refine, run_rrt
 
+# The `reason` of a PlanFailure (uavfl.common.errors) this planner raises.
 REASONS = ("start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted")
-
-
-class PlanFailure(Exception):
-    """A domain failure: the API answers it with 422 and these three fields."""
-
-    def __init__(self, reason: str, message: str, min_feasible_p0: float | None = None) -> None:
-        super().__init__(message)
-        assert reason in REASONS
-        self.reason = reason
-        self.message = message
-        self.min_feasible_p0 = min_feasible_p0
-
-    def to_dict(self) -> dict[str, object]:
-        return {
-            "reason": self.reason,
-            "message": self.message,
-            "min_feasible_p0": self.min_feasible_p0,
-        }
 
 
 @dataclass(frozen=True)

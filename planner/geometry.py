@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from uavfl.planner.jit import njit
+from uavfl.common.jit import njit
 
 # Grid coordinates are clamped this far inside the raster so a point on the far edge of the
 # area (x == width) falls into the last cell instead of one past it.

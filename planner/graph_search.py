@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from uavfl.planner.jit import njit
+from uavfl.common.jit import njit
 
 
 @njit

@@ -9,7 +9,7 @@ Only waypoints are constrained, so edges need no check.
 RRT* shrinking-radius rewiring with subtree cost propagation, goal bias, informed (ellipse)
 sampling once a solution exists, and a final shortcut/corner-cutting pass.
 
-Both run one skeleton (`_grow`: sample, nearest, steer, choose parent, add, connect the goal,
+Both run one skeleton (`_skeleton`: sample, nearest, steer, choose parent, add, connect the goal,
 rewire); the mode picks the sampling, steering and parent policies and whether edges are checked.
 Both are deterministic per seed: the iteration counts are fixed by the seed and the map, the
 clock only cuts a run short (the result says how many iterations were done).
@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uavfl.common.jit import njit
 from uavfl.planner import buckets
 from uavfl.planner.geometry import cut_corners, free_prefix, point_free, segment_free, shortcut
-from uavfl.planner.jit import njit
 from uavfl.planner.tree import Tree, add_vertex, reparent
 
 MODES = ("fast", "paper")
@@ -160,107 +160,114 @@ def _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn):  # type: 
     return best_p, best_c
 
 
-@njit
-def _edge_ok(fast, free, cx, cy, ax, ay, bx, by):  # type: ignore[no-untyped-def]
-    return not fast or segment_free(free, cx, cy, ax, ay, bx, by)
+def _skeleton(fast: bool):  # type: ignore[no-untyped-def]
+    """The RRT* iteration kernel of one mode. `fast` is a closure constant, so numba compiles
+    (and caches) each mode's kernel with only its own policies: no per-iteration mode test."""
 
-
-@njit
-def _grow(
-    fast,
-    free,
-    cx,
-    cy,
-    width,
-    length,
-    gx,
-    gy,
-    reach,
-    gamma,
-    rmin,
-    goal_bias,
-    n_iter,
-    px,
-    py,
-    parent,
-    cost,
-    first_child,
-    next_sib,
-    head,
-    nxt,
-    stack,
-    near,
-    meta,
-    bsize,
-    nbx,
-    nby,
-):  # type: ignore[no-untyped-def]
-    """n_iter RRT* iterations of either mode; returns the goal vertex (or -1)."""
-    cap = px.shape[0]
-    ang = math.atan2(gy - py[0], gx - px[0])
-    ell = (
-        math.hypot(gx - px[0], gy - py[0]),
-        math.cos(ang),
-        math.sin(ang),
-        0.5 * (px[0] + gx),
-        0.5 * (py[0] + gy),
-    )
-    cc = np.empty(near.shape[0])
-    for _ in range(n_iter):
-        n = meta[0]
-        if n >= cap - 2:
-            break
-        meta[2] += 1
-        gi = meta[1]
-        if fast:
-            best = cost[gi] if gi >= 0 else math.inf
-            qx, qy = _sample_informed(free, cx, cy, width, length, gx, gy, goal_bias, best, ell)
-        else:
-            qx, qy = _sample_uniform(width, length, gx, gy, goal_bias)
-        nn = buckets.nearest(head, nxt, px, py, qx, qy, bsize, nbx, nby)
-        dx = qx - px[nn]
-        dy = qy - py[nn]
-        d = math.hypot(dx, dy)
-        if d < 1e-9:
-            continue
-        if fast:
-            ok, tx, ty = _steer_edge(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
-            rad = min(max(gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0)), rmin), reach)
-        else:
-            ok, tx, ty = _steer_point(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
-            rad = reach
-        if not ok:
-            continue
-        k = buckets.within(head, nxt, px, py, tx, ty, rad, bsize, nbx, nby, near)
-        if fast:
-            best_p, best_c = _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn)
-        else:
-            best_p, best_c = _parent_cheapest(px, py, cost, near, k, tx, ty, nn)
-        i = add_vertex(
-            px, py, parent, cost, first_child, next_sib, head, nxt, meta,
-            tx, ty, best_p, best_c, bsize, nbx, nby,
-        )  # fmt: skip
-        # --- goal connection (and improvement of the goal's parent through the new vertex)
-        dg = math.hypot(gx - tx, gy - ty)
-        if dg <= reach:
-            if gi < 0:
-                if _edge_ok(fast, free, cx, cy, tx, ty, gx, gy):
-                    add_vertex(
-                        px, py, parent, cost, first_child, next_sib, head, nxt, meta,
-                        gx, gy, i, best_c + dg, bsize, nbx, nby,
-                    )  # fmt: skip
-                    meta[1] = meta[0] - 1
-            elif best_c + dg < cost[gi] - 1e-9 and _edge_ok(fast, free, cx, cy, tx, ty, gx, gy):
-                reparent(parent, cost, first_child, next_sib, stack, gi, i, best_c + dg)
-        # --- rewire the near vertices through the new one
-        for m in range(k):
-            j = near[m]
-            if j in (best_p, i):
+    def grow(
+        free,
+        cx,
+        cy,
+        width,
+        length,
+        gx,
+        gy,
+        reach,
+        gamma,
+        rmin,
+        goal_bias,
+        n_iter,
+        px,
+        py,
+        parent,
+        cost,
+        first_child,
+        next_sib,
+        head,
+        nxt,
+        stack,
+        near,
+        meta,
+        bsize,
+        nbx,
+        nby,
+    ):  # type: ignore[no-untyped-def]
+        """n_iter iterations (sample, nearest, steer, parent, add, goal, rewire); the goal or -1."""
+        cap = px.shape[0]
+        ang = math.atan2(gy - py[0], gx - px[0])
+        ell = (
+            math.hypot(gx - px[0], gy - py[0]),
+            math.cos(ang),
+            math.sin(ang),
+            0.5 * (px[0] + gx),
+            0.5 * (py[0] + gy),
+        )
+        cc = np.empty(near.shape[0])
+        for _ in range(n_iter):
+            n = meta[0]
+            if n >= cap - 2:
+                break
+            meta[2] += 1
+            gi = meta[1]
+            if fast:
+                best = cost[gi] if gi >= 0 else math.inf
+                qx, qy = _sample_informed(free, cx, cy, width, length, gx, gy, goal_bias, best, ell)
+            else:
+                qx, qy = _sample_uniform(width, length, gx, gy, goal_bias)
+            nn = buckets.nearest(head, nxt, px, py, qx, qy, bsize, nbx, nby)
+            dx = qx - px[nn]
+            dy = qy - py[nn]
+            d = math.hypot(dx, dy)
+            if d < 1e-9:
                 continue
-            c = best_c + math.hypot(px[j] - tx, py[j] - ty)
-            if c < cost[j] - 1e-9 and _edge_ok(fast, free, cx, cy, tx, ty, px[j], py[j]):
-                reparent(parent, cost, first_child, next_sib, stack, j, i, c)
-    return meta[1]
+            if fast:
+                ok, tx, ty = _steer_edge(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
+                rad = min(max(gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0)), rmin), reach)
+            else:
+                ok, tx, ty = _steer_point(free, cx, cy, px[nn], py[nn], dx, dy, d, reach)
+                rad = reach
+            if not ok:
+                continue
+            k = buckets.within(head, nxt, px, py, tx, ty, rad, bsize, nbx, nby, near)
+            if fast:
+                best_p, best_c = _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn)
+            else:
+                best_p, best_c = _parent_cheapest(px, py, cost, near, k, tx, ty, nn)
+            i = add_vertex(
+                px, py, parent, cost, first_child, next_sib, head, nxt, meta,
+                tx, ty, best_p, best_c, bsize, nbx, nby,
+            )  # fmt: skip
+            # --- goal connection (and improvement of the goal's parent through the new vertex)
+            dg = math.hypot(gx - tx, gy - ty)
+            if dg <= reach:
+                if gi < 0:
+                    if not fast or segment_free(free, cx, cy, tx, ty, gx, gy):
+                        add_vertex(
+                            px, py, parent, cost, first_child, next_sib, head, nxt, meta,
+                            gx, gy, i, best_c + dg, bsize, nbx, nby,
+                        )  # fmt: skip
+                        meta[1] = meta[0] - 1
+                elif best_c + dg < cost[gi] - 1e-9 and (
+                    not fast or segment_free(free, cx, cy, tx, ty, gx, gy)
+                ):
+                    reparent(parent, cost, first_child, next_sib, stack, gi, i, best_c + dg)
+            # --- rewire the near vertices through the new one
+            for m in range(k):
+                j = near[m]
+                if j in (best_p, i):
+                    continue
+                c = best_c + math.hypot(px[j] - tx, py[j] - ty)
+                if c < cost[j] - 1e-9 and (
+                    not fast or segment_free(free, cx, cy, tx, ty, px[j], py[j])
+                ):
+                    reparent(parent, cost, first_child, next_sib, stack, j, i, c)
+        return meta[1]
+
+    grow.__qualname__ = grow.__name__ = "grow_fast" if fast else "grow_paper"
+    return njit(grow)
+
+
+_GROW = {"fast": _skeleton(True), "paper": _skeleton(False)}
 
 
 def run_rrt(
@@ -295,6 +302,7 @@ def run_rrt(
         tree = Tree.empty(max_it + 8, width, length, bsize=4.0 * step_m, near_cap=1024)
         gamma, rmin, goal_bias = 0.0, reach, cfg.paper_goal_bias
     tree.add_root(float(start[0]), float(start[1]))
+    grow = _GROW[mode]
     _seed(int(seed) % (2**32))
     best = math.inf
     last_gain_at = 0
@@ -304,8 +312,7 @@ def run_rrt(
             timed_out = True
             break
         n_it = min(chunk, max_it - int(tree.meta[2]))
-        gi = _grow(
-            fast,
+        gi = grow(
             free,
             cx,
             cy,

@@ -17,6 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from uavfl.common.errors import ModelUnavailable
 from uavfl.common.scenario import load_scenario
 from uavfl.planner.core import PlanFailure
 from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
@@ -34,10 +35,6 @@ from uavfl.planner.settings import Settings
 
 log = logging.getLogger("uavfl.planner")
 STATIC_DIR = Path(__file__).parent / "static"
-
-
-class NoModel(Exception):
-    pass
 
 
 def _field_error(field: str, msg: str, kind: str = "value_error") -> RequestValidationError:
@@ -103,11 +100,11 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     def served() -> Served:
         cur = store.current()
         if cur is None:
-            raise NoModel(store.status_message())
+            raise ModelUnavailable(store.status_message())
         return cur
 
-    @app.exception_handler(NoModel)
-    async def _no_model(_: Request, exc: NoModel) -> JSONResponse:
+    @app.exception_handler(ModelUnavailable)
+    async def _no_model(_: Request, exc: ModelUnavailable) -> JSONResponse:
         return JSONResponse(
             status_code=503, content={"detail": {"reason": "no_model", "message": str(exc)}}
         )

@@ -15,7 +15,8 @@ class Settings(BaseSettings):
         "served and followed",
     )
     scenario: str = Field(
-        default="", description="scenario TOML for the step bound and speed ('' = paper)"
+        default="",
+        description="scenario name or TOML file: the area, step bound and speed ('' = paper-18)",
     )
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uavfl.common.jit import njit
 from uavfl.planner import buckets
-from uavfl.planner.jit import njit
 
 
 @dataclass

@@ -14,7 +14,7 @@ from uavfl.common.options import Option, add_config_flag, add_options, build, me
 # full study's, --quick has its own.
 STUDY_OPTIONS: tuple[Option, ...] = (
     Option("seed", "--seed", "seed of model init, flights, fading and pair draws", "N"),
-    Option("scenario", "--scenario", "scenario TOML file (empty: the embedded paper layout)"),
+    Option("scenario", "--scenario", "embedded scenario name or TOML file ('' = paper-18)"),
     Option("num-uavs", "--uavs", "U of the main federation", "U"),
     Option("rounds", "--rounds", "R of the main federation (and of the baselines)", "R"),
     Option("local-steps", "--local-steps", "H of the main federation (and Fig. 4)", "H"),

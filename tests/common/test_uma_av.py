@@ -64,7 +64,9 @@ def test_path_loss_and_sigmas_match_the_tr_by_hand(
 ) -> None:
     assert math.hypot(d2, h - 25.0) == pytest.approx(d3, abs=1e-4)
     los_hand = 28.0 + 22 * math.log10(d3) + 20 * math.log10(2.0)
-    nlos_hand = -17.5 + (46 - 7 * math.log10(h)) * math.log10(d3) + 20 * math.log10(80 * math.pi / 3)
+    nlos_hand = (
+        -17.5 + (46 - 7 * math.log10(h)) * math.log10(d3) + 20 * math.log10(80 * math.pi / 3)
+    )
     assert los_hand == pytest.approx(los_db, abs=1e-3)
     assert nlos_hand == pytest.approx(nlos_db, abs=1e-3)
     assert float(uma_av.pathloss_los_db(np.array(d3), 2.0)) == pytest.approx(los_db, abs=1e-3)
@@ -122,6 +124,8 @@ def test_shadowing_in_the_world_has_the_tr_sigma() -> None:
     pts = np.random.default_rng(5).uniform(0, 10_000, size=(3000, 2))
     los = largescale.los_state(scn, pts)
     _, d3 = largescale.distances(scn, pts)
-    mean_db = np.where(los, uma_av.pathloss_los_db(d3, 2.0), uma_av.pathloss_nlos_db(d3, 100.0, 2.0))
+    mean_db = np.where(
+        los, uma_av.pathloss_los_db(d3, 2.0), uma_av.pathloss_nlos_db(d3, 100.0, 2.0)
+    )
     x = (largescale.pathloss_db(scn, pts) - mean_db) / uma_av.shadow_sigma_db(100.0, los)
     assert abs(x.mean()) < 0.1 and x.std() == pytest.approx(1.0, abs=0.1)

@@ -155,7 +155,7 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
     ]
     r = subprocess.run(base + q, capture_output=True, text=True, timeout=120, cwd=REPO, check=False)
     assert r.returncode == 0, r.stderr
-    assert "length" in r.stdout and "flight time" in r.stdout and "max outage" in r.stdout
+    assert "length" in r.stdout and "flight time" in r.stdout and "max predicted outage" in r.stdout
     j = subprocess.run(
         base + q + ["--json"], capture_output=True, text=True, timeout=120, cwd=REPO, check=False
     )

@@ -12,14 +12,22 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
-import numpy as np
 import pytest
 
+from tests.planner.browsertest_support import (
+    Browser,
+    feasible_pair,
+    grid_arrays,
+    infeasible_pair,
+    km,
+    plan_requests,
+    wait_for_outcome,
+)
 from tests.planner.plannertest_support import TrainedModels, run_server
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,8 +42,6 @@ CHROME_FLAGS = [
     "--disable-component-update",
     "--no-first-run",
 ]
-PATH_RGB = (255, 45, 85)  # PATH_COLOUR in planner/static/app.js
-WAIT_S = 30.0  # upper bound for any single wait in the page
 
 
 # ---------------------------------------------------------------- browser availability
@@ -76,7 +82,6 @@ def browser_installed() -> None:
 class Service:
     base: str  # with a trailing slash, as the page's own URLs
     model_dir: Path
-    round2: Path  # a different trained model, for the swap test
 
 
 @pytest.fixture(scope="module")
@@ -87,116 +92,14 @@ def service(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) ->
     log = tmp_path_factory.mktemp("console-service") / "serve.log"
     # run_server stops the process by its PID when this fixture is torn down, even on failure.
     with run_server(model_dir, log) as srv:
-        yield Service(srv.base.rstrip("/") + "/", model_dir, trained.round2)
+        yield Service(srv.base.rstrip("/") + "/", model_dir)
 
 
 @pytest.fixture(scope="module")
 def grid(service: Service) -> dict[str, Any]:
     """The same map the page draws, as numpy arrays."""
     j = httpx.get(service.base + "map", params={"step_m": 100}, timeout=30).json()
-    return _grid_arrays(j)
-
-
-def _grid_arrays(j: dict[str, Any]) -> dict[str, Any]:
-    out = np.asarray(j["outage"], dtype=float)
-    return {"xs": np.asarray(j["xs"], float), "ys": np.asarray(j["ys"], float), "outage": out}
-
-
-# ---------------------------------------------------------------- the browser
-
-
-@dataclass
-class Browser:
-    driver: Any
-    base: str
-    requests: list[dict[str, Any]] = field(default_factory=list)
-
-    def drain(self) -> list[dict[str, Any]]:
-        """Requests the page sent since the last call (from Chromium's DevTools log)."""
-        new = []
-        for entry in self.driver.get_log("performance"):
-            msg = json.loads(entry["message"])["message"]
-            if msg.get("method") == "Network.requestWillBeSent":
-                req = msg["params"]["request"]
-                new.append(
-                    {
-                        "url": req["url"],
-                        "method": req["method"],
-                        "body": req.get("postData"),
-                        "document": msg["params"].get("documentURL", ""),
-                    }
-                )
-        self.requests += new
-        return new
-
-    def by_id(self, ident: str) -> Any:
-        from selenium.webdriver.common.by import By
-
-        return self.driver.find_element(By.ID, ident)
-
-    def js(self, script: str, *args: Any) -> Any:
-        return self.driver.execute_script(script, *args)
-
-    def wait(self, cond: Any, what: str, timeout: float = WAIT_S) -> Any:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            val = cond()
-            if val:
-                return val
-            time.sleep(0.05)
-        pytest.fail(f"timed out after {timeout} s waiting for {what}")
-
-    def open(self, width: int = 1280, height: int = 800) -> None:
-        """Load the console with the given viewport and wait until the map is drawn."""
-        self.driver.get(self.base)
-        iw, ih = self.js("return [window.innerWidth, window.innerHeight]")
-        if (iw, ih) != (width, height):  # the window has chrome around the viewport
-            win = self.driver.get_window_size()
-            self.driver.set_window_size(win["width"] + width - iw, win["height"] + height - ih)
-            self.driver.get(self.base)
-        self.wait(lambda: self.by_id("map").get_attribute("data-ready") == "1", "the map")
-
-    def type_into(self, ident: str, text: str) -> None:
-        el = self.by_id(ident)
-        el.clear()
-        el.send_keys(text)
-
-    def canvas_stats(self) -> dict[str, int]:
-        """Distinct colours, painted and path-coloured pixels in the canvas's plot area."""
-        return self.js(
-            """
-            const c = document.getElementById('map');
-            // Only the plot area (the map itself), in device pixels.
-            const [px, py, pw, ph] = c.dataset.plot.split(',').map(Number);
-            const s = c.width / c.getBoundingClientRect().width;
-            const d = c.getContext('2d').getImageData(
-              Math.ceil(px * s), Math.ceil(py * s), Math.floor(pw * s), Math.floor(ph * s)).data;
-            const seen = new Set(); let path = 0, painted = 0;
-            for (let k = 0; k < d.length; k += 4) {
-              const [r, g, b] = [d[k], d[k + 1], d[k + 2]];
-              if (d[k + 3] > 0) painted++;
-              if (seen.size < 5000) seen.add((r << 16) | (g << 8) | b);
-              if (Math.abs(r - arguments[0]) < 12 && Math.abs(g - arguments[1]) < 25
-                  && Math.abs(b - arguments[2]) < 25) path++;
-            }
-            return {colours: seen.size, path: path, painted: painted, total: d.length / 4};
-            """,
-            *PATH_RGB,
-        )
-
-    def click_area(self, x_m: float, y_m: float) -> None:
-        """Click the map at area coordinates (metres)."""
-        from selenium.webdriver.common.action_chains import ActionChains
-
-        canvas = self.by_id("map")
-        px, py, pw, ph = (float(v) for v in canvas.get_attribute("data-plot").split(","))
-        aw, al = (float(v) for v in canvas.get_attribute("data-area").split(","))
-        rect = canvas.rect
-        cx = px + x_m / aw * pw - rect["width"] / 2  # W3C offsets are from the element's centre
-        cy = py + (1 - y_m / al) * ph - rect["height"] / 2
-        ActionChains(self.driver).move_to_element_with_offset(
-            canvas, round(cx), round(cy)
-        ).click().perform()
+    return grid_arrays(j)
 
 
 @pytest.fixture(scope="module")
@@ -225,81 +128,6 @@ def page(browser: Browser) -> Browser:
     browser.open()
     browser.drain()
     return browser
-
-
-# ---------------------------------------------------------------- choosing test points
-
-
-def _components(g: dict[str, Any], p0: float) -> tuple[np.ndarray, int]:
-    from scipy import ndimage
-
-    free = g["outage"] <= p0
-    # Cells well inside the connected region only: a click is off by a pixel (~20 m) and the
-    # service checks the model at 25 m resolution, so points near the boundary could disagree.
-    core = ndimage.binary_erosion(free, iterations=2) & (g["outage"] <= p0 - 0.1)
-    labels, n = ndimage.label(free, structure=np.ones((3, 3)))
-    return np.where(core, labels, 0), n
-
-
-def _far_pair(cells: np.ndarray, g: dict[str, Any]) -> tuple[list[float], list[float]]:
-    pts = np.column_stack([g["xs"][cells[:, 1]], g["ys"][cells[:, 0]]])
-    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1) if len(pts) < 3000 else None
-    if d is None:  # subsample big regions
-        idx = np.random.default_rng(0).choice(len(pts), 3000, replace=False)
-        pts = pts[idx]
-        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
-    i, j = np.unravel_index(np.argmax(d), d.shape)
-    return pts[i].tolist(), pts[j].tolist()
-
-
-def feasible_pair(g: dict[str, Any], p0: float) -> tuple[list[float], list[float]]:
-    """Two far-apart interior points of the largest connected region at p0."""
-    core, n = _components(g, p0)
-    sizes = np.bincount(core.ravel(), minlength=n + 1)
-    sizes[0] = 0
-    cells = np.argwhere(core == int(np.argmax(sizes)))
-    return _far_pair(cells, g)
-
-
-def infeasible_pair(g: dict[str, Any], p0: float) -> tuple[list[float], list[float]] | None:
-    """Interior points of the two largest connected regions at p0, or None if only one."""
-    core, n = _components(g, p0)
-    sizes = np.bincount(core.ravel(), minlength=n + 1)
-    sizes[0] = 0
-    order = np.argsort(sizes)[::-1]
-    if sizes[order[1]] < 5:
-        return None
-    a = np.argwhere(core == order[0])
-    b = np.argwhere(core == order[1])
-    # The most interior-looking choice: each component's cell closest to its own centroid.
-    pick = [c[np.argmin(np.linalg.norm(c - c.mean(axis=0), axis=1))] for c in (a, b)]
-    return (
-        [float(g["xs"][pick[0][1]]), float(g["ys"][pick[0][0]])],
-        [float(g["xs"][pick[1][1]]), float(g["ys"][pick[1][0]])],
-    )
-
-
-def km(v: float) -> str:
-    return f"{v / 1000:.3f}"
-
-
-def plan_requests(reqs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [r for r in reqs if r["method"] == "POST" and r["url"].rstrip("/").endswith("/plan")]
-
-
-def wait_for_outcome(page: Browser) -> str:
-    """Wait until the page shows a result or a message after pressing Plan."""
-
-    def done() -> str | None:
-        if page.by_id("map").get_attribute("data-planning") == "1":
-            return None
-        if page.by_id("result").is_displayed():
-            return "result"
-        if page.by_id("message").is_displayed():
-            return "message"
-        return None
-
-    return page.wait(done, "a planning outcome", timeout=60)
 
 
 # ---------------------------------------------------------------- the tests
@@ -515,40 +343,65 @@ def test_narrow_window_has_no_horizontal_scroll(browser: Browser) -> None:
         browser.open()
 
 
-def test_page_follows_a_newer_model(page: Browser, service: Service) -> None:
-    """Runs late in this module: swaps the served model, so later tests must not need the map."""
+def test_page_follows_a_newer_model(
+    browser: Browser, trained: TrainedModels, tmp_path: Path
+) -> None:
+    """On its own service and folder, so the module's service stays on round 1 in any order."""
     from uavfl.common.modelfile import atomic_write_bytes, load_model
 
-    old = page.by_id("model-version").text
-    old_pixels = page.js("return document.getElementById('map').toDataURL()")
-    _, newer = load_model(service.round2)
-    assert newer.version != old
-    # As a training run does: the new round atomically replaces global_model.safetensors.
-    atomic_write_bytes(service.model_dir / "global_model.safetensors", service.round2.read_bytes())
-    # The service notices the new file, then the page's next /model poll (every 5 s) sees it.
-    page.wait(lambda: page.by_id("model-version").text == newer.version, "the new model", 45)
-    assert page.by_id("model-round").text == str(newer.round)
-    page.wait(
-        lambda: page.by_id("map").get_attribute("data-version") == newer.version, "the new map", 10
-    )
-    assert any("/map?" in r["url"] for r in page.drain()), "the map was fetched again"
-    assert page.canvas_stats()["colours"] > 200
-    # round 2 has a shifted outage logit: the redrawn map differs from the old one.
-    assert page.js("return document.getElementById('map').toDataURL()") != old_pixels
+    model_dir = tmp_path / "model"
+    model_dir.mkdir()
+    shutil.copyfile(trained.round1, model_dir / "global_model.safetensors")
+    with run_server(model_dir, tmp_path / "serve.log") as srv:
+        page = Browser(browser.driver, srv.base.rstrip("/") + "/")
+        page.open()
+        page.drain()
+        old = page.by_id("model-version").text
+        old_pixels = page.js("return document.getElementById('map').toDataURL()")
+        _, newer = load_model(trained.round2)
+        assert newer.version != old
+        # As a training run does: the new round atomically replaces global_model.safetensors.
+        atomic_write_bytes(model_dir / "global_model.safetensors", trained.round2.read_bytes())
+        # The service notices the new file, then the page's next /model poll (every 5 s) sees it.
+        page.wait(lambda: page.by_id("model-version").text == newer.version, "the new model", 45)
+        assert page.by_id("model-round").text == str(newer.round)
+        page.wait(
+            lambda: page.by_id("map").get_attribute("data-version") == newer.version,
+            "the new map",
+            10,
+        )
+        assert any("/map?" in r["url"] for r in page.drain()), "the map was fetched again"
+        assert page.canvas_stats()["colours"] > 200
+        # round 2 has a shifted outage logit: the redrawn map differs from the old one.
+        assert page.js("return document.getElementById('map').toDataURL()") != old_pixels
 
 
-def test_page_requests_only_the_service(page: Browser) -> None:
-    """Runs last in this module: every request the page made in any test went to the service."""
+def test_page_requests_only_the_service(page: Browser, grid: dict[str, Any]) -> None:
+    """Loading the console, drawing the map and planning a path: every request the page makes
+    goes to the service, and no script error is logged."""
+    page.requests.clear()
+    page.driver.get_log("browser")  # only this test's entries from here on
+    page.open()
+    p0 = 0.3
+    start, goal = feasible_pair(grid, p0)
+    from selenium.webdriver.common.keys import Keys
+
+    page.type_into("start-x", km(start[0]))
+    page.type_into("start-y", km(start[1]))
+    page.type_into("goal-x", km(goal[0]))
+    page.type_into("p0", f"{p0}")
+    page.type_into("goal-y", km(goal[1]) + Keys.ENTER)
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
     page.drain()
     # Everything the console's documents asked for: only the service's own URLs (or data:).
     mine = {r["url"] for r in page.requests if r["document"].startswith(page.base)}
     assert any(u.endswith("/model") for u in mine) and any("/map?" in u for u in mine)
     assert any(u.endswith("/app.js") for u in mine) and any(u.endswith("/style.css") for u in mine)
+    assert any(u.rstrip("/").endswith("/plan") for u in mine)
     foreign = [u for u in mine if not (u.startswith(page.base) or u.startswith("data:"))]
     assert foreign == [], foreign
     # And nothing at all in this browser went over the network to any other host.
     net = {r["url"] for r in page.requests if re.match(r"(https?|wss?|ftp)://", r["url"])}
     assert [u for u in net if not u.startswith(page.base)] == []
-    # No script errors either (a refused plan shows up as a "network" entry for its 422).
     errors = [e for e in page.driver.get_log("browser") if e["level"] == "SEVERE"]
     assert [e for e in errors if e.get("source") != "network"] == [], errors

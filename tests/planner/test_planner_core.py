@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -171,3 +173,19 @@ def test_paths_pass_the_exact_check_even_where_the_raster_is_wrong() -> None:
     pl = Planner(omap, STEP)
     res = pl.plan((20.0, 100.0), (980.0, 100.0), 0.5, seed=0)
     _assert_valid(res, omap, (20.0, 100.0), (980.0, 100.0), 0.5)
+
+
+def test_warm_up_compiles_the_service_kernels_and_no_oracle() -> None:
+    # In a fresh interpreter (this one has imported bench): what the service runs at start.
+    code = (
+        "import sys\n"
+        "from uavfl.planner import core, rrt\n"
+        "core.warm_up()\n"
+        "assert all(k.signatures for k in rrt._GROW.values()), 'an RRT* mode was not compiled'\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('bench', 'tests'))\n"
+        "assert not bad, bad\n"
+        "import importlib.util\n"
+        "assert importlib.util.find_spec('uavfl.planner.reference') is None\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
