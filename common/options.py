@@ -185,8 +185,3 @@ def resolve(
     """defaults (or `base`) < the `--config` file's keys < the flags that were given."""
     current = base if base is not None else cls()
     return build(current, merged(current, options, args, table))
-
-
-def given(options: Sequence[Option], args: argparse.Namespace) -> Mapping[str, Any]:
-    """The options that were set on the command line (field -> raw text)."""
-    return {o.field: getattr(args, o.field) for o in options if getattr(args, o.field, None)}
