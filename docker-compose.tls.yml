@@ -113,3 +113,22 @@ services:
     depends_on:
       superlink: {condition: service_healthy}
     restart: "no"
+
+  # The planner over HTTPS (the SuperLink's certificate: valid for 127.0.0.1 and localhost) with
+  # an API key: every route but /healthz needs `Authorization: Bearer $(cat certs/planner-api-key)`.
+  # Make the key once: (umask 077; openssl rand -hex 32 >certs/planner-api-key)
+  #   curl --cacert certs/ca.crt -H "Authorization: Bearer $(cat certs/planner-api-key)" \
+  #        https://127.0.0.1:8080/model
+  planner:
+    command: [uavfl, serve, --model, "/runs/${UAVFL_RUN:-latest}", --host, 0.0.0.0, --port, "8080",
+              --ssl-certfile, /run/uavfl/certs/server.pem,
+              --ssl-keyfile, /run/uavfl/certs/server.key,
+              --api-key-file, /run/uavfl/certs/planner-api-key]
+    volumes:
+      - *ca
+      - {type: bind, source: "${UAVFL_CERTS:-./certs}/server.pem", target: /certs-src/server.pem, read_only: true}
+      - {type: bind, source: "${UAVFL_CERTS:-./certs}/server.key", target: /certs-src/server.key, read_only: true}
+      - {type: bind, source: "${UAVFL_CERTS:-./certs}/planner-api-key", target: /certs-src/planner-api-key, read_only: true}
+    healthcheck:
+      # /healthz needs no key; the certificate is checked against the CA like any client would.
+      test: ["CMD-SHELL", "python -c \"import ssl, urllib.request; urllib.request.urlopen('https://127.0.0.1:8080/healthz', timeout=3, context=ssl.create_default_context(cafile='/run/uavfl/certs/ca.crt'))\""]

@@ -181,6 +181,46 @@ def ompl_plan(pl: Planner, q: Query, time_s: float) -> tuple[np.ndarray | None, 
     return pts, dt
 
 
+def violations(pl: Planner, q: Query, wp: np.ndarray) -> int:
+    """Waypoints whose exact outage (the map's own function: the model, for a trained map) is
+    above P0 or that are outside the area, steps longer than the step bound, wrong endpoints."""
+    wp = np.asarray(wp, dtype=np.float64)
+    bad = int(np.sum(pl.omap.exact(wp) > q.p0)) + int(np.sum(~pl.omap.contains(wp)))
+    bad += int(np.sum(np.hypot(*np.diff(wp, axis=0).T) > STEP * (1 + 1e-9)))
+    bad += int(not np.array_equal(wp[0], q.start)) + int(not np.array_equal(wp[-1], q.goal))
+    return bad
+
+
+def straight_pairs(pl: Planner, n: int, rng: np.random.Generator) -> list[Query]:
+    """600 m pairs whose straight segment is connected at P0 0.5 (every waypoint, exactly)."""
+    from uavfl.planner.geometry import resample
+
+    om = pl.omap
+    out: list[Query] = []
+    for _ in range(200 * n):
+        if len(out) >= n:
+            break
+        a = rng.uniform([0, 0], [om.width_m, om.length_m])
+        th = rng.uniform(0, 2 * math.pi)
+        b = a + 600.0 * np.array([math.cos(th), math.sin(th)])
+        if not bool(om.contains(b)):
+            continue
+        if np.all(om.exact(resample(np.array([a, b]), STEP)) <= 0.5):
+            out.append(Query((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), 0.5))
+    return out
+
+
+def straight_latency(pl: Planner, qs: list[Query], reps: int) -> tuple[list[float], int]:
+    """planning_ms of the straight pairs (as the service reports it) and the iterations spent."""
+    ms, its = [], 0
+    for _ in range(reps):
+        for q in qs:
+            res = pl.plan(q.start, q.goal, q.p0)
+            ms.append(res.planning_ms)
+            its += res.iterations
+    return ms, its
+
+
 def pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else math.nan
 
@@ -214,6 +254,7 @@ def bench_map(  # type: ignore[type-arg]
                 stats[mode].times.append(time.perf_counter() - t0)
                 stats[mode].cpu.append(time.thread_time() - c0)
                 stats[mode].ratios.append(res.length_m / ref)
+                stats[mode].violations += violations(pl, q, res.waypoints)
         if has_ompl:
             for _ in range(args.paper_seeds):
                 pts, dt = ompl_plan(pl, q, args.ompl_time)
@@ -224,8 +265,7 @@ def bench_map(  # type: ignore[type-arg]
                 st.times.append(dt)
                 st.cpu.append(ompl_plan.cpu)  # type: ignore[attr-defined]
                 st.ratios.append(path_length(pts) / ref)
-                bad = pl.omap.exact(pts) > q.p0
-                st.violations += int(bad.sum())
+                st.violations += violations(pl, q, pts)
     rows = []
     base = pct(stats["fast"].times, 50)
     for method, st in stats.items():
@@ -246,7 +286,7 @@ def bench_map(  # type: ignore[type-arg]
                 f"{pct(st.times, 50) / base:.1f}x",
                 f"{pct(st.ratios, 50):.4f}",
                 f"{max(st.ratios) if st.ratios else math.nan:.4f}",
-                str(st.violations) if method.startswith("ompl") else "0",
+                str(st.violations),
             )
         )
     return rows
@@ -286,6 +326,41 @@ def infeasible_latency(
     return wall, cpu, reasons
 
 
+def targets(  # type: ignore[type-arg]
+    rows: list[tuple], lat: list[tuple], straight: list[tuple]
+) -> list[tuple[str, bool]]:
+    """Every printed target, checked: (what, met)."""
+
+    def num(x: str) -> float:
+        try:
+            return float(x.rstrip("x"))
+        except ValueError:
+            return math.nan
+
+    out = []
+    for r in rows:
+        name, method = r[0], r[1]
+        if method.startswith("ompl") and r[2].startswith("skipped"):
+            continue
+        if method == "fast":
+            solved, n = (int(v) for v in r[2].split("/"))
+            out.append((f"{name} fast: every query solved ({r[2]})", solved == n))
+            lim = 1.001 if name == "synthetic" else 1.01
+            out.append((f"{name} fast: len/ref max <= {lim} ({r[9]})", num(r[9]) <= lim))
+            out.append((f"{name} fast: p50 <= 0.2 s ({r[3]} s)", num(r[3]) <= 0.2))
+            out.append((f"{name} fast: p99 <= 1 s ({r[4]} s)", num(r[4]) <= 1.0))
+        if method in ("fast", "paper"):
+            out.append((f"{name} {method}: 0 violations ({r[10]})", r[10] == "0"))
+    for name, _wall, cpu, _ in lat:
+        p99 = pct(cpu, 99) * 1e3
+        out.append((f"{name} infeasible: p99 cpu <= 10 ms ({p99:.2f} ms)", p99 <= 10.0))
+    for name, _n, sms, sits in straight:
+        p50 = pct(sms, 50)
+        out.append((f"{name} straight 600 m pairs: planning_ms p50 <= 5 ms ({p50:.2f})", p50 <= 5))
+        out.append((f"{name} straight 600 m pairs: answered without RRT* ({sits} its)", sits == 0))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -317,6 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     warm_up()
     rows: list[tuple] = []  # type: ignore[type-arg]
     lat = []
+    straight: list[tuple[str, int, list[float], int]] = []
     for name, make in (("synthetic", lambda: synthetic(1)), ("trained", None)):
         t0 = time.perf_counter()
         if make is not None:
@@ -339,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
         rows += bench_map(name, pl, queries, args, has_ompl)
         wall, cpu, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
         lat.append((name, wall, cpu, reasons))
+        sq = straight_pairs(pl, 20, np.random.default_rng(1))
+        sms, sits = straight_latency(pl, sq, 10) if sq else ([], 0)
+        straight.append((name, len(sq), sms, sits))
     head = (
         "map",
         "method",
@@ -366,12 +445,19 @@ def main(argv: list[str] | None = None) -> int:
             f"| {name} | {pct(wall, 50) * 1e3:.2f} | {pct(wall, 99) * 1e3:.2f} | "
             f"{pct(cpu, 50) * 1e3:.2f} | {pct(cpu, 99) * 1e3:.2f} | {reasons} |"
         )
+    print()
+    print("| map | 600 m straight pairs | planning_ms p50 | p99 | RRT* iterations |")
+    print("|---|---|---|---|---|")
+    for name, n, sms, sits in straight:
+        print(f"| {name} | {n} | {pct(sms, 50):.2f} | {pct(sms, 99):.2f} | {sits} |")
     print(
         f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include "
         f"waiting for a core; cpu = this thread's CPU time); budget {args.budget} s per request; "
-        f"OMPL time limit {args.ompl_time} s; "
-        "targets: fast <= 1.01 x reference, p50 <= 0.2 s, p99 <= 1 s, infeasible <= 10 ms"
+        f"OMPL time limit {args.ompl_time} s"
     )
+    checks = targets(rows, lat, straight)
+    for what, ok in checks:
+        print(f"{'PASS' if ok else 'FAIL'}  {what}")
     sys.stdout.flush()
     if has_ompl:
         os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit

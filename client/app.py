@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ _IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds
 app = ClientApp()
 
 _WARM: dict[str, Any] = {}  # simulation runtime: per-actor warm objects
+UAV_CACHE = 64
 
 
 def _train_in_process(
@@ -38,15 +40,27 @@ def _train_in_process(
     uav_id = int(context.node_config["partition-id"])
     num = int(context.node_config["num-partitions"])
     data_dir = Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
-    # Actors may serve different partitions over time, so the UAV state is always read from
-    # its data folder; only the (expensive to warm) trainer is kept in the actor.
     if "trainer" not in _WARM:
         from uavfl.client.trainer import Trainer
 
         _WARM["trainer"] = Trainer()
-    uav = UAV(load_scenario(rs.scenario or None), uav_id, num, data_dir, rs.seed, _WARM["trainer"])
+        _WARM["uavs"] = OrderedDict()
+    uav = _cached_uav(
+        data_dir,
+        lambda: UAV(
+            load_scenario(rs.scenario or None), uav_id, num, data_dir, rs.seed, _WARM["trainer"]
+        ),
+    )
     rc = RoundConfig.from_mapping(cfg)
-    res = uav.train_round(rc.spec, weights, rc.train, rc.measurements_per_round)
+    server_round = cfg.get("server-round")
+    res = uav.train_round(
+        rc.spec,
+        weights,
+        rc.train,
+        rc.measurements_per_round,
+        None if server_round is None else int(server_round),
+    )
+    _remember(data_dir, uav)
     header = {
         "uav_id": uav_id,
         "num_examples": res.num_examples,
@@ -54,6 +68,37 @@ def _train_in_process(
         "new_measurements": res.new_measurements,
     }
     return header, res.weights
+
+
+def _stamp(data_dir: Path) -> tuple[int, int] | None:
+    try:
+        st = (data_dir / "state.json").stat()
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size
+
+
+def _cached_uav(data_dir: Path, make: Any) -> Any:
+    """This actor's UAV object for data_dir, if the folder has not changed since it was used.
+
+    Actors may serve different partitions over time, and another actor may have trained this
+    UAV since: the cached object is reused only while state.json is the one it wrote last (its
+    mtime and size), else the UAV is reopened from its folder. So a round costs O(new
+    measurements + H x batch) in steady state, not a reload of the whole log. At most
+    UAV_CACHE UAVs are kept per actor (1,000 virtual UAVs do not all stay in memory).
+    """
+    cache: OrderedDict[str, tuple[Any, Any]] = _WARM["uavs"]
+    key = str(data_dir)
+    hit = cache.pop(key, None)
+    uav = hit[1] if hit is not None and hit[0] == _stamp(data_dir) else make()
+    return uav
+
+
+def _remember(data_dir: Path, uav: Any) -> None:
+    cache: OrderedDict[str, tuple[Any, Any]] = _WARM["uavs"]
+    cache[str(data_dir)] = (_stamp(data_dir), uav)
+    while len(cache) > UAV_CACHE:
+        cache.popitem(last=False)
 
 
 @app.train()

@@ -123,6 +123,33 @@ def executor_command(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def _load_libc() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+_LIBC = _load_libc()
+
+
+def _die_with_parent() -> None:
+    """preexec_fn: PR_SET_PDEATHSIG = SIGTERM (libc loaded before the fork)."""
+    if _LIBC is not None:
+        _LIBC.prctl(1, signal.SIGTERM)
+
+
+def _watch_parent(parent: int) -> None:
+    """Stop this node (SIGTERM to itself) once the process that started it is gone."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 def run(args: argparse.Namespace) -> int:
     from uavfl.client.worker import serve
     from uavfl.common.errors import ConfigError
@@ -168,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
         for _name, cmd in named:
             logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
             if not stopping.is_set():
-                children.append(subprocess.Popen(cmd, env=env))
+                # SIGTERM to the child if this node dies, even by SIGKILL: no lone SuperNode
+                children.append(subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent))
         while not stopping.wait(0.5):  # the node lives only as long as all its parts
             for (name, _cmd), child in zip(named, children, strict=False):
                 if child.poll() is not None:
@@ -177,6 +205,10 @@ def run(args: argparse.Namespace) -> int:
                     return
 
     stopping = threading.Event()
+    # Belt and braces next to the launcher's PR_SET_PDEATHSIG: a node started by a process
+    # (not a login shell or an init) follows it; `uavfl node` run by hand stays up.
+    if os.getppid() > 1 and os.environ.get("UAVFL_NODE_FOLLOW_PARENT") == "1":
+        threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
     if not args.worker_only:
         threading.Thread(target=start_node_when_ready, daemon=True).start()
     try:
@@ -192,15 +224,18 @@ def run(args: argparse.Namespace) -> int:
     finally:
         stopping.set()
         ready.unlink(missing_ok=True)
-        # The executor first (it may be mid-task), then the SuperNode, as Flower advises.
+        # Executor and SuperNode together (the node's work is over), bounded: 2 s, then
+        # SIGKILL, so a node told to stop is gone within seconds.
         for child in reversed(children):
             if child.poll() is None:
                 child.terminate()
-                try:
-                    child.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    child.kill()
-                    child.wait()
+        deadline = time.monotonic() + 2.0
+        for child in reversed(children):
+            try:
+                child.wait(timeout=max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
     if failure:
         print(f"uavfl node {args.uav_id}: {failure[0]}", file=sys.stderr)
         return 1

@@ -4,15 +4,38 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from uavfl.common.errors import DataLogError
-from uavfl.common.modelfile import atomic_write_bytes
 
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Temporary file in the same folder, fsync, rename over the target, fsync the folder.
+
+    (As common.modelfile's; kept here so that opening a data log imports no torch: a UAV
+    worker is up, and its SuperNode starting, before torch is loaded.)
+    """
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
 
 
 class DataLog:
@@ -21,6 +44,10 @@ class DataLog:
     Appends write the rows first and commit the new count in state.json second (atomically), so a
     crash between the two loses nothing committed: rows beyond the committed count are cut off
     when the log is opened again.
+
+    In memory the rows live in two growable buffers (positions float32 (n, 2), labels int64)
+    that double when full, so an append costs O(new rows) and `xy` / `labels` are views, never
+    copies: a round's cost does not grow with the size of the log.
     """
 
     def __init__(self, folder: str | Path, identity: dict[str, Any]) -> None:
@@ -30,7 +57,9 @@ class DataLog:
         self.state_path = self.folder / "state.json"
         self.identity = identity
         self.state: dict[str, Any] = {}
-        self._data = np.empty(0, dtype=_ROW)
+        self._n = 0
+        self._xy = np.empty((0, 2), dtype=np.float32)
+        self._labels = np.empty(0, dtype=np.int64)
         self._load()
 
     def _load(self) -> None:
@@ -50,34 +79,54 @@ class DataLog:
                 "give this UAV an empty --data-dir (or delete the folder to start over)"
             )
         count = int(state["count"])
-        raw = np.fromfile(self.rows_path, dtype=_ROW) if self.rows_path.is_file() else self._data
-        if raw.shape[0] < count:
-            raise DataLogError(f"{self.rows_path}: {raw.shape[0]} rows, {count} committed")
-        if raw.shape[0] > count:  # an append that never committed
+        size = self.rows_path.stat().st_size if self.rows_path.is_file() else 0
+        if size < count * _ROW.itemsize:
+            raise DataLogError(f"{self.rows_path}: {size // _ROW.itemsize} rows, {count} committed")
+        if size > count * _ROW.itemsize:  # an append that never committed
             with open(self.rows_path, "r+b") as fh:
                 fh.truncate(count * _ROW.itemsize)
-        self._data = raw[:count].copy()
+        raw = np.fromfile(self.rows_path, dtype=_ROW, count=count) if count else None
         self.state = state
+        if raw is not None:
+            self._put(raw)
+
+    def _put(self, rows: np.ndarray) -> None:
+        """Copy rows into the buffers, doubling them when full (amortised O(len(rows)))."""
+        need = self._n + len(rows)
+        if need > len(self._labels):
+            cap = max(1024, need, 2 * len(self._labels))
+            xy = np.empty((cap, 2), dtype=np.float32)
+            labels = np.empty(cap, dtype=np.int64)
+            xy[: self._n] = self._xy[: self._n]
+            labels[: self._n] = self._labels[: self._n]
+            self._xy, self._labels = xy, labels
+        self._xy[self._n : need, 0] = rows["x"]
+        self._xy[self._n : need, 1] = rows["y"]
+        self._labels[self._n : need] = rows["label"]
+        self._n = need
 
     def __len__(self) -> int:
-        return int(self._data.shape[0])
+        return self._n
 
     @property
     def xy(self) -> np.ndarray:
-        return np.column_stack([self._data["x"], self._data["y"]])
+        """Positions, float32 (n, 2): a view of the buffer (do not write to it)."""
+        return self._xy[: self._n]
 
     @property
     def labels(self) -> np.ndarray:
-        return self._data["label"].astype(np.int64)
+        """Labels, int64 (n,): a view of the buffer (do not write to it)."""
+        return self._labels[: self._n]
 
     def append(self, xy: np.ndarray, labels: np.ndarray, extra_state: dict[str, Any]) -> None:
         """Append measurements and commit them together with the flight's new state."""
-        rows = np.empty(len(labels), dtype=_ROW)
-        rows["x"], rows["y"], rows["label"] = xy[:, 0], xy[:, 1], labels
-        with open(self.rows_path, "ab") as fh:
-            fh.write(rows.tobytes())
-            fh.flush()
-            os.fsync(fh.fileno())
-        self._data = np.concatenate([self._data, rows])
-        self.state = {**self.state, **extra_state, "count": len(self._data)}
+        if len(labels):
+            rows = np.empty(len(labels), dtype=_ROW)
+            rows["x"], rows["y"], rows["label"] = xy[:, 0], xy[:, 1], labels
+            with open(self.rows_path, "ab") as fh:
+                fh.write(rows.tobytes())
+                fh.flush()
+                os.fsync(fh.fileno())
+            self._put(rows)
+        self.state = {**self.state, **extra_state, "count": self._n}
         atomic_write_bytes(self.state_path, json.dumps(self.state).encode())

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from uavfl.client.dataset import DataLog
-from uavfl.client.trainer import TrainConfig, Trainer
 from uavfl.common.channel import sample_labels
 from uavfl.common.flight import Flight
-from uavfl.common.model import ModelSpec
 from uavfl.common.scenario import Scenario
+
+if TYPE_CHECKING:  # torch is imported on first training, not to open a UAV
+    from uavfl.client.trainer import TrainConfig, Trainer
+    from uavfl.common.model import ModelSpec
 
 
 @dataclass(frozen=True)
@@ -56,15 +58,34 @@ class UAV:
             self.flight = Flight.start(scn, uav_id, num_uavs, seed)
             self.fading = np.random.default_rng([seed, uav_id, 0xFAD])
             self.sampler = np.random.default_rng([seed, uav_id, 0x5A3])
-        self.trainer = trainer or Trainer()
+        self._trainer = trainer
 
-    def measure(self, n: int) -> int:
-        """Fly n more measurement steps and append them to the log."""
+    @property
+    def trainer(self) -> Trainer:
+        """The local trainer, created (torch imported) on first use."""
+        if self._trainer is None:
+            from uavfl.client.trainer import Trainer
+
+            self._trainer = Trainer()
+        return self._trainer
+
+    def measure(self, n: int, server_round: int | None = None) -> int:
+        """Fly n more measurement steps and append them to the log.
+
+        With `server_round`, measuring is idempotent per round: a round that is sent again
+        (the federation resumed after a crash mid-round) reuses the measurements this UAV
+        already committed for it, so no row is lost or duplicated.
+        """
         if n <= 0:
+            return 0
+        if server_round is not None and self.log.state.get("measured_round") == server_round:
             return 0
         xy = self.flight.fly(n)
         labels = sample_labels(self.scn, xy, self.fading)
-        self.log.append(xy, labels, self._rng_state())
+        extra = self._rng_state()
+        if server_round is not None:
+            extra["measured_round"] = server_round
+        self.log.append(xy, labels, extra)
         return n
 
     def _rng_state(self) -> dict[str, Any]:
@@ -80,9 +101,14 @@ class UAV:
         weights: dict[str, np.ndarray],
         cfg: TrainConfig,
         new_measurements: int,
+        server_round: int | None = None,
     ) -> RoundResult:
-        """Algorithm 1, UAV side: collect new data, set theta, run H steps on F_u."""
-        added = self.measure(new_measurements)
+        """Algorithm 1, UAV side: collect new data, set theta, run H steps on F_u.
+
+        The cost is O(new measurements + H x batch): the log is appended in place and the
+        trainer draws its mini-batches from views of it.
+        """
+        added = self.measure(new_measurements, server_round)
         if len(self.log) == 0:
             raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
         new_w, loss = self.trainer.train(

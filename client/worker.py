@@ -15,10 +15,10 @@ import numpy as np
 
 from uavfl.client import wire
 from uavfl.client.uav import UAV
-from uavfl.common.runconfig import RoundConfig
 from uavfl.common.scenario import Scenario
 
 log = logging.getLogger("uavfl.worker")
+WARM_UP_TIMEOUT_S = 300.0
 
 
 def handle(
@@ -29,8 +29,17 @@ def handle(
     if op == "ping":
         return {"ok": True, "uav_id": uav.uav_id, "num_examples": len(uav.log)}, {}
     if op == "train":
+        from uavfl.common.runconfig import RoundConfig  # imports torch (model specs)
+
         rc = RoundConfig.from_mapping(header["config"])
-        res = uav.train_round(rc.spec, arrays, rc.train, rc.measurements_per_round)
+        server_round = header["config"].get("server-round")
+        res = uav.train_round(
+            rc.spec,
+            arrays,
+            rc.train,
+            rc.measurements_per_round,
+            None if server_round is None else int(server_round),
+        )
         reply = {
             "ok": True,
             "uav_id": uav.uav_id,
@@ -57,7 +66,20 @@ def serve(
     folder = Path(data_dir)
     folder.mkdir(parents=True, exist_ok=True)
     uav = UAV(scn, uav_id, num_uavs, folder, seed=seed)
-    _warm_up(uav)
+    # Up at once (the SuperNode starts now); torch is loaded and warmed in the background,
+    # and the first train request waits for that.
+    warm = threading.Event()
+    warm_error: list[BaseException] = []
+
+    def warm_up() -> None:
+        try:
+            _warm_up(uav)
+        except BaseException as err:  # reported by the first train request
+            warm_error.append(err)
+        finally:
+            warm.set()
+
+    threading.Thread(target=warm_up, name="warm-up", daemon=True).start()
     sock = folder / wire.SOCKET_NAME
     sock.unlink(missing_ok=True)
     key = wire.make_key(folder)
@@ -85,6 +107,11 @@ def serve(
                     try:
                         header, arrays = wire.recv(conn)
                         t0 = time.perf_counter()
+                        if header.get("op") != "ping":
+                            if not warm.wait(WARM_UP_TIMEOUT_S):
+                                raise TimeoutError("torch did not load in time")
+                            if warm_error:
+                                raise warm_error[0]
                         reply, out = handle(uav, header, arrays, keep_updates)
                         log.info("%s handled in %.3f s", header.get("op"), time.perf_counter() - t0)
                     except Exception as err:  # report to the ClientApp, keep serving

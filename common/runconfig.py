@@ -60,6 +60,7 @@ class RunSettings:
     num_uavs: int = _D["num-uavs"]
     num_server_rounds: int = _D["num-server-rounds"]
     min_uavs: int = _D["min-uavs"]
+    fraction_train: float = _D["fraction-train"]
     local_steps: int = _D["local-steps"]
     batch_size: int = _D["batch-size"]
     learning_rate: float = _D["learning-rate"]
@@ -88,6 +89,7 @@ class RunSettings:
         need(self.num_uavs >= 1, "num-uavs must be >= 1")
         need(self.num_server_rounds >= 1, "num-server-rounds must be >= 1")
         need(1 <= self.min_uavs <= self.num_uavs, "min-uavs must be in [1, num-uavs]")
+        need(0 < self.fraction_train <= 1, "fraction-train must be in (0, 1]")
         need(self.local_steps >= 1, "local-steps must be >= 1")
         need(self.batch_size >= 1, "batch-size must be >= 1")
         need(math.isfinite(self.learning_rate) and self.learning_rate > 0, "learning-rate > 0")
@@ -188,6 +190,12 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("num-server-rounds", "--rounds", "federated rounds R", "R"),
     Option("local-steps", "--local-steps", "local SGD steps H per round", "H"),
     Option("min-uavs", "--min-uavs", "rounds go on while at least this many UAVs answer", "N"),
+    Option(
+        "fraction-train",
+        "--fraction-train",
+        "fraction of the connected UAVs sampled each round (at least min-uavs)",
+        "F",
+    ),
     Option("batch-size", "--batch-size", "mini-batch size", "N"),
     Option("learning-rate", "--lr", "learning rate (first round)", "LR"),
     Option("lr-schedule", "--lr-schedule", "constant | cosine (down to --lr-final)", "NAME"),

@@ -32,6 +32,14 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     )
     p.add_argument("--timeout", type=float, default=60.0, help="HTTP timeout in seconds")
     p.add_argument(
+        "--api-key-file",
+        default=None,
+        help="file whose first line is the service's API key (else env UAVFL_API_KEY, if set)",
+    )
+    p.add_argument(
+        "--cafile", default=None, help="CA certificate to verify an https:// service with"
+    )
+    p.add_argument(
         "--json", action="store_true", help="print the service's JSON answer instead of a table"
     )
     p.set_defaults(func=run)
@@ -52,8 +60,19 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.budget is not None:
         body["time_budget_s"] = args.budget
+    import os
+    from pathlib import Path
+
+    from uavfl.common.errors import ConfigError
+
+    key = os.environ.get("UAVFL_API_KEY", "")
+    if args.api_key_file:
+        try:
+            key = Path(args.api_key_file).read_text().splitlines()[0].strip()
+        except (OSError, IndexError):
+            raise ConfigError(f"--api-key-file {args.api_key_file}: no key there") from None
     try:
-        data = request_plan(args.url, body, args.timeout)
+        data = request_plan(args.url, body, args.timeout, api_key=key, verify=args.cafile or True)
     except PlanFailure as err:
         if args.json:
             print(err.detail)

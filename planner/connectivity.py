@@ -113,13 +113,26 @@ def _best_pair(
 class Connectivity:
     """Instant answers: are two points in one connected region at P0, and from which P0 on."""
 
-    def __init__(self, omap: OutageMap, step_m: float) -> None:
+    def __init__(
+        self,
+        omap: OutageMap,
+        step_m: float,
+        forest: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """`forest` = (parent, level) saved from an earlier build of the same map and step."""
         self.omap = omap
         self.step_m = float(step_m)
         ny, nx = omap.shape
         self.offsets = hop_offsets(omap.cell_x, omap.cell_y, step_m)
         self.values = np.ascontiguousarray(omap.upper.ravel(), dtype=np.float64)
-        self.parent, self.level = _build(self.values, ny, nx, self.offsets)
+        if forest is None:
+            self.parent, self.level = _build(self.values, ny, nx, self.offsets)
+        else:
+            parent, level = forest
+            if parent.shape != (ny * nx,) or level.shape != (ny * nx,):
+                raise ValueError("saved connectivity does not match the map's shape")
+            self.parent = np.ascontiguousarray(parent, dtype=np.int64)
+            self.level = np.ascontiguousarray(level, dtype=np.float64)
 
     def entry_cells(self, xy: tuple[float, float]) -> np.ndarray:
         """Flat indices of cells a waypoint at xy can reach in one step (its own cell first)."""

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +48,11 @@ def _round_up(p: float) -> float:
     return min(0.9999, math.ceil((p + FEASIBILITY_MARGIN) * 1e4 - 1e-9) / 1e4)
 
 
+# Free masks kept per planner (one per P0 asked recently): 1 byte a cell, so 8 masks of the
+# 1000 x 1000 service raster hold 8 MB. A new model gets a new Planner, hence an empty cache.
+FREE_CACHE_SIZE = 8
+
+
 class Planner:
     """Plans over one outage map with its connectivity structure (both immutable, thread-safe)."""
 
@@ -56,12 +63,44 @@ class Planner:
         conn: Connectivity | None = None,
         cfg: RRTConfig | None = None,
         verify_retries: int = 6,
+        free_cache_size: int = FREE_CACHE_SIZE,
     ) -> None:
         self.omap = omap
         self.step_m = float(step_m)
         self.conn = conn if conn is not None else Connectivity(omap, step_m)
         self.cfg = cfg or RRTConfig()
         self.verify_retries = verify_retries
+        self.free_cache_size = max(0, int(free_cache_size))
+        self._free_cache: OrderedDict[float, np.ndarray] = OrderedDict()
+        self._free_lock = threading.Lock()
+        self.free_cache_misses = 0
+
+    def free_mask(self, p0: float) -> np.ndarray:
+        """The shared free mask at p0 (cached, LRU-bounded): callers must copy before writing."""
+        with self._free_lock:
+            m = self._free_cache.get(p0)
+            if m is not None:
+                self._free_cache.move_to_end(p0)
+                return m
+        m = np.ascontiguousarray(self.omap.free_mask(p0))
+        with self._free_lock:
+            self.free_cache_misses += 1
+            if self.free_cache_size:
+                self._free_cache[p0] = m
+                while len(self._free_cache) > self.free_cache_size:
+                    self._free_cache.popitem(last=False)
+        return m
+
+    def straight(
+        self, start: tuple[float, float], goal: tuple[float, float], p0: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The straight segment cut into <= one-step waypoints, when every waypoint's exact
+        outage is <= p0 (then it is the shortest path there is); else None."""
+        wp = resample(np.array([start, goal], dtype=np.float64), self.step_m)
+        out = self.omap.exact(wp)
+        if bool(np.all(out <= p0)):
+            return wp, out
+        return None
 
     @property
     def cell(self) -> tuple[float, float]:
@@ -122,14 +161,17 @@ class Planner:
         return mfp
 
     def _free(
-        self, p0: float, start: tuple[float, float], goal: tuple[float, float], erode: int
-    ) -> np.ndarray:
-        free = self.omap.free_mask(p0)
-        if erode > 0:
-            free = ndimage.binary_erosion(free, structure=np.ones((3, 3), bool), iterations=erode)
+        self, p0: float, start: tuple[float, float], goal: tuple[float, float]
+    ) -> tuple[np.ndarray, bool]:
+        """(mask, owned): the cached mask when both endpoint cells are free in it (nothing to
+        write, no copy), else a private copy with the endpoint cells opened (checked exactly)."""
+        free = self.free_mask(p0)
         iy, ix = self.omap.cell_index(np.array([start, goal]))
-        free[iy, ix] = True  # the endpoints were checked exactly
-        return np.ascontiguousarray(free)
+        if bool(free[iy, ix].all()):
+            return free, False
+        free = free.copy()
+        free[iy, ix] = True
+        return free, True
 
     def _verify(
         self, wp: np.ndarray, start: tuple[float, float], goal: tuple[float, float], p0: float
@@ -161,11 +203,28 @@ class Planner:
         deadline = t0 + budget_s
         start = (float(start[0]), float(start[1]))
         goal = (float(goal[0]), float(goal[1]))
+        if bool(np.all(self.omap.contains(np.array([start, goal])))):
+            # Cost follows the answer: a connected straight segment is optimal, and one exact
+            # evaluation of its waypoints decides it (no raster, no search).
+            hit = self.straight(start, goal, p0)
+            if hit is not None:
+                wp, out = hit
+                return PlanResult(
+                    waypoints=wp,
+                    outage=out,
+                    length_m=path_length(wp),
+                    max_step_m=max_step(wp),
+                    max_outage=float(out.max()),
+                    mode=mode,
+                    iterations=0,
+                    planning_ms=(time.perf_counter() - t0) * 1e3,
+                    notes=["straight segment connected"],
+                )
         mfp = self.check(start, goal, p0)
         notes: list[str] = []
         iterations = 0
         timed_out = False
-        free = self._free(p0, start, goal, 0)
+        free, owned = self._free(p0, start, goal)
         end_cells = self.omap.cell_index(np.array([start, goal]))
         raw: np.ndarray | None = None
         for attempt in range(self.verify_retries + 1):
@@ -205,9 +264,13 @@ class Planner:
             # The raster called those cells connected but the model does not: block them (and,
             # after a few rounds, shrink the whole region by a cell) and plan again.
             iy, ix = self.omap.cell_index(wp[bad])
+            if not owned:  # the cached mask is shared: write on a private copy
+                free, owned = free.copy(), True
             free[iy, ix] = False
             if attempt >= self.verify_retries // 2:
-                free = ndimage.binary_erosion(free, structure=np.ones((3, 3), bool))
+                free = np.ascontiguousarray(
+                    ndimage.binary_erosion(free, structure=np.ones((3, 3), bool))
+                )
             free[end_cells] = True
             if time.perf_counter() > deadline:
                 break
@@ -284,7 +347,13 @@ def warm_up() -> None:
         return vals[iy, ix]
 
     omap = OutageMap(300.0, 300.0, vals, vals, fn)
-    pl = Planner(omap, 25.0)
+    # Few iterations: the point is to compile (or load) every kernel, not to plan well (paper
+    # mode would otherwise run its 400,000 iterations on this tiny map: 5 s).
+    pl = Planner(
+        omap,
+        25.0,
+        cfg=RRTConfig(fast_max_iterations=600, fast_patience=300, paper_max_iterations=3000),
+    )
     start, goal = (50.0, 50.0), (250.0, 50.0)
     for mode in MODES:
         pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=5.0)

@@ -2,21 +2,26 @@
 
 A newer file is loaded, verified and turned into a planner off to the side; only then does one
 reference assignment make it current, so a request that already holds the old one finishes on
-it. A corrupt or foreign file is refused and logged, and the old model keeps serving.
+it. A corrupt file, a model of another scenario, or an older round than the one served is refused
+(the reason in /healthz `last_error`, and logged), and the old model keeps serving.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
+import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from uavfl.common.errors import ConfigError
 from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
 from uavfl.planner.core import Planner, warm_up
 from uavfl.planner.outage_map import build_map, model_outage_fn
+from uavfl.planner.rastercache import cached_map, file_sha256
 
 log = logging.getLogger("uavfl.planner")
 
@@ -47,6 +52,37 @@ def resolve_target(source: str | Path) -> Path:
     return p
 
 
+def _build(fn: Any, meta: ModelMeta, raster_m: float, all_cores: bool) -> Any:
+    """The raster; before the first model nothing else runs, so it may use every core."""
+    import torch
+
+    before = torch.get_num_threads()
+    if all_cores:
+        torch.set_num_threads(max(before, os.cpu_count() or 1))
+    try:
+        return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
+    finally:
+        torch.set_num_threads(before)
+
+
+def check_source(source: str | Path) -> str | None:
+    """ConfigError when no model can ever appear at `source`; else None when a model file is
+    there now, or the line to show while waiting for one."""
+    target = resolve_target(source)
+    if target.is_file():
+        return None
+    if target.exists():
+        raise ConfigError(f"--model {source}: {target} exists but is not a file")
+    for parent in target.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(
+                    f"--model {source}: {parent} is a file, so {target} can never appear"
+                )
+            break
+    return f"waiting for a model at {target} (the service answers 503 until one appears)"
+
+
 class ModelStore:
     def __init__(
         self,
@@ -55,8 +91,10 @@ class ModelStore:
         step_m: float,
         scenario_sha256: str | None = None,
         metrics: Any = None,
+        cache_dir: Path | None = None,
     ) -> None:
         self.source = Path(source)
+        self.cache_dir = cache_dir
         self.raster_m = float(raster_m)
         self.step_m = float(step_m)
         self.scenario_sha256 = scenario_sha256
@@ -67,6 +105,8 @@ class ModelStore:
         self._failed_sig: tuple[int, int, int] | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._warm = threading.Event()  # set: no warm-up running
+        self._warm.set()
         self._thread: threading.Thread | None = None
 
     @property
@@ -79,7 +119,7 @@ class ModelStore:
     def status_message(self) -> str:
         if self._current is not None:
             return f"serving {self._current.meta.version} (round {self._current.meta.round})"
-        msg = f"no model loaded yet: waiting for {self.target}"
+        msg = f"no model loaded yet: waiting for a model at {self.target}"
         if self.warming_up:
             msg = f"no model loaded yet: compiling the planner, then loading {self.target}"
         return msg + (f" (last file refused: {self.last_error})" if self.last_error else "")
@@ -98,10 +138,17 @@ class ModelStore:
                 return False
             try:
                 model, meta = load_model(p)
-                omap = build_map(
-                    model_outage_fn(model), meta.spec.width_m, meta.spec.length_m, self.raster_m
+                self._admit(meta, cur)
+                fn = model_outage_fn(model)
+                omap, conn, hit = cached_map(
+                    self.cache_dir,
+                    file_sha256(p),
+                    self.raster_m,
+                    self.step_m,
+                    fn,
+                    lambda: _build(fn, meta, self.raster_m, all_cores=cur is None),
                 )
-                planner = Planner(omap, self.step_m)
+                planner = Planner(omap, self.step_m, conn=conn)
             except (ModelFileError, ValueError, OSError) as err:
                 self._failed_sig = sig
                 self.last_error = str(err)
@@ -114,14 +161,7 @@ class ModelStore:
                 if self.metrics is not None:
                     self.metrics.model_load_failures.inc()
                 return False
-            if self.scenario_sha256 and meta.scenario_sha256 != self.scenario_sha256:
-                log.warning(
-                    "model %s was trained on scenario %s (%s), the service runs %s",
-                    meta.version,
-                    meta.scenario_name,
-                    meta.scenario_sha256[:12],
-                    self.scenario_sha256[:12],
-                )
+            self._warm.wait(600)  # the kernels first (see start)
             self._current = Served(
                 model=model,
                 meta=meta,
@@ -131,27 +171,57 @@ class ModelStore:
                 loaded_at=datetime.now(UTC).isoformat(),
             )
             self.last_error = None
-            log.info("serving model %s (round %d) from %s", meta.version, meta.round, p)
+            log.info(
+                "serving model %s (round %d) from %s (raster %s)",
+                meta.version,
+                meta.round,
+                p,
+                "from the cache" if hit else "computed",
+            )
             if self.metrics is not None:
                 self.metrics.model_swaps.inc()
                 self.metrics.model_round.set(meta.round)
             return True
 
+    def _admit(self, meta: ModelMeta, cur: Served | None) -> None:
+        """ModelFileError unless this model may replace `cur`: same scenario, not older."""
+        if self.scenario_sha256 and meta.scenario_sha256 != self.scenario_sha256:
+            raise ModelFileError(
+                f"model {meta.version} was trained on scenario {meta.scenario_name} "
+                f"({meta.scenario_sha256[:12]}), this service plans over "
+                f"{self.scenario_sha256[:12]}: refused (start the service with that scenario)"
+            )
+        if cur is not None and meta.round < cur.meta.round:
+            raise ModelFileError(
+                f"model {meta.version} is round {meta.round}, older than the served round "
+                f"{cur.meta.round}: refused"
+            )
+
     def start(self, poll_s: float, warm: bool = True) -> None:
-        """Follow the target in a daemon thread (warm-up first, then a poll every poll_s)."""
+        """Follow the target in a daemon thread (a poll every poll_s). The kernels' warm-up runs
+        alongside in its own thread: the first model's raster is built meanwhile, and it goes
+        live once the warm-up is done, so no request waits for a compilation."""
         if self._thread is not None:
             return
         self._stop.clear()
+        if warm:
+            self.warming_up = True
+            self._warm.clear()
 
-        def run() -> None:
-            if warm:
-                self.warming_up = True
+            def warm_run() -> None:
+                t0 = time.perf_counter()
                 try:
                     warm_up()
+                    log.info("planner kernels ready in %.1f s", time.perf_counter() - t0)
                 except Exception:  # a failed warm-up only costs the first request time
                     log.exception("planner warm-up failed")
                 finally:
                     self.warming_up = False
+                    self._warm.set()
+
+            threading.Thread(target=warm_run, name="uavfl-warm-up", daemon=True).start()
+
+        def run() -> None:
             while True:
                 try:
                     self.poll()

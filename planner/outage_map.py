@@ -105,10 +105,16 @@ def build_map(fn: OutageFn, width_m: float, length_m: float, cell_m: float) -> O
 
 
 def model_outage_fn(model: object) -> OutageFn:
-    """The exact outage callable of a trained OutageNet (torch imported lazily)."""
+    """The exact outage callable of a trained OutageNet (torch imported lazily).
+
+    Evaluated without autograd (the same numbers as common.model.predict_outage, minus the graph
+    bookkeeping that made a 25-point call cost ~10x more)."""
+    import torch
+
     from uavfl.common.model import predict_outage
 
     def fn(xy: np.ndarray) -> np.ndarray:
-        return predict_outage(model, xy)  # type: ignore[arg-type]
+        with torch.inference_mode():
+            return predict_outage(model, xy)  # type: ignore[arg-type]
 
     return fn

@@ -9,7 +9,7 @@ from uavfl.common.errors import ConfigError, ModelUnavailable, PlanFailure, Uavf
 
 
 def explain_refusal(detail: Any) -> str:
-    """One line for a 422 body: the planner's reason, or the invalid fields."""
+    """One line for a 409 or 422 body: the planner's reason, or the invalid fields."""
     if isinstance(detail, dict):
         out = f"{detail.get('reason')}: {detail.get('message')}"
         if detail.get("min_feasible_p0") is not None:
@@ -24,13 +24,27 @@ def explain_refusal(detail: Any) -> str:
     return str(detail)
 
 
-def request_plan(base_url: str, body: dict[str, Any], timeout: float = 60.0) -> dict[str, Any]:
-    """POST /plan; the answer on 200, else the one-line error that says what to do."""
+def request_plan(
+    base_url: str,
+    body: dict[str, Any],
+    timeout: float = 60.0,
+    api_key: str = "",
+    verify: Any = True,
+) -> dict[str, Any]:
+    """POST /plan; the answer on 200, else the one-line error that says what to do.
+
+    `api_key`: sent as `Authorization: Bearer KEY`; `verify`: a CA bundle file for HTTPS (True:
+    the system's)."""
     import httpx
 
     url = base_url.rstrip("/") + "/plan"
+    headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+    if isinstance(verify, str):
+        import ssl
+
+        verify = ssl.create_default_context(cafile=verify)  # type: ignore[assignment]
     try:
-        r = httpx.post(url, json=body, timeout=timeout)
+        r = httpx.post(url, json=body, timeout=timeout, headers=headers, verify=verify)
     except httpx.ConnectError:
         raise UavflError(
             f"cannot reach the planning service at {base_url}: is `uavfl serve` running there?"
@@ -50,7 +64,7 @@ def request_plan(base_url: str, body: dict[str, Any], timeout: float = 60.0) -> 
     detail = data.get("detail") if isinstance(data, dict) else None
     if r.status_code == 200:
         return dict(data)
-    if r.status_code == 422 and isinstance(detail, dict) and "reason" in detail:
+    if r.status_code in (409, 422) and isinstance(detail, dict) and "reason" in detail:
         refusal = PlanFailure(
             str(detail["reason"]), explain_refusal(detail), detail.get("min_feasible_p0")
         )
@@ -59,7 +73,12 @@ def request_plan(base_url: str, body: dict[str, Any], timeout: float = 60.0) -> 
     if r.status_code == 422:
         raise ConfigError(explain_refusal(detail))
     if r.status_code == 401:
-        raise ConfigError(f"{base_url} refused the request (401): give the service's API key")
+        raise ConfigError(
+            f"{base_url} refused the request (401): "
+            + ("wrong API key" if api_key else "give the service's API key (--api-key-file)")
+        )
+    if r.status_code == 413:
+        raise ConfigError(f"{url}: the request body is too large (413)")
     if r.status_code == 503:
         msg = detail.get("message", data) if isinstance(detail, dict) else data
         raise ModelUnavailable(f"the service has no model yet: {msg}")
@@ -76,7 +95,7 @@ def plan_table(data: dict[str, Any], title: str) -> Any:
     wp = data["waypoints"]
     rows = [
         ("waypoints", str(len(wp))),
-        ("length", f"{data['length_m']:.1f} m"),
+        ("path length", f"{data['length_m']:.1f} m"),
         ("flight time", f"{data['flight_time_s']:.1f} s ({data['flight_time_s'] / 60:.1f} min)"),
         ("max predicted outage", f"{data['max_outage']:.4f}"),
         ("longest step", f"{data['max_step_m']:.2f} m"),

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import math
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 
 Coord = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Point = Annotated[
@@ -12,6 +13,14 @@ Point = Annotated[
 ]
 # A hard ceiling independent of the settings, so no request body can ask for unbounded work.
 HARD_MAX_BATCH = 1_000_000
+
+
+def _whole_number(v: Any) -> Any:
+    """JSON Schema's `integer` includes 3.0: take a float without a fraction as that integer
+    (strings, booleans and fractions are still refused by the strict check after this)."""
+    if isinstance(v, float) and not isinstance(v, bool) and v.is_integer():
+        return int(v)
+    return v
 
 
 class _Strict(BaseModel):
@@ -27,11 +36,9 @@ class PlanRequest(_Strict):
     ]
     mode: Literal["fast", "paper"] = Field("fast", description="RRT* variant")
     seed: Annotated[
-        int,
+        Annotated[int, Field(strict=True, ge=0, le=2**32 - 1)],
+        BeforeValidator(_whole_number),
         Field(
-            strict=True,
-            ge=0,
-            le=2**32 - 1,
             description="same seed and model -> same path, unless the time budget cuts the run "
             "short (compare `iterations`)",
         ),
@@ -94,3 +101,96 @@ class Health(BaseModel):
     message: str
     model: ModelRef | None = None
     last_error: str | None = None
+    worker_pid: int = Field(description="the server process that answered (one per --workers)")
+
+
+class ValidationIssue(BaseModel):
+    loc: list[str | int]
+    field: str = Field(description="the offending field, dotted ('' for the whole body)")
+    msg: str
+    type: str
+
+
+class ValidationErrors(BaseModel):
+    """422: the request does not match the schema; every problem, each naming its field."""
+
+    detail: list[ValidationIssue]
+
+
+class ProblemDetail(BaseModel):
+    reason: str = Field(description="no_model | unauthorized | body_too_large")
+    message: str
+
+
+class Problem(BaseModel):
+    """401 (no or wrong API key), 413 (body too large), 503 (no model yet)."""
+
+    detail: ProblemDetail
+
+
+def _coord(hi: float) -> Any:
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=hi)]
+
+
+def area_point(width_m: float, length_m: float) -> Any:
+    """[x, y] inside [0, width] x [0, length], the bounds stated in the schema."""
+    desc = f"[x, y] in metres, 0 <= x <= {width_m:g}, 0 <= y <= {length_m:g}"
+    if width_m == length_m:
+        x = _coord(width_m)
+        return Annotated[list[x], Field(min_length=2, max_length=2, description=desc)]  # type: ignore[valid-type]
+    x, y = _coord(width_m), _coord(length_m)
+    return Annotated[tuple[x, y], Field(description=desc)]  # type: ignore[valid-type]
+
+
+def request_models(
+    width_m: float, length_m: float, max_budget_s: float, max_batch: int
+) -> tuple[type[PlanRequest], type[OutageRequest]]:
+    """PlanRequest and OutageRequest with this service's limits in their schema (area, budget cap,
+    batch size), so a schema-valid request is never refused as invalid."""
+    pt = area_point(width_m, length_m)
+    budget: Any = Annotated[
+        float | None,
+        Field(
+            strict=True,
+            gt=0.0,
+            le=max_budget_s,
+            allow_inf_nan=False,
+            description="seconds; default: GET /model planner.default_budget_s",
+        ),
+    ]
+    plan = create_model(
+        "PlanRequest",
+        __base__=PlanRequest,
+        start=(pt, ...),
+        goal=(pt, ...),
+        time_budget_s=(budget, None),
+    )
+    outage = create_model(
+        "OutageRequest",
+        __base__=OutageRequest,
+        points=(Annotated[list[pt], Field(min_length=1, max_length=max_batch)], ...),  # type: ignore[valid-type]
+    )
+    return plan, outage
+
+
+def grid_size(width_m: float, length_m: float, step_m: float) -> int:
+    """Cells of GET /map at step_m (math.inf when absurdly many)."""
+    n_est = max(1.0, width_m / step_m) * max(1.0, length_m / step_m)
+    if not math.isfinite(n_est) or n_est > 1e15:
+        return 2**62
+    return max(1, math.ceil(width_m / step_m)) * max(1, math.ceil(length_m / step_m))
+
+
+def min_map_step(width_m: float, length_m: float, max_points: int) -> float:
+    """The least step_m whose grid has at most max_points cells (the count only falls as step_m
+    grows, and only at width/k or length/k, so the accepted steps are [this, inf))."""
+    lo = math.sqrt(width_m * length_m / max_points) * 0.5
+    kx = min(max_points, int(width_m / lo) + 1)
+    ky = min(max_points, int(length_m / lo) + 1)
+    cands = sorted(
+        {width_m / k for k in range(1, kx + 1)} | {length_m / k for k in range(1, ky + 1)}
+    )
+    for c in cands:
+        if grid_size(width_m, length_m, c) <= max_points:
+            return c
+    return max(width_m, length_m)

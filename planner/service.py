@@ -1,10 +1,18 @@
-"""The FastAPI app: thin routes over the model store and the planner; failures are clear 4xx/503."""
+"""The FastAPI app: thin routes over the model store and the planner; failures are clear 4xx/503.
+
+Statuses: 200 an answer; 409 a refusal that is an answer (no connected path at this P0 on the
+served model, or not within the time budget: `reason` and `min_feasible_p0` say why and from which
+P0 on); 422 a request that does not match the schema (every limit is in the OpenAPI document);
+401 no or wrong API key (when one is set); 413 body too large; 503 no model yet.
+"""
 
 from __future__ import annotations
 
+import hmac
 import io
+import json
 import logging
-import math
+import os
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -12,29 +20,40 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from fastapi import FastAPI, Query, Request
+from fastapi import Depends, FastAPI, Query, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
+from fastapi.security import HTTPBearer
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from uavfl.common.errors import ModelUnavailable
 from uavfl.common.scenario import load_scenario
 from uavfl.planner.core import PlanFailure
 from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
 from uavfl.planner.model_store import ModelStore, Served
+from uavfl.planner.rastercache import default_cache_dir
 from uavfl.planner.schemas import (
     Failure,
     Health,
     MapResponse,
-    OutageRequest,
     OutageResponse,
-    PlanRequest,
     PlanResponse,
+    Problem,
+    ValidationErrors,
+    grid_size,
+    min_map_step,
+    request_models,
 )
 from uavfl.planner.settings import Settings
 
 log = logging.getLogger("uavfl.planner")
 STATIC_DIR = Path(__file__).parent / "static"
+# Routes anyone may call with a key set: the health probe (no data in it). The console pages
+# and the API's own documentation are public too; everything else needs the key.
+PUBLIC_API = frozenset({"/healthz"})
 
 
 def _field_error(field: str, msg: str, kind: str = "value_error") -> RequestValidationError:
@@ -73,11 +92,19 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     scn = load_scenario(settings.scenario or None)
     metrics = Metrics()
     if store is None:
-        store = ModelStore(settings.model, settings.raster_m, scn.step_m, scn.sha256, metrics)
+        cache = Path(settings.cache) if settings.cache else default_cache_dir()
+        store = ModelStore(
+            settings.model, settings.raster_m, scn.step_m, scn.sha256, metrics, cache_dir=cache
+        )
     elif store.metrics is None:
         store.metrics = metrics
     if store.current() is not None:
         metrics.model_round.set(store.current().meta.round)  # type: ignore[union-attr]
+    api_key = settings.resolved_api_key()
+    PlanRequest, OutageRequest = request_models(  # noqa: N806 (classes)
+        scn.width_m, scn.length_m, settings.max_budget_s, settings.max_batch
+    )
+    step_min = min_map_step(scn.width_m, scn.length_m, settings.max_map_points)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -89,13 +116,32 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
 
     app = FastAPI(
         title="uavfl planner",
-        description="Connectivity-aware RRT* paths for cellular UAVs over the learned outage map.",
-        version="0.1.0",
+        description=(__doc__ or "").split("\n\n", 1)[1].strip()
+        + (" Every API route but /healthz needs `Authorization: Bearer KEY`." if api_key else ""),
+        version="0.2.0",
         lifespan=lifespan,
     )
     app.state.settings = settings
     app.state.store = store
     app.state.metrics = metrics
+
+    # Documents the bearer scheme in OpenAPI; the check itself is in the Guard middleware, so it
+    # comes before body parsing (a request without the key gets 401 whatever its body).
+    bearer = HTTPBearer(auto_error=False, description="the service's API key")
+    secured = [Depends(bearer)] if api_key else []
+    auth_resp: dict[int | str, dict[str, Any]] = (
+        {401: {"model": Problem, "description": "no or wrong API key"}} if api_key else {}
+    )
+    common: dict[int | str, dict[str, Any]] = {
+        **auth_resp,
+        503: {"model": Problem, "description": "no model loaded yet"},
+    }
+    invalid: dict[int | str, dict[str, Any]] = {
+        422: {"model": ValidationErrors, "description": "the request does not match the schema"}
+    }
+    too_large: dict[int | str, dict[str, Any]] = {
+        413: {"model": Problem, "description": f"body over {settings.max_body_bytes} bytes"}
+    }
 
     def served() -> Served:
         cur = store.current()
@@ -113,9 +159,16 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": _clean_errors(exc.errors())})
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 400:  # a body FastAPI could not even decode: invalid like the rest
+            issue = {"loc": ["body"], "field": "", "msg": str(exc.detail), "type": "json_invalid"}
+            return JSONResponse(status_code=422, content={"detail": [issue]})
+        return await http_exception_handler(request, exc)
+
     @app.exception_handler(PlanFailure)
     async def _failure(_: Request, exc: PlanFailure) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": exc.to_dict()})
+        return JSONResponse(status_code=409, content={"detail": exc.to_dict()})
 
     @app.middleware("http")
     async def _count(request: Request, call_next: Any) -> Response:
@@ -127,20 +180,17 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
         metrics.latency.labels(label).observe(time.perf_counter() - t0)
         return response
 
-    @app.post(
-        "/plan",
-        response_model=PlanResponse,
-        responses={422: {"model": Failure, "description": "infeasible request or invalid input"}},
-    )
-    def plan(req: PlanRequest) -> PlanResponse:
-        """A shortest connected path: every waypoint's outage <= p0, every step <= v_max * delta."""
+    refusal: dict[int | str, dict[str, Any]] = {
+        409: {"model": Failure, "description": "a refusal that is an answer"}
+    }
+
+    def plan(req: Any) -> PlanResponse:
+        """A shortest connected path: every waypoint's outage <= p0, every step <= v_max * delta.
+
+        409 when there is none at this p0 on the served model (or not within the time budget):
+        `detail.reason` says why and `detail.min_feasible_p0` from which p0 on there is one."""
         cur = served()
         budget = settings.default_budget_s if req.time_budget_s is None else req.time_budget_s
-        if budget > settings.max_budget_s:
-            raise _field_error(
-                "time_budget_s",
-                f"must be at most {settings.max_budget_s:g} s (the cap), got {budget:g}",
-            )
         try:
             res = cur.planner.plan(
                 (req.start[0], req.start[1]),
@@ -168,71 +218,87 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             model=cur.ref,  # type: ignore[arg-type]
         )
 
-    @app.post("/outage", response_model=OutageResponse, responses={422: {"model": Failure}})
-    def outage(req: OutageRequest) -> OutageResponse:
-        """The model's predicted outage at each point."""
+    # The request classes are built here (limits from the settings): annotate explicitly, as
+    # `from __future__ import annotations` would leave FastAPI an unresolvable name.
+    plan.__annotations__ = {"req": PlanRequest, "return": PlanResponse}
+    app.post(
+        "/plan",
+        response_model=PlanResponse,
+        responses={**refusal, **invalid, **too_large, **common},
+        dependencies=secured,
+    )(plan)
+
+    def outage(req: Any) -> OutageResponse:
+        """The model's predicted outage at each point (at most max_batch points, see GET /model)."""
         cur = served()
-        if len(req.points) > settings.max_batch:
-            raise _field_error(
-                "points",
-                f"at most {settings.max_batch} points per request, got {len(req.points)}",
-                "too_long",
-            )
         pts = np.asarray(req.points, dtype=np.float64)
-        inside = cur.planner.omap.contains(pts)
-        if not inside.all():
-            i = int(np.argmin(inside))
-            om = cur.planner.omap
-            raise PlanFailure(
-                "out_of_area",
-                f"points[{i}] ({pts[i, 0]:g}, {pts[i, 1]:g}) is outside the area "
-                f"[0, {om.width_m:g}] x [0, {om.length_m:g}] m",
-            )
         return OutageResponse(outage=cur.planner.omap.exact(pts).tolist(), model=cur.ref)  # type: ignore[arg-type]
 
-    @app.get("/map", response_model=MapResponse, responses={200: {"content": {"image/png": {}}}})
+    outage.__annotations__ = {"req": OutageRequest, "return": OutageResponse}
+    app.post(
+        "/outage",
+        response_model=OutageResponse,
+        responses={**invalid, **too_large, **common},
+        dependencies=secured,
+    )(outage)
+
+    @app.get(
+        "/map",
+        response_model=MapResponse,
+        responses={
+            200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}},
+            **invalid,
+            **common,
+        },
+        dependencies=secured,
+    )
     def outage_map(
         step_m: float = Query(
-            100.0, gt=0, allow_inf_nan=False, description="grid spacing in metres"
+            100.0,
+            ge=step_min,
+            allow_inf_nan=False,
+            description=f"grid spacing in metres; at least {step_min:g} "
+            f"(at most {settings.max_map_points} grid points)",
         ),
         format: Literal["json", "png"] = Query("json"),
     ) -> Any:
         """The predicted outage on a regular grid of cell centres (JSON, or a PNG picture)."""
         cur = served()
         om = cur.planner.omap
-        n_est = max(1.0, om.width_m / step_m) * max(1.0, om.length_m / step_m)
-        nx = ny = 0
-        if math.isfinite(n_est) and n_est <= 4.0 * settings.max_map_points:
-            nx = max(1, math.ceil(om.width_m / step_m))
-            ny = max(1, math.ceil(om.length_m / step_m))
-        if nx * ny == 0 or nx * ny > settings.max_map_points:
+        n = grid_size(om.width_m, om.length_m, step_m)
+        if n > settings.max_map_points:  # the model's area differs from the scenario's
             raise RequestValidationError(
                 [
                     {
                         "type": "value_error",
                         "loc": ("query", "step_m"),
-                        "msg": f"step_m = {step_m:g} gives {n_est:.3g} points; the limit is "
+                        "msg": f"step_m = {step_m:g} gives {n} points; the limit is "
                         f"{settings.max_map_points}: use a larger step_m",
                     }
                 ]
             )
+        nx = max(1, int(np.ceil(om.width_m / step_m)))
+        ny = max(1, int(np.ceil(om.length_m / step_m)))
         xs = np.minimum((np.arange(nx) + 0.5) * step_m, om.width_m)
         ys = np.minimum((np.arange(ny) + 0.5) * step_m, om.length_m)
         gx, gy = np.meshgrid(xs, ys)
         grid = om.exact(np.column_stack([gx.ravel(), gy.ravel()])).reshape(ny, nx)
         if format == "png":
             return Response(_png(grid, om.width_m, om.length_m, cur), media_type="image/png")
-        return MapResponse(
-            step_m=step_m,
-            xs=xs.tolist(),
-            ys=ys.tolist(),
-            outage=grid.tolist(),
-            model=cur.ref,  # type: ignore[arg-type]
-        )
+        # Straight to JSON (the MapResponse schema documents it): validating 40,000 floats
+        # through the model class again would cost more than evaluating them.
+        body = {
+            "step_m": step_m,
+            "xs": xs.tolist(),
+            "ys": ys.tolist(),
+            "outage": grid.tolist(),
+            "model": cur.ref,
+        }
+        return Response(json.dumps(body, allow_nan=False), media_type="application/json")
 
-    @app.get("/model")
+    @app.get("/model", responses=common, dependencies=secured)
     def model_info() -> dict[str, Any]:
-        """Metadata of the served model (version, round, scenario, training metrics)."""
+        """Metadata of the served model (version, round, scenario, training metrics), limits."""
         cur = served()
         out = cur.meta.to_dict()
         out.update(
@@ -246,29 +312,210 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
                 "default_budget_s": settings.default_budget_s,
                 "max_budget_s": settings.max_budget_s,
                 "max_batch": settings.max_batch,
+                "max_body_bytes": settings.max_body_bytes,
+                "min_map_step_m": step_min,
             },
         )
         return out
 
     @app.get("/healthz", response_model=Health, responses={503: {"model": Health}})
     def healthz() -> JSONResponse:
+        """200 when a model is served (plans can be made), else 503 and why."""
         cur = store.current()
         body = Health(
             status="ok" if cur else "no_model",
             message=store.status_message(),
             model=cur.ref if cur else None,  # type: ignore[arg-type]
             last_error=store.last_error,
+            worker_pid=os.getpid(),
         )
         return JSONResponse(status_code=200 if cur else 503, content=body.model_dump())
 
-    @app.get("/metrics")
+    @app.get(
+        "/metrics",
+        response_class=Response,
+        responses={
+            200: {
+                "description": "Prometheus text exposition format",
+                "content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
+            },
+            **auth_resp,
+        },
+        dependencies=secured,
+    )
     def prometheus() -> Response:
+        """Request, plan and model-swap counters (Prometheus text format)."""
         return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
+
+    methods: dict[str, set[str]] = {}
+    for r in app.routes:
+        if isinstance(r, APIRoute):
+            methods.setdefault(r.path, set()).update(r.methods or ())
+    for extra in ("/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"):
+        methods.setdefault(extra, set()).add("GET")
+    allow = {p: ", ".join(sorted(m)) for p, m in methods.items()}
+    protected = frozenset(p for p in methods if p not in PUBLIC_API and p.startswith("/")) - {
+        "/openapi.json",
+        "/docs",
+        "/docs/oauth2-redirect",
+        "/redoc",
+    }
 
     # The console helper's pages; mounted last so every API route above wins.
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+    app.add_middleware(
+        Guard,
+        allow=allow,
+        protected=protected if api_key else frozenset(),
+        api_key=api_key,
+        max_body=settings.max_body_bytes,
+    )
     return app
+
+
+def app_from_env() -> FastAPI:
+    """The app of one `uavfl serve --workers N` process, from the UAVFL_* environment."""
+    from pydantic import ValidationError
+
+    from uavfl.common.errors import ConfigError
+
+    try:
+        settings = Settings()
+    except ValidationError as err:
+        raise ConfigError(f"bad setting: {err}") from None
+    logging.basicConfig(
+        level=os.environ.get("UAVFL_LOG_LEVEL", "info").upper(),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    return create_app(settings)
+
+
+class Guard:
+    """ASGI middleware, before any parsing: 405 with `Allow` on API paths, the API key (401),
+    and the body size bound (413, from Content-Length or while the body streams in)."""
+
+    def __init__(
+        self,
+        app: Any,
+        allow: dict[str, str],
+        protected: frozenset[str],
+        api_key: str,
+        max_body: int,
+    ) -> None:
+        self.app = app
+        self.allow = allow
+        self.protected = protected
+        self.key = f"Bearer {api_key}".encode() if api_key else b""
+        self.max_body = max_body
+
+    @staticmethod
+    async def _send_json(
+        send: Any,
+        status: int,
+        body: Any,
+        headers: list[tuple[bytes, bytes]] = (),  # type: ignore[assignment]
+    ) -> None:
+        payload = json.dumps(body).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": status,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(payload)).encode()),
+                    *headers,
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": payload})
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path, method = scope["path"], scope["method"]
+        allowed = self.allow.get(path)
+        if allowed is not None and method not in allowed.split(", "):
+            await self._send_json(
+                send, 405, {"detail": "Method Not Allowed"}, [(b"allow", allowed.encode())]
+            )
+            return
+        headers = dict(scope.get("headers") or [])
+        if path in self.protected:
+            got = headers.get(b"authorization", b"")
+            if not hmac.compare_digest(got, self.key):
+                await self._send_json(
+                    send,
+                    401,
+                    {
+                        "detail": {
+                            "reason": "unauthorized",
+                            "message": "this service needs its API key: send "
+                            "'Authorization: Bearer KEY'"
+                            + (" (the key given is wrong)" if got else ""),
+                        }
+                    },
+                    [(b"www-authenticate", b"Bearer")],
+                )
+                return
+        started = False
+
+        async def tracked(msg: Any) -> None:
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+                if msg["status"] == 405:  # from the static pages: say what they allow
+                    hs = list(msg.get("headers") or [])
+                    if not any(k.lower() == b"allow" for k, _ in hs):
+                        hs.append((b"allow", b"GET, HEAD"))
+                    msg = {**msg, "headers": hs}
+            await send(msg)
+
+        if method not in ("POST", "PUT", "PATCH"):
+            await self.app(scope, receive, tracked)
+            return
+        limit = self.max_body
+        too_large = {
+            "detail": {
+                "reason": "body_too_large",
+                "message": f"request body over the limit of {limit} bytes (max_body_bytes); "
+                "send fewer points per request",
+            }
+        }
+        try:
+            declared = int(headers.get(b"content-length", b"0"))
+        except ValueError:
+            declared = 0
+        if declared > limit:
+            await self._send_json(send, 413, too_large)
+            return
+        # Read the body here (it is bounded), so an oversized one is refused whatever reads it.
+        chunks: list[bytes] = []
+        seen = 0
+        while True:
+            msg = await receive()
+            if msg["type"] != "http.request":  # the client went away
+                return
+            chunk = msg.get("body", b"")
+            seen += len(chunk)
+            if seen > limit:
+                await self._send_json(send, 413, too_large)
+                return
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        replayed = False
+
+        async def replay() -> Any:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, tracked)
 
 
 def _png(grid: np.ndarray, width: float, length: float, cur: Served) -> bytes:

@@ -13,7 +13,7 @@ import time
 from typing import Any, cast
 
 import numpy as np
-from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
+from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAvg
 
@@ -54,14 +54,13 @@ def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> lis
 
 def run_round(
     grid: Grid,
-    nodes: list[int],
-    record: RecordDict,
+    messages: list[Message],
     server_round: int,
     timeout: float,
     suspects: set[int],
     arrivals: list[float],
 ) -> list[Message]:
-    """Send one train message per node and collect the replies that arrive in time.
+    """Send the round's train messages (one per sampled node) and collect the replies in time.
 
     Nodes that missed the previous round (`suspects`, e.g. a UAV whose process died but whose
     heartbeat has not expired on the SuperLink yet) still get the message, but the round does
@@ -69,13 +68,14 @@ def run_round(
     """
     msgs = [
         Message(
-            content=record,
-            dst_node_id=n,
+            content=m.content,
+            dst_node_id=m.metadata.dst_node_id,
             message_type=MessageType.TRAIN,
             group_id=str(server_round),
         )
-        for n in nodes
+        for m in messages
     ]
+    nodes = [m.metadata.dst_node_id for m in msgs]
     ids = list(grid.push_messages(msgs))
     pending = {mid: n for mid, n in zip(ids, nodes, strict=True) if mid}
     replies: list[Message] = []
@@ -98,44 +98,76 @@ def run_round(
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
-    """Algorithm 1, GBS side, for num-server-rounds rounds."""
+    """Algorithm 1, GBS side, for num-server-rounds rounds (continuing a resumed run)."""
     rs = RunSettings.from_mapping(context.run_config)
     scn = load_scenario(rs.scenario or None)
     out = OutputFolder(rs.out_dir)
-    out.write_run_info(
-        {"run_config": rs.to_run_config(), "scenario": scn.to_dict(), "scenario_sha256": scn.sha256}
-    )
-    evaluator = Evaluator(scn, rs.eval_grid, rs.eval_draws)
     first = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
-    weights = get_weights(build_model(first.spec, init_seed=rs.seed))
-    strategy = FedAvg(min_train_nodes=rs.min_uavs, min_available_nodes=rs.min_uavs)
+    # An output folder that already holds rounds is continued: the last completed round's
+    # model, and the round number (which fixes the learning-rate schedule's position).
+    done, resumed = out.resume_point(rs.to_run_config())
+    if resumed is None:
+        out.write_run_info(
+            {
+                "run_config": rs.to_run_config(),
+                "scenario": scn.to_dict(),
+                "scenario_sha256": scn.sha256,
+            }
+        )
+        weights = get_weights(build_model(first.spec, init_seed=rs.seed))
+    else:
+        weights = resumed
+        log.info("resuming after round %d of %d", done, rs.num_server_rounds)
+        if done >= rs.num_server_rounds:
+            return  # nothing left to do: the folder holds the whole run
+    evaluator = Evaluator(scn, rs.eval_grid, rs.eval_draws)
+    # Flower's own FedAvg: it samples the round's UAVs (fraction-train of the connected nodes,
+    # at least min-uavs) and aggregates their updates weighted by m_u over the sampled UAVs.
+    strategy = FedAvg(
+        fraction_train=rs.fraction_train,
+        min_train_nodes=rs.min_uavs,
+        min_available_nodes=rs.min_uavs,
+    )
     known: dict[int, int] = {}  # node id -> uav id, learnt from replies
     suspects: set[int] = set()  # nodes that did not answer the last round
     t_start = time.monotonic()
     nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
-    for server_round in range(1, rs.num_server_rounds + 1):
+    for server_round in range(done + 1, rs.num_server_rounds + 1):
         t_round = time.monotonic()
         nodes = sorted(grid.get_node_ids()) or nodes
+        if len(nodes) < rs.min_uavs:  # Flower's sampling would wait for them forever
+            nodes = wait_for_nodes(grid, rs.min_uavs, rs.min_uavs, rs.node_wait_timeout)
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, server_round)
         flat, layout = pack(weights)  # one Array: fewer Flower objects per message
-        cfg: dict[str, Any] = {
-            **rc.to_mapping(),
-            "server-round": server_round,
-            LAYOUT_KEY: layout,
-        }
-        record = RecordDict(
-            {"arrays": ArrayRecord({FLAT_KEY: _array(flat)}), "config": ConfigRecord(cfg)}
+        cfg: dict[str, Any] = {**rc.to_mapping(), LAYOUT_KEY: layout}
+        sampled = list(
+            strategy.configure_train(
+                server_round,
+                ArrayRecord({FLAT_KEY: _array(flat)}),
+                ConfigRecord(cfg),  # configure_train adds "server-round"
+                grid,
+            )
         )
         t_send = time.monotonic()
         arrivals: list[float] = []  # seconds after the push at which each reply came in
         t_push_unix = time.time()
-        replies = run_round(grid, nodes, record, server_round, rs.round_timeout, suspects, arrivals)
+        replies = run_round(grid, sampled, server_round, rs.round_timeout, suspects, arrivals)
         t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
-        suspects = set(nodes) - {m.metadata.src_node_id for m in valid}
+        asked = {m.metadata.dst_node_id for m in sampled}
+        suspects = (suspects - asked) | (asked - {m.metadata.src_node_id for m in valid})
         answered = {m.metadata.src_node_id: _metric(m, "uav-id") for m in valid}
         known.update(answered)
-        lost = sorted(uav for node, uav in known.items() if node not in answered)
+        # lost: UAVs seen before that were asked and did not answer, or whose node is gone
+        # (not those left out by the sampling, nor one back under a new node id)
+        back = set(answered.values())
+        lost = sorted(
+            {
+                u
+                for n, u in known.items()
+                if n not in answered and u not in back and (n in asked or n not in nodes)
+            }
+        )
         if len(valid) < rs.min_uavs:
             raise RoundFailed(
                 f"round {server_round}: {len(valid)} UAV(s) answered, min-uavs is {rs.min_uavs}"
@@ -155,6 +187,8 @@ def main(grid: Grid, context: Context) -> None:
             **errors,
             "num_examples": sum(examples.values()),
             "uav_examples": {str(k): v for k, v in sorted(examples.items())},
+            "uavs_sampled": len(sampled),
+            "uavs_connected": len(nodes),
             "uavs_answered": len(valid),
             "lost_uavs": lost,
             "learning_rate": rc.train.learning_rate,

@@ -44,6 +44,14 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         help="SuperLink port on 127.0.0.1 (default 0: a free one)",
     )
     p.add_argument(
+        "--resume",
+        metavar="OUT",
+        default=None,
+        help="continue the run in folder OUT after its last completed round, with the run "
+        "config it was started with (its model, learning-rate schedule, and every UAV's "
+        "flight and data log); run-config flags are not allowed with it",
+    )
+    p.add_argument(
         "--keep-updates",
         action="store_true",
         help="each UAV saves the weights it sends every round (audit)",
@@ -56,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
     from uavfl.server.launcher import train_local
     from uavfl.server.progress import RoundProgress
 
-    rs = settings_from_args(args)
-    if args.out_dir is None and rs.out_dir == RunSettings().out_dir:
+    rs = _resume_settings(args) if args.resume is not None else settings_from_args(args)
+    if args.resume is None and args.out_dir is None and rs.out_dir == RunSettings().out_dir:
         rs = replace(rs, out_dir=f"runs/train-{time.strftime('%Y%m%d-%H%M%S')}")
     load_scenario(rs.scenario or None)  # a bad scenario fails here, before any process starts
     with RoundProgress(rs.num_server_rounds, f"training ({args.engine})") as progress:
@@ -69,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
             keep_updates=args.keep_updates,
             superlink_port=args.superlink_port,
             executor=args.executor,
+            resume=args.resume is not None,
         )
     last = res.rows[-1]
     progress.console.print(
@@ -80,3 +89,24 @@ def run(args: argparse.Namespace) -> int:
     if res.lost_uavs:
         progress.console.print(f"[yellow]lost UAVs during the run: {res.lost_uavs}[/]")
     return 0
+
+
+def _resume_settings(args: argparse.Namespace) -> RunSettings:
+    """The settings saved in the folder to resume; a run-config flag next to --resume is refused."""
+    from pathlib import Path
+
+    from uavfl.common.errors import ConfigError
+    from uavfl.common.runconfig import TRAIN_OPTIONS
+    from uavfl.server.output import read_run_config
+
+    given = [o.flag for o in TRAIN_OPTIONS if getattr(args, o.field, None) is not None]
+    if getattr(args, "config", None) or given:
+        raise ConfigError(
+            f"--resume continues a run with its own settings; drop {', '.join(given) or '--config'}"
+        )
+    out = Path(args.resume)
+    if not (out / "run.json").is_file():
+        raise ConfigError(f"--resume {out}: no training run there (no run.json)")
+    saved = read_run_config(out)
+    saved["out-dir"] = str(out)
+    return RunSettings.from_mapping(saved)

@@ -20,6 +20,7 @@ from uavfl.common.errors import FederationError, LaunchError
 from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
 from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
+from uavfl.server.output import read_metrics
 from uavfl.server.watch import follow_run
 
 ENGINES = ("deployment", "simulation")
@@ -51,6 +52,31 @@ class TrainResult:
     elapsed_s: float = 0.0
 
 
+def die_with_parent() -> None:
+    """preexec_fn: the child gets SIGTERM when the process that started it dies (Linux).
+
+    So a launcher killed with SIGKILL orphans nothing: each SuperLink and `uavfl node` stops
+    on its own (they stop their own children: Flower's SuperExec and ClientApps watch their
+    parent, and `uavfl node` stops its SuperNode and executor).
+    """
+    if _LIBC is not None:  # loaded before the fork: nothing but the prctl call runs here
+        _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _load_libc() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+_LIBC = _load_libc()
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -78,6 +104,8 @@ class LocalFederation:
         self.superlink: Proc | None = None
         self.address = ""
         self.on_event = on_event or (lambda _msg: None)
+        self._seen: dict[int, str] = {}  # PID -> start time of every descendant seen so far
+        self._seen_at = 0.0
 
     def _spawn(
         self, name: str, cmd: list[str], env: dict[str, str], uav_id: int | None = None
@@ -86,7 +114,12 @@ class LocalFederation:
         fh = open(log_path, "ab")  # noqa: SIM115 - closed in close()
         # Own session: the whole process tree (SuperExec, ClientApps) can be stopped as a group.
         popen = subprocess.Popen(
-            cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True
+            cmd,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+            preexec_fn=die_with_parent if _LIBC is not None else None,
         )
         proc = Proc(name, popen, log_path, fh, uav_id)
         self.procs.append(proc)
@@ -138,6 +171,7 @@ class LocalFederation:
         keep_updates: bool = False,
         exec_poll_interval: float = 0.5,
         executor: str = "warm",
+        wait: bool = True,
     ) -> None:
         """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder."""
         for i in range(settings.num_uavs):
@@ -168,7 +202,13 @@ class LocalFederation:
                 cmd += ["--scenario", settings.scenario]
             if keep_updates:
                 cmd.append("--keep-updates")
-            self._spawn(f"uav-{i:02d}", cmd, self._env(f"uav-{i:02d}"), uav_id=i)
+            env = {**self._env(f"uav-{i:02d}"), "UAVFL_NODE_FOLLOW_PARENT": "1"}
+            self._spawn(f"uav-{i:02d}", cmd, env, uav_id=i)
+        if wait:
+            self.wait_uavs_ready(settings.num_uavs)
+
+    def wait_uavs_ready(self, num_uavs: int) -> None:
+        """Block until every UAV worker is ready (raises LaunchError if one dies or is slow)."""
         deadline = time.monotonic() + 180.0
         for proc in self.uav_procs():
             ready = self.out_dir / "uavs" / f"uav-{proc.uav_id:02d}" / "worker.ready"
@@ -182,32 +222,51 @@ class LocalFederation:
                 if time.monotonic() > deadline:
                     raise LaunchError(f"UAV {proc.uav_id} did not become ready within 180 s")
                 time.sleep(0.1)
-        self.on_event(f"{settings.num_uavs} UAV processes up (worker + SuperNode each)")
+        self.on_event(f"{num_uavs} UAV processes up (worker + SuperNode each)")
+
+    def remember_tree(self, every_s: float = 2.0) -> None:
+        """Note the PIDs of all descendants now (at most every `every_s`): if a SuperLink dies,
+        its children (SuperExec, ServerApp) are orphaned out of our tree, and `close()` still
+        stops them by these PIDs (checked against their start time, so no reused PID is hit)."""
+        now = time.monotonic()
+        if now - self._seen_at < every_s:
+            return
+        self._seen_at = now
+        for p in self.procs:
+            for d in _descendants(p.popen.pid):
+                if d not in self._seen and (st := _start_time(d)):
+                    self._seen[d] = st
 
     def uav_procs(self) -> list[Proc]:
         return [p for p in self.procs if p.uav_id is not None]
 
-    def close(self) -> None:
-        """Stop UAV nodes first (SIGTERM, then SIGKILL to the group), then the SuperLink.
+    def close(self, grace_s: float = 2.0) -> None:
+        """Stop every process at once: SIGTERM to each one, SIGKILL after `grace_s`.
 
-        Descendants are collected by PID before signalling: Flower's SuperExec and ClientApp
-        processes may leave the process group, and must not outlive the federation.
+        Descendants are collected by PID before signalling (Flower's SuperExec and ClientApp
+        processes may leave the process group, and must not outlive the federation) and are
+        signalled directly, all together, so the federation is down within ~grace_s. A UAV
+        loses nothing to the SIGKILL: its data log commits atomically.
         """
-        groups = [self.uav_procs(), [p for p in self.procs if p.uav_id is None]]
-        for group in groups:
-            tree = {d for p in group for d in _descendants(p.popen.pid)}
-            for p in group:
-                _signal_group(p, signal.SIGTERM)
-            deadline = time.monotonic() + 15.0
-            for p in group:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-            for p in group:
-                _signal_group(p, signal.SIGKILL)  # leftovers of the tree (SuperExec, ClientApps)
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.popen.wait(timeout=5.0)
-                p.log_file.close()
-            _kill_and_reap(tree)
+        procs = [*self.uav_procs(), *[p for p in self.procs if p.uav_id is None]]
+        tree = {d for p in procs for d in _descendants(p.popen.pid)}
+        tree |= {d for d, st in self._seen.items() if _start_time(d) == st}
+        for p in procs:
+            _signal_group(p, signal.SIGTERM)
+        for pid in tree:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and (
+            any(p.popen.poll() is None for p in procs) or any(_alive(d) for d in tree)
+        ):
+            time.sleep(0.05)
+        for p in procs:
+            _signal_group(p, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.popen.wait(timeout=5.0)
+            p.log_file.close()
+        _kill_and_reap(tree)
         self.procs.clear()
 
 
@@ -224,6 +283,14 @@ def _descendants(pid: int) -> set[int]:
         frontier = {c for c, p in parent.items() if p in frontier and c not in found}
         found |= frontier
     return found
+
+
+def _start_time(pid: int) -> str:
+    """A process's start time (field 22 of /proc/PID/stat), '' if it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return ""
 
 
 def _kill_and_reap(pids: set[int], timeout: float = 10.0) -> None:
@@ -260,11 +327,14 @@ def train_local(
     timeout_s: float | None = None,
     on_started: Callable[[LocalFederation], None] | None = None,
     executor: str = "warm",
+    resume: bool = False,
 ) -> TrainResult:
     """Run a whole training locally with real Flower processes; raises LaunchError on failure.
 
     `executor` (deployment only): "warm" runs each UAV's ClientApp in a long-lived executor
     (client/executor.py), "flower" in Flower's SuperExec (a new process per message).
+    `resume`: continue the run in `settings.out_dir` after its last completed round (the
+    ServerApp reloads that round's model; each UAV reopens its flight and data log there).
     """
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -272,18 +342,21 @@ def train_local(
         raise LaunchError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     out_dir = Path(settings.out_dir).resolve()
     settings = replace(settings, out_dir=str(out_dir))
-    if (out_dir / "metrics.jsonl").exists():
-        raise LaunchError(f"{out_dir} already holds a training run; choose a new --out folder")
+    done = len(read_metrics(out_dir))
+    if resume:
+        if done >= settings.num_server_rounds:
+            raise LaunchError(f"{out_dir}: all {done} rounds are done; nothing to resume")
+    elif (out_dir / "metrics.jsonl").exists():
+        raise LaunchError(
+            f"{out_dir} already holds a training run; choose a new --out folder "
+            f"(or continue it: uavfl train --resume {out_dir})"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     emit = on_event or (lambda _m: None)
     fed = LocalFederation(out_dir, emit)
     t0 = time.monotonic()
     try:
         fed.start_superlink(superlink_port, simulation=engine == "simulation")
-        if engine == "deployment":
-            fed.start_uavs(settings, keep_updates, executor=executor)
-        if on_started:
-            on_started(fed)
         home = FlwrHome(
             fed.flwr_root / "cli",
             fed.address,
@@ -298,12 +371,18 @@ def train_local(
             f"run {run_id} submitted ({engine} engine, {settings.num_uavs} UAVs, "
             f"{settings.num_server_rounds} rounds)"
         )
+        if engine == "deployment":
+            # Submitted first, the run's ServerApp waits for the UAVs while they start.
+            fed.start_uavs(settings, keep_updates, executor=executor)
+        if on_started:
+            on_started(fed)
         limit = timeout_s or (
             settings.node_wait_timeout + 120.0 + settings.num_server_rounds * settings.round_timeout
         )
         lost: list[int] = []
 
         def check() -> None:
+            fed.remember_tree()
             for p in fed.uav_procs():
                 if not p.alive() and p.uav_id is not None and p.uav_id not in lost:
                     lost.append(p.uav_id)
@@ -315,19 +394,30 @@ def train_local(
             assert fed.superlink is not None
             if not fed.superlink.alive():
                 raise LaunchError(
-                    f"the SuperLink died (exit {fed.superlink.popen.returncode}); "
-                    f"see {fed.superlink.log_path}",
+                    f"the SuperLink died (exit {fed.superlink.popen.returncode}) after "
+                    f"{len(read_metrics(out_dir))} round(s); continue with: uavfl train "
+                    f"--resume {out_dir} (log: {fed.superlink.log_path})",
                     detail=fed.superlink.tail(),
                 )
 
         try:
             rows = follow_run(
-                home, run_id, settings.num_server_rounds, out_dir, t0 + limit, on_round, check
+                home,
+                run_id,
+                settings.num_server_rounds,
+                out_dir,
+                t0 + limit,
+                on_round,
+                check,
+                until_last_row=True,
             )
         except FederationError as err:
             if isinstance(err, LaunchError):
                 raise
-            raise LaunchError(f"{err} (logs: {fed.logs})", detail=err.detail) from None
+            raise LaunchError(
+                f"{err} (logs: {fed.logs}; continue with: uavfl train --resume {out_dir})",
+                detail=err.detail,
+            ) from None
         return TrainResult(out_dir, rows, run_id, lost, time.monotonic() - t0)
     finally:
         fed.close()

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from uavfl.common.modelfile import ModelMeta, atomic_write_bytes, encode_model
+from uavfl.common.errors import FederationError
+from uavfl.common.modelfile import ModelMeta, atomic_write_bytes, decode_model, encode_model
 
 LATEST = "global_model.safetensors"
 METRICS = "metrics.jsonl"
@@ -48,6 +49,50 @@ class OutputFolder:
         atomic_write_bytes(self.latest, data)
         return meta
 
+    def resume_point(
+        self, run_config: dict[str, Any] | None = None
+    ) -> tuple[int, dict[str, np.ndarray] | None]:
+        """(last completed round, its global model), or (0, None) for a fresh folder.
+
+        A round is complete once its metrics row is written (after its model file). A torn
+        last row (a crash mid-write) is cut off. The folder's run config must be `run_config`
+        (but for the output folder's path), else resuming would change the run.
+        """
+        rows = read_metrics(self.root)
+        if not rows:
+            return 0, None
+        self._cut_torn_row()
+        if run_config is not None:
+            saved = _saved_run_config(self.root)
+            changed = sorted(
+                k
+                for k in set(saved) | set(run_config)
+                if k != "out-dir" and saved.get(k) != run_config.get(k)
+            )
+            if changed:
+                raise FederationError(
+                    f"{self.root} holds a run with other settings ({', '.join(changed)}); "
+                    "resume it with its own settings or choose a new --out folder"
+                )
+        last = int(rows[-1]["round"])
+        if [int(r["round"]) for r in rows] != list(range(1, last + 1)):
+            raise FederationError(f"{self.metrics_path}: the rounds are not 1..{last}")
+        for path in (self.latest, self.round_path(last)):
+            if path.is_file():
+                weights, meta = decode_model(path.read_bytes(), str(path))
+                if meta.round == last:
+                    return last, weights
+        raise FederationError(
+            f"{self.root}: no model file of round {last} (the last completed round) to resume from"
+        )
+
+    def _cut_torn_row(self) -> None:
+        data = self.metrics_path.read_bytes()
+        end = data.rfind(b"\n") + 1
+        if end < len(data):
+            with open(self.metrics_path, "r+b") as fh:
+                fh.truncate(end)
+
     def append_metrics(self, row: dict[str, Any]) -> None:
         line = (json.dumps(row, sort_keys=True) + "\n").encode()
         fd = os.open(self.metrics_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -56,6 +101,18 @@ class OutputFolder:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def _saved_run_config(root: Path) -> dict[str, Any]:
+    try:
+        return dict(json.loads((root / RUN_INFO).read_text())["run_config"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise FederationError(f"{root / RUN_INFO}: no run config to resume with ({err})") from None
+
+
+def read_run_config(root: str | Path) -> dict[str, Any]:
+    """The run config a training output folder was started with (for `--resume`)."""
+    return _saved_run_config(Path(root))
 
 
 def read_metrics(root: str | Path) -> list[dict[str, Any]]:

@@ -22,6 +22,7 @@ def follow_run(
     on_round: Callable[[dict[str, Any]], None] | None = None,
     check: Callable[[], None] | None = None,
     idle_poll_s: float = 5.0,
+    until_last_row: bool = False,
 ) -> list[dict[str, Any]]:
     """Block until run `run_id` is finished; return the metrics rows of `out_dir`.
 
@@ -30,6 +31,9 @@ def follow_run(
     stop following (e.g. a local process died). Each `flwr ls` costs ~0.8 CPU-s (it imports
     flwr), so the status is asked every `idle_poll_s` until the last round's row is there.
     Raises FederationError when the run fails, or is stopped at `deadline` (monotonic time).
+    `until_last_row`: return as soon as the last round's row is there (the ServerApp writes the
+    round's model before its row, so the run's results are complete), without waiting for the
+    SuperLink to report the run finished: a local launcher stops its processes at once.
     """
     seen = 0
     next_status = 0.0
@@ -45,6 +49,8 @@ def follow_run(
 
     while True:
         drain()
+        if until_last_row and seen >= rounds:
+            return rows
         if check:
             check()
         now = time.monotonic()

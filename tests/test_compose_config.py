@@ -218,6 +218,28 @@ def test_tls_keys_registered_and_private(compose: Compose) -> None:
     assert rogue["profiles"] == ["auth-check"]
     key = _flag(rogue["command"], "--auth-supernode-private-key")
     assert Path(key).stem not in {Path(r).stem for r in registered}
+    # The SuperLink's certificate key is shared only with the planner, which serves HTTPS with the
+    # same certificate (scripts/make-certs: names superlink, localhost, 127.0.0.1).
     for name, svc in services.items():
-        if name != "superlink":
+        if name not in ("superlink", "planner"):
             assert not any(v["target"].endswith("server.key") for v in svc.get("volumes", []))
+
+
+def test_planner_uses_tls_and_an_api_key_in_the_tls_overlay(compose: Compose) -> None:
+    plain = model(compose, "plain")["services"]["planner"]
+    for flag in ("--ssl-certfile", "--ssl-keyfile", "--api-key-file"):
+        assert flag not in plain["command"]  # plain: bound to 127.0.0.1 on the host only
+    tls = model(compose, "tls")["services"]["planner"]
+    cmd = tls["command"]
+    assert _flag(cmd, "--ssl-certfile") == "/run/uavfl/certs/server.pem"
+    assert _flag(cmd, "--ssl-keyfile") == "/run/uavfl/certs/server.key"
+    assert _flag(cmd, "--api-key-file") == "/run/uavfl/certs/planner-api-key"
+    mounts = {v["target"]: v for v in tls["volumes"]}
+    for name in ("server.pem", "server.key", "planner-api-key", "ca.crt"):
+        m = mounts[f"/certs-src/{name}"]
+        assert m["type"] == "bind" and m["read_only"] is True, m
+    assert mounts["/runs"]["read_only"] is True  # the base file's volume survives the overlay
+    (port,) = tls["ports"]
+    assert port["host_ip"] == "127.0.0.1" and port["target"] == 8080
+    health = tls["healthcheck"]["test"][1]
+    assert "https://127.0.0.1:8080/healthz" in health and "/run/uavfl/certs/ca.crt" in health

@@ -22,6 +22,29 @@
   };
 
   const $ = (id) => document.getElementById(id);
+  // The service's API key (when it was started with one): kept in this browser's localStorage and
+  // sent as a bearer token with every API request.
+  const KEY_STORE = "uavfl.apiKey";
+  function apiKey() { try { return window.localStorage.getItem(KEY_STORE) ?? ""; } catch { return ""; } }
+  function api(url, opts = {}) {
+    const key = apiKey();
+    const headers = { ...(opts.headers ?? {}) };
+    if (key) headers.Authorization = `Bearer ${key}`;
+    return fetch(url, { ...opts, headers });
+  }
+  const keyIn = document.getElementById("api-key");
+  if (keyIn) {
+    keyIn.value = apiKey();
+    document.getElementById("key-form").addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      try {
+        if (keyIn.value.trim()) window.localStorage.setItem(KEY_STORE, keyIn.value.trim());
+        else window.localStorage.removeItem(KEY_STORE);
+      } catch { /* storage disabled: the key lasts for this page only */ }
+      state.modelVersion = null; // reload model and map with the new key
+    });
+  }
+
   const el = {
     canvas: $("map"), hint: $("click-target"), hover: $("hover-readout"),
     form: $("plan-form"), sx: $("start-x"), sy: $("start-y"), gx: $("goal-x"), gy: $("goal-y"),
@@ -549,7 +572,7 @@
     el.plan.textContent = "Planning…";
     el.canvas.dataset.planning = "1";
     try {
-      const resp = await fetch("plan", {
+      const resp = await api("plan", {
         method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
       });
       let json = null;
@@ -558,13 +581,14 @@
         state.path = json.waypoints;
         state.pathModel = json.model ?? null;
         showResult(json);
-      } else if (resp.status === 422 && json) {
+      } else if ((resp.status === 409 || resp.status === 422) && json) {
         state.path = null; state.pathModel = null; el.result.hidden = true;
         explain422(json.detail, p.value);
       } else {
         state.path = null; el.result.hidden = true;
         const why = json?.detail?.message ?? (json ? JSON.stringify(json.detail ?? json) : "");
-        showMessage([`The planning service answered HTTP ${resp.status}.`, why]);
+        const hint = resp.status === 401 ? ["Enter the service's API key at the top of the page."] : [];
+        showMessage([`The planning service answered HTTP ${resp.status}.`, why, ...hint]);
       }
     } catch (err) {
       showMessage(["Could not reach the planning service.", String(err)]);
@@ -579,7 +603,7 @@
 
   // ---------- model and map loading ----------
   async function loadMap() {
-    const resp = await fetch(`map?step_m=${MAP_STEP_M}`);
+    const resp = await api(`map?step_m=${MAP_STEP_M}`);
     if (!resp.ok) throw new Error(`GET /map answered HTTP ${resp.status}`);
     const g = normaliseMap(await resp.json());
     state.grid = g;
@@ -592,7 +616,11 @@
 
   async function poll() {
     try {
-      const resp = await fetch("model", { cache: "no-store" });
+      const resp = await api("model", { cache: "no-store" });
+      if (resp.status === 401) {
+        setStatus("error", "API key required: enter it at the top of the page");
+        return;
+      }
       if (resp.status === 503) { // the service runs but has no usable model yet
         let why = "";
         try { why = (await resp.json()).detail?.message ?? ""; } catch { why = ""; }

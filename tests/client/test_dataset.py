@@ -37,3 +37,21 @@ def test_foreign_folder_refused(tmp_path: Path) -> None:
     DataLog(tmp_path, ID).append(np.array([[1.0, 2.0]]), np.array([1]), {})
     with pytest.raises(DataLogError, match="empty --data-dir"):
         DataLog(tmp_path, {**ID, "uav_id": 2})
+
+
+def test_appends_cost_the_new_rows_not_the_log(tmp_path: Path) -> None:
+    """Buffers double when full: 200 appends reallocate a handful of times, never per append,
+    and xy / labels are views of the buffers (no copy of the whole log per round)."""
+    log = DataLog(tmp_path, ID)
+    buffers = set()
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        log.append(rng.uniform(0, 100, (500, 2)), rng.integers(0, 2, 500), {})
+        buffers.add(id(log._xy))
+        assert np.shares_memory(log.xy, log._xy) and np.shares_memory(log.labels, log._labels)
+    assert len(log) == 100_000
+    assert len(buffers) <= 8, len(buffers)  # 1024 -> ... -> 131072 rows
+    again = DataLog(tmp_path, ID)
+    np.testing.assert_array_equal(again.xy, log.xy)
+    np.testing.assert_array_equal(again.labels, log.labels)
+    assert again.xy.dtype == np.float32 and again.labels.dtype == np.int64

@@ -78,3 +78,17 @@ def test_worker_round_trip_and_errors(tmp_path: Path) -> None:
     (tmp_path / wire.KEY_NAME).write_bytes(b"wrong key")
     with pytest.raises(wire.WireError, match="not reachable"):
         wire.call(tmp_path, {"op": "ping"}, {})
+
+
+def test_a_round_sent_again_reuses_its_measurements(tmp_path: Path) -> None:
+    """Resume after a crash mid-round: the UAV measured for round r already, so the round sent
+    again adds no rows (none lost, none duplicated); the next round flies on."""
+    scn = load_scenario(None)
+    uav = UAV(scn, 0, 2, tmp_path, seed=1)
+    assert uav.measure(50, 1) == 50 and uav.measure(50, 1) == 0
+    again = UAV(scn, 0, 2, tmp_path, seed=1)  # the restarted process
+    assert again.measure(50, 1) == 0 and len(again.log) == 50
+    assert again.measure(50, 2) == 50 and len(again.log) == 100
+    ref = UAV(scn, 0, 2, tmp_path / "ref", seed=1)
+    ref.measure(100)
+    np.testing.assert_array_equal(again.log.xy, ref.log.xy)

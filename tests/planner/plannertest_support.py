@@ -66,10 +66,27 @@ class Server:
 
 
 @contextlib.contextmanager
-def run_server(model: Path, log: Path, *extra: str, wait_model: bool = True) -> Iterator[Server]:
+def run_server(
+    model: Path,
+    log: Path,
+    *extra: str,
+    wait_model: bool = True,
+    env_extra: dict[str, str] | None = None,
+    scheme: str = "http",
+    verify: Any = True,
+) -> Iterator[Server]:
     """`uavfl serve` in a subprocess on a free 127.0.0.1 port; stopped by its PID afterwards."""
     port = free_port()
-    env = dict(os.environ, UAVFL_RASTER_M=str(TEST_RASTER_M), UAVFL_POLL_S="0.2")
+    # Model rasters in a private cache; compiled kernels in the shared one (compiled once).
+    env = dict(
+        os.environ,
+        UAVFL_RASTER_M=str(TEST_RASTER_M),
+        UAVFL_POLL_S="0.2",
+        UAVFL_CACHE=str(log.parent / f"cache-{port}"),
+        NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR")
+        or str(Path.home() / ".cache" / "uavfl" / "numba"),
+        **(env_extra or {}),
+    )
     cmd = [
         *UAVFL,
         "serve",
@@ -85,14 +102,14 @@ def run_server(model: Path, log: Path, *extra: str, wait_model: bool = True) -> 
     ]
     with log.open("wb") as fh:
         proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-    srv = Server(f"http://127.0.0.1:{port}", proc, log)
+    srv = Server(f"{scheme}://127.0.0.1:{port}", proc, log)
     try:
         deadline = time.monotonic() + 120
         while True:
             if proc.poll() is not None:
                 raise AssertionError(f"server exited with {proc.returncode}: {srv.log_tail()}")
             with contextlib.suppress(httpx.HTTPError):
-                r = httpx.get(srv.base + "/healthz", timeout=2)
+                r = httpx.get(srv.base + "/healthz", timeout=2, verify=verify)
                 if r.status_code == 200 or (not wait_model and r.status_code == 503):
                     break
             if time.monotonic() > deadline:

@@ -152,18 +152,18 @@ def test_domain_failures_say_why_and_from_which_p0(api: Api) -> None:
     worst = list(om.cell_center(int(iy), int(ix)))
     worst_p = float(om.exact(np.array([worst]))[0])
     r = api.client.post("/plan", json={"start": worst, "goal": api.goal, "p0": worst_p - 0.05})
-    assert r.status_code == 422
+    assert r.status_code == 409  # a refusal that is an answer, not an invalid request
     d = r.json()["detail"]
     assert d["reason"] == "start_in_outage" and d["min_feasible_p0"] >= worst_p - 1e-4
     r = api.client.post("/plan", json={"start": api.start, "goal": worst, "p0": worst_p - 0.05})
     assert r.json()["detail"]["reason"] == "goal_in_outage"
+    # The area is in the schema: a point outside it is an invalid request naming the coordinate.
     r = api.client.post("/plan", json={"start": [10_000.5, 10.0], "goal": api.goal, "p0": 0.5})
-    d = r.json()["detail"]
-    assert r.status_code == 422 and d["reason"] == "out_of_area" and "start" in d["message"]
+    assert r.status_code == 422 and "start.0" in _fields(r), r.text
     a, b, p0, mfp = api.split  # chosen in a fixed order on the fixture model: never skipped
     r = api.client.post("/plan", json={"start": a, "goal": b, "p0": p0})
     d = r.json()["detail"]
-    assert r.status_code == 422 and d["reason"] == "infeasible"
+    assert r.status_code == 409 and d["reason"] == "infeasible"
     assert d["min_feasible_p0"] == pytest.approx(mfp) and str(mfp) in d["message"]
     ok = api.client.post("/plan", json={"start": a, "goal": b, "p0": min(mfp, 0.999)})
     assert ok.status_code == 200, ok.text
@@ -171,7 +171,7 @@ def test_domain_failures_say_why_and_from_which_p0(api: Api) -> None:
 
 def test_budget_exhausted_is_reported(api: Api) -> None:
     r = _plan(api, mode="paper", time_budget_s=1e-6)
-    assert r.status_code == 422
+    assert r.status_code == 409
     assert r.json()["detail"]["reason"] == "budget_exhausted"
 
 
@@ -225,8 +225,7 @@ def test_bad_outage_requests(api: Api, body: dict[str, Any], field: str) -> None
 
 def test_outage_outside_the_area_and_nan(api: Api) -> None:
     r = api.client.post("/outage", json={"points": [[1.0, 1.0], [-1.0, 5.0]]})
-    d = r.json()["detail"]
-    assert r.status_code == 422 and d["reason"] == "out_of_area" and "points[1]" in d["message"]
+    assert r.status_code == 422 and "points.1.0" in _fields(r), r.text
     raw = '{"points": [[1.0, NaN]]}'
     r = api.client.post("/outage", content=raw, headers={"content-type": "application/json"})
     assert r.status_code == 422 and "points.0.1" in _fields(r)

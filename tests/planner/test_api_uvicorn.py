@@ -72,7 +72,7 @@ def pair(server: Server, folder: Path, trained: TrainedModels) -> dict[str, Any]
     goal = [grid["xs"][24 + hi[1]], grid["ys"][24 + hi[0]]]
     p0 = 0.5
     r = httpx.post(server.base + "/plan", json={"start": start, "goal": goal, "p0": p0}, timeout=30)
-    if r.status_code == 422:
+    if r.status_code == 409:
         # The service says from which P0 on the pair works: that value must then work.
         p0 = r.json()["detail"]["min_feasible_p0"]
         assert p0 is not None, r.text
@@ -135,9 +135,9 @@ def test_other_bad_inputs_over_http(server: Server, pair: dict[str, Any]) -> Non
     big = httpx.post(b + "/outage", json={"points": [[1.0, 1.0]] * 51}, timeout=10)
     assert big.status_code == 422 and big.json()["detail"][0]["field"] == "points"
     out = httpx.post(b + "/outage", json={"points": [[1.0, 1.0e6]]}, timeout=10)
-    assert out.status_code == 422 and out.json()["detail"]["reason"] == "out_of_area"
+    assert out.status_code == 422 and out.json()["detail"][0]["field"] == "points.0.1"
     far = httpx.post(b + "/plan", json={**pair, "goal": [-5.0, 3.0]}, timeout=10)
-    assert far.status_code == 422 and far.json()["detail"]["reason"] == "out_of_area"
+    assert far.status_code == 422 and far.json()["detail"][0]["field"] == "goal.0"
     assert httpx.get(b + "/map", params={"step_m": "-1"}, timeout=10).status_code == 422
     text = httpx.get(b + "/metrics", timeout=10).text
     assert 'status="500"' not in text

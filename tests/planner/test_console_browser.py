@@ -205,7 +205,7 @@ def test_infeasible_pair_shows_reason_and_use_p0(
             continue
         body = {"start": pair[0], "goal": pair[1], "p0": p0, "mode": "fast", "seed": 0}
         ref = httpx.post(service.base + "plan", json=body, timeout=60)
-        if ref.status_code == 422 and ref.json()["detail"].get("reason") == "infeasible":
+        if ref.status_code == 409 and ref.json()["detail"].get("reason") == "infeasible":
             break
     else:
         pytest.fail("the test model has no pair that the service calls infeasible at P0 <= 0.4")

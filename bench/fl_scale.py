@@ -1,0 +1,141 @@
+"""A local federation at scale: start, rounds, stop, CPU-seconds and memory per process kind.
+
+Runs `train_local` (default: deployment engine, U = 10, 2 rounds) and prints the timeline
+(SuperLink up, run submitted, UAV processes up, each round, everything stopped), the seconds per
+round, and per process kind the processes, their CPU-seconds and peak PSS (sampled every 0.5 s),
+plus the peak PSS of all processes at once and per UAV. Usage:
+  python -m bench.fl_scale --uavs 10 --rounds 2                # start/stop breakdown
+  python -m bench.fl_scale --uavs 50 --rounds 4                # many UAV processes
+  python -m bench.fl_scale --engine simulation --uavs 1000 --fraction-train 0.1 --rounds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import statistics
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+KINDS = (
+    ("flower-superlink", "SuperLink"),
+    ("flower-superexec", "SuperExec (ServerApp side)"),
+    ("flwr-serverapp", "ServerApp"),
+    ("flwr-simulation", "simulation runtime"),
+    ("flower-supernode", "SuperNode"),
+    ("uavfl.client.executor", "ClientApp executor"),
+    ("uavfl node", "UAV worker (uavfl node)"),
+    ("bin/flwr ", "flwr CLI (submit, ls)"),
+    ("ray", "Ray (actors, raylet, GCS)"),
+)
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def kind(cmd: str) -> str:
+    for needle, name in KINDS:
+        if needle in cmd:
+            return name
+    return "other"
+
+
+def sample(
+    pids: set[int], cpu: dict[int, float], pss: dict[int, int], kinds: dict[int, str]
+) -> int:
+    """Update CPU-s and peak PSS (KiB) per PID; return the PSS of these PIDs now."""
+    now = 0
+    for p in pids:
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            cmd = Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            cpu[p] = (int(f[11]) + int(f[12])) / TICK  # utime + stime
+            kinds.setdefault(p, kind(cmd))
+            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    kib = int(line.split()[1])
+                    pss[p] = max(pss.get(p, 0), kib)
+                    now += kib
+    return now
+
+
+def main() -> None:
+    from uavfl.common.runconfig import RunSettings
+    from uavfl.server.launcher import _descendants, train_local
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--uavs", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--engine", default="deployment", choices=("deployment", "simulation"))
+    ap.add_argument("--fraction-train", type=float, default=1.0)
+    ap.add_argument("--local-steps", type=int, default=10)
+    args = ap.parse_args()
+    cpu: dict[int, float] = {}
+    pss: dict[int, int] = {}
+    kinds: dict[int, str] = {}
+    marks: list[tuple[str, float]] = []
+    peak = [0]
+    stop = threading.Event()
+    load_before = os.getloadavg()
+
+    def sampler() -> None:
+        while not stop.wait(0.5):
+            peak[0] = max(peak[0], sample(_descendants(os.getpid()), cpu, pss, kinds))
+
+    t0 = time.monotonic()
+    threading.Thread(target=sampler, daemon=True).start()
+    with tempfile.TemporaryDirectory() as tmp:
+        rs = RunSettings(
+            num_uavs=args.uavs,
+            num_server_rounds=args.rounds,
+            min_uavs=1,
+            fraction_train=args.fraction_train,
+            local_steps=args.local_steps,
+            node_wait_timeout=600.0,
+            round_timeout=600.0,
+            out_dir=str(Path(tmp) / "run"),
+        )
+        res = train_local(
+            rs,
+            args.engine,
+            on_event=lambda m: marks.append((m, time.monotonic() - t0)),
+            on_round=lambda r: marks.append((f"round {r['round']} done", time.monotonic() - t0)),
+        )
+        end = time.monotonic() - t0
+    stop.set()
+    print(
+        f"\nU = {args.uavs}, {args.rounds} rounds, {args.engine} engine, fraction-train "
+        f"{args.fraction_train}; load average before {load_before[0]:.2f}, after "
+        f"{os.getloadavg()[0]:.2f}"
+    )
+    for m, t in marks:
+        print(f"{t:7.1f} s  {m}")
+    last = next(t for m, t in reversed(marks) if m.startswith("round"))
+    print(f"{end:7.1f} s  train_local returned: everything stopped {end - last:.1f} s after the "
+          "last round")  # fmt: skip
+    by: dict[str, list[int]] = defaultdict(list)
+    for p, k in kinds.items():
+        by[k].append(p)
+    print(f"\n| {'process kind':<28} | {'n':>4} | {'CPU-s':>7} | {'peak PSS MiB (sum)':>18} |")
+    print(f"|{'-' * 30}|{'-' * 6}|{'-' * 9}|{'-' * 20}|")
+    for k, ps in sorted(by.items(), key=lambda kv: -sum(cpu.get(p, 0) for p in kv[1])):
+        print(
+            f"| {k:<28} | {len(ps):4d} | {sum(cpu.get(p, 0) for p in ps):7.1f} | "
+            f"{sum(pss.get(p, 0) for p in ps) / 1024:18.0f} |"
+        )
+    per_round = [r["round_s"] for r in res.rows]
+    print(
+        f"seconds per round: median {statistics.median(per_round):.2f} (each: "
+        f"{', '.join(f'{x:.1f}' for x in per_round)}); UAVs answering per round: "
+        f"{[r['uavs_answered'] for r in res.rows]}"
+    )
+    print(
+        f"peak PSS of all processes at once: {peak[0] / 1024 / 1024:.2f} GiB; per UAV "
+        f"{peak[0] / 1024 / args.uavs:.0f} MiB"
+    )
+
+
+if __name__ == "__main__":
+    main()
