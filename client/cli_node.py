@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.common.flower import EXECUTORS
+from uavfl.common.processes import die_with_parent
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -123,26 +124,6 @@ def executor_command(args: argparse.Namespace) -> list[str]:
     ]
 
 
-def _load_libc() -> Any:
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-
-    try:
-        return ctypes.CDLL(None, use_errno=True)
-    except OSError:
-        return None
-
-
-_LIBC = _load_libc()
-
-
-def _die_with_parent() -> None:
-    """preexec_fn: PR_SET_PDEATHSIG = SIGTERM (libc loaded before the fork)."""
-    if _LIBC is not None:
-        _LIBC.prctl(1, signal.SIGTERM)
-
-
 def _watch_parent(parent: int) -> None:
     """Stop this node (SIGTERM to itself) once the process that started it is gone."""
     while os.getppid() == parent:
@@ -196,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
             if not stopping.is_set():
                 # SIGTERM to the child if this node dies, even by SIGKILL: no lone SuperNode
-                children.append(subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent))
+                children.append(subprocess.Popen(cmd, env=env, preexec_fn=die_with_parent))
         while not stopping.wait(0.5):  # the node lives only as long as all its parts
             for (name, _cmd), child in zip(named, children, strict=False):
                 if child.poll() is not None:

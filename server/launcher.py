@@ -18,6 +18,14 @@ import tomli_w
 
 from uavfl.common.errors import FederationError, LaunchError
 from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
+from uavfl.common.processes import (
+    CAN_DIE_WITH_PARENT,
+    alive,
+    descendants,
+    die_with_parent,
+    kill_and_reap,
+    start_time,
+)
 from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
 from uavfl.server.output import read_metrics
@@ -50,31 +58,6 @@ class TrainResult:
     run_id: int
     lost_uavs: list[int] = field(default_factory=list)
     elapsed_s: float = 0.0
-
-
-def die_with_parent() -> None:
-    """preexec_fn: the child gets SIGTERM when the process that started it dies (Linux).
-
-    So a launcher killed with SIGKILL orphans nothing: each SuperLink and `uavfl node` stops
-    on its own (they stop their own children: Flower's SuperExec and ClientApps watch their
-    parent, and `uavfl node` stops its SuperNode and executor).
-    """
-    if _LIBC is not None:  # loaded before the fork: nothing but the prctl call runs here
-        _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-def _load_libc() -> Any:
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-
-    try:
-        return ctypes.CDLL(None, use_errno=True)
-    except OSError:
-        return None
-
-
-_LIBC = _load_libc()
 
 
 def free_port() -> int:
@@ -119,7 +102,7 @@ class LocalFederation:
             stderr=subprocess.STDOUT,
             env=env,
             start_new_session=True,
-            preexec_fn=die_with_parent if _LIBC is not None else None,
+            preexec_fn=die_with_parent if CAN_DIE_WITH_PARENT else None,
         )
         proc = Proc(name, popen, log_path, fh, uav_id)
         self.procs.append(proc)
@@ -233,8 +216,8 @@ class LocalFederation:
             return
         self._seen_at = now
         for p in self.procs:
-            for d in _descendants(p.popen.pid):
-                if d not in self._seen and (st := _start_time(d)):
+            for d in descendants(p.popen.pid):
+                if d not in self._seen and (st := start_time(d)):
                     self._seen[d] = st
 
     def uav_procs(self) -> list[Proc]:
@@ -249,8 +232,8 @@ class LocalFederation:
         loses nothing to the SIGKILL: its data log commits atomically.
         """
         procs = [*self.uav_procs(), *[p for p in self.procs if p.uav_id is None]]
-        tree = {d for p in procs for d in _descendants(p.popen.pid)}
-        tree |= {d for d, st in self._seen.items() if _start_time(d) == st}
+        tree = {d for p in procs for d in descendants(p.popen.pid)}
+        tree |= {d for d, st in self._seen.items() if start_time(d) == st}
         for p in procs:
             _signal_group(p, signal.SIGTERM)
         for pid in tree:
@@ -258,7 +241,7 @@ class LocalFederation:
                 os.kill(pid, signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         while time.monotonic() < deadline and (
-            any(p.popen.poll() is None for p in procs) or any(_alive(d) for d in tree)
+            any(p.popen.poll() is None for p in procs) or any(alive(d) for d in tree)
         ):
             time.sleep(0.05)
         for p in procs:
@@ -266,50 +249,8 @@ class LocalFederation:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.popen.wait(timeout=5.0)
             p.log_file.close()
-        _kill_and_reap(tree)
+        kill_and_reap(tree)
         self.procs.clear()
-
-
-def _descendants(pid: int) -> set[int]:
-    """All live descendants of pid, from /proc (children first found by parent PID)."""
-    parent: dict[int, int] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            with contextlib.suppress(OSError, ValueError, IndexError):
-                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-    found: set[int] = set()
-    frontier = {pid}
-    while frontier:
-        frontier = {c for c, p in parent.items() if p in frontier and c not in found}
-        found |= frontier
-    return found
-
-
-def _start_time(pid: int) -> str:
-    """A process's start time (field 22 of /proc/PID/stat), '' if it is gone."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
-    except (OSError, IndexError):
-        return ""
-
-
-def _kill_and_reap(pids: set[int], timeout: float = 10.0) -> None:
-    """SIGKILL the given PIDs (if still alive) and wait until they are gone."""
-    for pid in pids:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.kill(pid, signal.SIGKILL)
-    deadline = time.monotonic() + timeout
-    for pid in pids:
-        while time.monotonic() < deadline and _alive(pid):
-            time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def _signal_group(p: Proc, sig: int) -> None:
