@@ -148,7 +148,7 @@ def _warm_up(uav: UAV) -> None:
 def _save_update(uav: UAV, server_round: int, weights: dict[str, np.ndarray], reply: dict) -> None:
     from safetensors.numpy import save
 
-    from uavfl.common.modelfile import atomic_write_bytes
+    from uavfl.common.files import atomic_write_bytes
 
     meta = {k: str(v) for k, v in reply.items()}
     path = uav.log.folder / "updates" / f"round-{server_round:04d}.safetensors"

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from uavfl.common.channel import outage_monte_carlo
-from uavfl.common.modelfile import atomic_write_bytes
+from uavfl.common.files import atomic_write_bytes
 from uavfl.common.scenario import Scenario
 
 

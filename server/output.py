@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.errors import FederationError
-from uavfl.common.modelfile import ModelMeta, atomic_write_bytes, decode_model, encode_model
+from uavfl.common.files import atomic_write_bytes
+from uavfl.common.modelfile import ModelMeta, decode_model, encode_model
 
 LATEST = "global_model.safetensors"
 METRICS = "metrics.jsonl"

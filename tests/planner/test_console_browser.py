@@ -347,7 +347,8 @@ def test_page_follows_a_newer_model(
     browser: Browser, trained: TrainedModels, tmp_path: Path
 ) -> None:
     """On its own service and folder, so the module's service stays on round 1 in any order."""
-    from uavfl.common.modelfile import atomic_write_bytes, load_model
+    from uavfl.common.files import atomic_write_bytes
+    from uavfl.common.modelfile import load_model
 
     model_dir = tmp_path / "model"
     model_dir.mkdir()
