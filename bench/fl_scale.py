@@ -62,8 +62,9 @@ def sample(
 
 
 def main() -> None:
+    from uavfl.common.processes import descendants
     from uavfl.common.runconfig import RunSettings
-    from uavfl.server.launcher import _descendants, train_local
+    from uavfl.server.launcher import train_local
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--uavs", type=int, default=10)
@@ -82,7 +83,7 @@ def main() -> None:
 
     def sampler() -> None:
         while not stop.wait(0.5):
-            peak[0] = max(peak[0], sample(_descendants(os.getpid()), cpu, pss, kinds))
+            peak[0] = max(peak[0], sample(descendants(os.getpid()), cpu, pss, kinds))
 
     t0 = time.monotonic()
     threading.Thread(target=sampler, daemon=True).start()

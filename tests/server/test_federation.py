@@ -198,7 +198,7 @@ def test_flower_superexec_gives_the_same_model(
 def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
-    from uavfl.server.launcher import _descendants
+    from uavfl.common.processes import descendants
 
     out = tmp_path / "exec-lost"
     rs = _fault_settings(out, uavs=3, rounds=3, min_uavs=2, timeout=15.0)
@@ -208,7 +208,7 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     def kill_executor_of_uav_1(row: dict[str, Any]) -> None:
         if row["round"] == 1:
             node = next(p for p in feds[0].uav_procs() if p.uav_id == 1)
-            for pid in _descendants(node.popen.pid):
+            for pid in descendants(node.popen.pid):
                 with open(f"/proc/{pid}/cmdline", "rb") as fh:
                     if b"uavfl.client.executor" in fh.read():
                         os.kill(pid, signal.SIGKILL)

@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 
 from uavfl.client.uav import UAV
+from uavfl.common.processes import descendants
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
-from uavfl.server.launcher import LocalFederation, _descendants, free_port, train_local
+from uavfl.server.launcher import LocalFederation, free_port, train_local
 from uavfl.server.output import read_metrics
 
 pytestmark = pytest.mark.federation
@@ -74,7 +75,7 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
     try:
         _wait(lambda: len(read_metrics(out)) >= 2, 300, "round 2")
         time.sleep(0.5)  # mid-round 3
-        seen = _descendants(launcher.pid)
+        seen = descendants(launcher.pid)
         assert seen, "the launcher started no processes?"
         launcher.kill()  # SIGKILL: no cleanup code of the launcher runs
         launcher.wait(timeout=10)
@@ -133,7 +134,7 @@ def test_superlink_killed_stops_train_in_seconds_naming_resume(
     seen: set[int] = set()
     try:
         _wait(lambda: len(read_metrics(out)) >= 1, 300, "round 1")
-        seen = _descendants(launcher.pid)
+        seen = descendants(launcher.pid)
         superlink = [
             p
             for p in seen
@@ -189,7 +190,7 @@ def test_a_killed_uav_restarted_by_hand_rejoins(tmp_path: Path, leftover_process
         res = train_local(rs, on_round=kill_and_restart_uav_2, on_started=feds.append)
     finally:
         for p in restarted:
-            tree = _descendants(p.pid)
+            tree = descendants(p.pid)
             p.terminate()
             try:
                 p.wait(timeout=20)

@@ -25,7 +25,8 @@ import pytest
 
 from uavfl.common.flower import flower_env
 from uavfl.common.modelfile import load_model
-from uavfl.server.launcher import _descendants, _kill_and_reap, free_port
+from uavfl.common.processes import descendants, kill_and_reap
+from uavfl.server.launcher import free_port
 
 pytestmark = [
     pytest.mark.federation,
@@ -59,7 +60,7 @@ class Processes:
     def stop(self) -> None:
         """Nodes before the SuperLink (reverse start order): SIGTERM, 20 s, then SIGKILL."""
         for _name, popen in reversed(self.started):
-            tree = _descendants(popen.pid)
+            tree = descendants(popen.pid)
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(popen.pid, signal.SIGTERM)
             try:
@@ -68,7 +69,7 @@ class Processes:
                 with contextlib.suppress(ProcessLookupError, PermissionError):
                     os.killpg(popen.pid, signal.SIGKILL)
                 popen.wait(timeout=10)
-            _kill_and_reap(tree)
+            kill_and_reap(tree)
 
 
 def _wait(cond: Any, timeout: float, what: str, alive: subprocess.Popen[bytes] | None) -> None:
