@@ -3,12 +3,14 @@
 #
 #   scripts/make-certs certs 3      # CA, SuperLink certificate (name "superlink"), UAV key pairs
 #   docker compose -f docker-compose.yml -f docker-compose.tls.yml up -d
+#   UAVFL_UAVS=5 ...                # N UAVs: make keys for at least N (scripts/make-certs certs 5)
 #
-# Order: superlink healthy -> `register` adds uav-K.pub for every UAV and exits -> UAVs connect
-# with their private keys -> submit. UAVFL_CERTS points at another folder (default ./certs).
-# Files are bind-mounted read-only into /certs-src, one by one, so each container sees only its
-# own key; the entrypoint copies them to /run/uavfl/certs for the unprivileged user.
-# Changing N: repeat the uav-K blocks here too and list uav-K.pub in `register`.
+# Order: superlink healthy -> `register` adds uav-pubs/uav-K.pub for K = 0..UAVFL_UAVS-1 and exits
+# -> the UAV replicas connect with their private keys -> submit. UAVFL_CERTS points at another
+# folder (default ./certs). Files are bind-mounted read-only into /certs-src; the entrypoint copies
+# them to /run/uavfl/certs for the unprivileged user. Every `uav` replica mounts the folder of UAV
+# private keys (uav-keys/), and its entrypoint copies only the key of the id the replica claimed:
+# the UAV process (user uavfl) can read its own key and no other (make-certs writes them 0600).
 #
 # `uav-unregistered` (profile auth-check) is a UAV whose key was never registered: the SuperLink
 # must refuse it (scripts/test-containers checks this):
@@ -44,56 +46,38 @@ services:
       - {type: bind, source: "${UAVFL_CERTS:-./certs}/server.pem", target: /certs-src/server.pem, read_only: true}
       - {type: bind, source: "${UAVFL_CERTS:-./certs}/server.key", target: /certs-src/server.key, read_only: true}
 
-  # Registers every UAV's public key with the SuperLink, then exits (a key registered before,
-  # e.g. after a restart with the persistent database, counts as done).
+  # Registers the public keys of UAVs 0..UAVFL_UAVS-1 with the SuperLink, then exits (a key
+  # registered before, e.g. after a restart with the persistent database, counts as done).
   register:
     <<: *tls-image
-    command: [uavfl, submit, --superlink, "superlink:8000",
-              --root-certificates, /run/uavfl/certs/ca.crt,
-              --register-key, /run/uavfl/certs/uav-0.pub,
-              --register-key, /run/uavfl/certs/uav-1.pub,
-              --register-key, /run/uavfl/certs/uav-2.pub]
+    command: [uavfl-register-keys, /run/uavfl/certs/uav-pubs, --superlink, "superlink:8000",
+              --root-certificates, /run/uavfl/certs/ca.crt]
+    environment:
+      <<: *tls-env
+      UAVFL_UAVS: ${UAVFL_UAVS:-3}
     volumes:
       - *ca
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-0.pub", target: /certs-src/uav-0.pub, read_only: true}
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-1.pub", target: /certs-src/uav-1.pub, read_only: true}
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-2.pub", target: /certs-src/uav-2.pub, read_only: true}
+      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-pubs", target: /certs-src/uav-pubs, read_only: true}
     depends_on:
       superlink: {condition: service_healthy}
     restart: "no"
 
-  uav-0:
+  # The base file's `uav` replicas over TLS, each with the private key of the id it claimed.
+  uav:
     <<: *uav-tls
-    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "0", --num-uavs, "3",
-              --data-dir, /data, --seed, "0",
+    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "{uav_id}",
+              --num-uavs, "${UAVFL_UAVS:-3}", --scenario, "${UAVFL_SCENARIO:-paper-18}",
+              --data-dir, "/fleet/${UAVFL_SCENARIO:-paper-18}-${UAVFL_UAVS:-3}uavs/uav-{uav_id}",
+              --seed, "0",
               --root-certificates, /run/uavfl/certs/ca.crt,
-              --auth-supernode-private-key, /run/uavfl/certs/uav-0.key]
+              --auth-supernode-private-key, "/run/uavfl/certs/uav-{uav_id}.key"]
     volumes:
       - *ca
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-0.key", target: /certs-src/uav-0.key, read_only: true}
-
-  uav-1:
-    <<: *uav-tls
-    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "1", --num-uavs, "3",
-              --data-dir, /data, --seed, "1",
-              --root-certificates, /run/uavfl/certs/ca.crt,
-              --auth-supernode-private-key, /run/uavfl/certs/uav-1.key]
-    volumes:
-      - *ca
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-1.key", target: /certs-src/uav-1.key, read_only: true}
-
-  uav-2:
-    <<: *uav-tls
-    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "2", --num-uavs, "3",
-              --data-dir, /data, --seed, "2",
-              --root-certificates, /run/uavfl/certs/ca.crt,
-              --auth-supernode-private-key, /run/uavfl/certs/uav-2.key]
-    volumes:
-      - *ca
-      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-2.key", target: /certs-src/uav-2.key, read_only: true}
+      - {type: bind, source: "${UAVFL_CERTS:-./certs}/uav-keys", target: /certs-src/uav-keys, read_only: true}
 
   submit:
-    command: [uavfl, submit, --superlink, "superlink:8000", --uavs, "3", --min-uavs, "3",
+    command: [uavfl, submit, --superlink, "superlink:8000", --uavs, "${UAVFL_UAVS:-3}",
+              --min-uavs, "${UAVFL_UAVS:-3}", --scenario, "${UAVFL_SCENARIO:-paper-18}",
               --rounds, "${UAVFL_ROUNDS:-3}", --local-steps, "${UAVFL_LOCAL_STEPS:-10}",
               --out, "/runs/${UAVFL_RUN:-latest}", --root-certificates, /run/uavfl/certs/ca.crt]
     volumes:
@@ -103,7 +87,8 @@ services:
   uav-unregistered:
     <<: *tls-image
     profiles: [auth-check]
-    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "0", --num-uavs, "3",
+    command: [uavfl, node, --superlink, "superlink:8000", --uav-id, "0",
+              --num-uavs, "${UAVFL_UAVS:-3}", --scenario, "${UAVFL_SCENARIO:-paper-18}",
               --data-dir, /data, --seed, "99",
               --root-certificates, /run/uavfl/certs/ca.crt,
               --auth-supernode-private-key, /run/uavfl/certs/unregistered.key]
@@ -120,7 +105,8 @@ services:
   #   curl --cacert certs/ca.crt -H "Authorization: Bearer $(cat certs/planner-api-key)" \
   #        https://127.0.0.1:8080/model
   planner:
-    command: [uavfl, serve, --model, "/runs/${UAVFL_RUN:-latest}", --host, 0.0.0.0, --port, "8080",
+    command: [uavfl, serve, --model, "/runs/${UAVFL_RUN:-latest}", --scenario,
+              "${UAVFL_SCENARIO:-paper-18}", --host, 0.0.0.0, --port, "8080",
               --ssl-certfile, /run/uavfl/certs/server.pem,
               --ssl-keyfile, /run/uavfl/certs/server.key,
               --api-key-file, /run/uavfl/certs/planner-api-key]

@@ -38,6 +38,7 @@ RUN set -eu; \
     /opt/uavfl/bin/pip check; \
     rm -rf /tmp/uavfl-project
 COPY docker/entrypoint.sh /usr/local/bin/uavfl-entrypoint
+COPY docker/register-keys.sh /usr/local/bin/uavfl-register-keys
 # NUMBA_CACHE_DIR: numba's on-disk cache needs a writable folder; site-packages is root's.
 ENV PATH=/opt/uavfl/bin:$PATH \
     PYTHONUNBUFFERED=1 \

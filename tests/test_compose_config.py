@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import re
 import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from uavfl.cli import build_parser
+from uavfl.client.claim import ENV_VAR, PLACEHOLDER, substitute
+from uavfl.common.runconfig import settings_from_args
+from uavfl.common.scenario import DEFAULT_SCENARIO_NAME, EMBEDDED
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "docker-compose.yml"
@@ -67,10 +72,25 @@ def run_compose(
     )
 
 
-def model(compose: Compose, variant: str, *extra: str) -> dict:
-    res = run_compose(compose, VARIANTS[variant], *extra, "config", "--format", "json")
+def model(compose: Compose, variant: str, *extra: str, env: dict[str, str] | None = None) -> dict:
+    res = run_compose(compose, VARIANTS[variant], *extra, "config", "--format", "json", env=env)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)
+
+
+def _flag(command: list[str], flag: str) -> str:
+    assert flag in command, f"{flag} missing from {command}"
+    return command[command.index(flag) + 1]
+
+
+def _parse(command: list[str]) -> argparse.Namespace:
+    """A service's `uavfl SUB ...` command as the real `uavfl` parser reads it."""
+    assert command[0] == "uavfl", command
+    return build_parser(command[1]).parse_args(command[1:])
+
+
+def _mounts(service: dict) -> dict[str, dict]:
+    return {v["target"]: v for v in service.get("volumes", [])}
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
@@ -89,59 +109,86 @@ def test_validation_rejects_broken_files(compose: Compose, tmp_path: Path) -> No
     assert res.returncode != 0
     assert "stop_grace_perid" in res.stderr
     bad_dep = tmp_path / "bad-dep.yml"
-    bad_dep.write_text(
-        text.replace("uav-2: {condition: service_healthy}", "uav-9: {condition: service_healthy}")
-    )
+    needle = "uav: {condition: service_healthy}"
+    assert needle in text
+    bad_dep.write_text(text.replace(needle, "uav-9: {condition: service_healthy}"))
     res = run_compose(compose, [bad_dep], "config", "-q")
     assert res.returncode != 0
     assert "uav-9" in res.stderr
 
 
-def _uavs(services: dict) -> list[str]:
-    return sorted((n for n in services if re.fullmatch(r"uav-\d+", n)), key=lambda n: int(n[4:]))
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+@pytest.mark.parametrize("n", [None, 1, 5])
+def test_one_uav_service_scaled_by_one_variable(
+    compose: Compose, variant: str, n: int | None
+) -> None:
+    """UAVFL_UAVS=N: N replicas of one `uav` service, each told N, and `submit` waits for N."""
+    env = {} if n is None else {"UAVFL_UAVS": str(n)}
+    want = 3 if n is None else n
+    services = model(compose, variant, env=env)["services"]
+    assert [s for s in services if s.startswith("uav") and s != "uav-unregistered"] == ["uav"]
+    uav = services["uav"]
+    assert uav["deploy"]["replicas"] == want
+    # Each replica claims its id on the shared volume first (docker/entrypoint.sh) ...
+    assert uav["environment"]["UAVFL_UAVS"] == str(want)
+    claims = Path(uav["environment"]["UAVFL_CLAIM_DIR"])
+    fleet = _mounts(uav)["/fleet"]
+    assert fleet["type"] == "volume" and fleet["source"] == "fleet"
+    assert claims.is_relative_to("/fleet"), "claims must live on the volume the replicas share"
+    # ... and runs `uavfl node` with the id filled in: its own mission and data folder.
+    cmd = uav["command"]
+    assert _flag(cmd, "--uav-id") == PLACEHOLDER
+    assert PLACEHOLDER in _flag(cmd, "--data-dir")
+    runs = [_parse(substitute(cmd, k)) for k in range(want)]
+    for k, args in enumerate(runs):
+        assert args.func.__module__ == "uavfl.client.cli_node"
+        assert (args.uav_id, args.num_uavs, args.superlink) == (k, want, "superlink:8000")
+        assert args.data_dir.is_relative_to("/fleet") and not args.data_dir.is_relative_to(claims)
+    assert len({a.data_dir for a in runs}) == want, "every UAV needs its own data folder"
+    # `submit` trains with exactly these N UAVs and starts once every replica is healthy.
+    submit = settings_from_args(_parse(services["submit"]["command"]))
+    assert (submit.num_uavs, submit.min_uavs) == (want, want)
+    assert services["submit"]["depends_on"]["uav"]["condition"] == "service_healthy"
+    assert "fleet" in model(compose, variant, env=env)["volumes"]
 
 
-def _flag(command: list[str], flag: str) -> str:
-    assert flag in command, f"{flag} missing from {command}"
-    return command[command.index(flag) + 1]
+def test_the_entrypoint_runs_the_claim_for_the_uav_service() -> None:
+    """The wiring the compose test cannot see: the claim variable, module and placeholder."""
+    entry = (ROOT / "docker" / "entrypoint.sh").read_text()
+    assert '"${UAVFL_CLAIM_DIR:-}"' in entry and "python -m uavfl.client.claim" in entry
+    assert '--num-uavs "$UAVFL_UAVS"' in entry
+    assert f"{ENV_VAR}:-" in entry  # the second pass (after the claim) does not claim again
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    assert "COPY docker/entrypoint.sh /usr/local/bin/uavfl-entrypoint" in dockerfile
+    assert "COPY docker/register-keys.sh /usr/local/bin/uavfl-register-keys" in dockerfile
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
-def test_fleet_is_consistent(compose: Compose, variant: str) -> None:
-    """uav-0..N-1 each have their own id, seed and data volume; N agrees everywhere."""
-    services = model(compose, variant)["services"]
-    uavs = _uavs(services)
-    n = len(uavs)
-    assert n >= 2
-    assert uavs == [f"uav-{k}" for k in range(n)]
-    data_volumes = set()
-    for k, name in enumerate(uavs):
-        cmd = services[name]["command"]
-        assert cmd[:2] == ["uavfl", "node"]
-        assert _flag(cmd, "--uav-id") == str(k)
-        assert _flag(cmd, "--num-uavs") == str(n)
-        assert _flag(cmd, "--superlink") == "superlink:8000"
-        (data,) = [v for v in services[name]["volumes"] if v["target"] == "/data"]
-        assert data["type"] == "volume"
-        data_volumes.add(data["source"])
-    assert len(data_volumes) == n, "every UAV needs its own data volume"
-    seeds = {_flag(services[u]["command"], "--seed") for u in uavs}
-    assert len(seeds) == n, "UAVs must not share a seed"
-    submit = services["submit"]["command"]
-    assert submit[:2] == ["uavfl", "submit"]
-    assert _flag(submit, "--uavs") == str(n)
-    assert set(services["submit"]["depends_on"]) == {"superlink", *uavs}
+@pytest.mark.parametrize("scenario", [None, *EMBEDDED])
+def test_one_scenario_variable_for_uavs_server_and_planner(
+    compose: Compose, variant: str, scenario: str | None
+) -> None:
+    env = {} if scenario is None else {"UAVFL_SCENARIO": scenario}
+    want = DEFAULT_SCENARIO_NAME if scenario is None else scenario
+    services = model(compose, variant, "--profile", "auth-check", env=env)["services"]
+    node = _parse(substitute(services["uav"]["command"], 0))
+    assert node.scenario == want  # the UAVs fly and measure in it
+    assert want in str(node.data_dir), "a fleet's data is kept apart per scenario"
+    # the ServerApp evaluates in the run config's scenario; the planner plans over the same one
+    assert settings_from_args(_parse(services["submit"]["command"])).scenario == want
+    assert _parse(services["planner"]["command"]).scenario == want
+    if variant == "tls":
+        assert _parse(services["uav-unregistered"]["command"]).scenario == want
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_startup_order_and_healthchecks(compose: Compose, variant: str) -> None:
     services = model(compose, variant)["services"]
-    for name in ["superlink", "planner", *_uavs(services)]:
+    for name in ["superlink", "planner", "uav"]:
         test = services[name]["healthcheck"]["test"]
         assert test[0] == "CMD-SHELL" and len(test) == 2, f"{name}: podman needs CMD-SHELL strings"
-    for name in _uavs(services):
-        dep = services[name]["depends_on"]
-        assert dep["superlink"]["condition"] == "service_healthy"
+    assert "9094" in services["uav"]["healthcheck"]["test"][1]  # the SuperNode's local API
+    assert services["uav"]["depends_on"]["superlink"]["condition"] == "service_healthy"
     for name, dep in services["submit"]["depends_on"].items():
         assert dep["condition"] == "service_healthy", name
     assert services["submit"]["restart"] == "no"
@@ -153,14 +200,14 @@ def test_state_output_and_port(compose: Compose, variant: str) -> None:
     sl = services["superlink"]
     assert _flag(sl["command"], "--database") == "/state/superlink.db"
     assert "--disable-runtime-dependency-installation" in sl["command"]
-    mounts = {v["target"]: v for v in sl["volumes"]}
+    mounts = _mounts(sl)
     assert mounts["/state"]["type"] == "volume"
     # the ServerApp runs inside the SuperLink container and writes the output folder there
     assert mounts["/runs"]["source"] == "runs"
     assert _flag(services["submit"]["command"], "--out").startswith("/runs/")
     planner = services["planner"]
     assert _flag(planner["command"], "--model") == _flag(services["submit"]["command"], "--out")
-    (runs,) = [v for v in planner["volumes"] if v["target"] == "/runs"]
+    runs = _mounts(planner)["/runs"]
     assert runs["source"] == "runs" and runs["read_only"] is True
     (port,) = planner["ports"]
     assert port["host_ip"] == "127.0.0.1" and port["target"] == 8080
@@ -168,9 +215,7 @@ def test_state_output_and_port(compose: Compose, variant: str) -> None:
 
 def test_planner_port_and_rounds_from_environment(compose: Compose) -> None:
     env = {"UAVFL_PLANNER_PORT": "18123", "UAVFL_ROUNDS": "7", "UAVFL_BASE_IMAGE": "localhost/b:1"}
-    res = run_compose(compose, [BASE], "config", "--format", "json", env=env)
-    assert res.returncode == 0, res.stderr
-    services = json.loads(res.stdout)["services"]
+    services = model(compose, "plain", env=env)["services"]
     assert services["planner"]["ports"][0]["published"] == "18123"
     assert _flag(services["submit"]["command"], "--rounds") == "7"
     assert services["superlink"]["build"]["args"]["BASE_IMAGE"] == "localhost/b:1"
@@ -188,7 +233,7 @@ def test_plain_mode_is_insecure_tls_mode_is_not(compose: Compose) -> None:
     plain = model(compose, "plain")["services"]
     assert "--insecure" in plain["superlink"]["command"]
     assert "--root-certificates" not in plain["submit"]["command"]  # no CA: insecure
-    assert all("--root-certificates" not in plain[u]["command"] for u in _uavs(plain))
+    assert "--root-certificates" not in plain["uav"]["command"]
     tls = model(compose, "tls", "--profile", "auth-check")["services"]
     sl = tls["superlink"]["command"]
     assert "--insecure" not in sl and "--enable-supernode-auth" in sl
@@ -198,31 +243,92 @@ def test_plain_mode_is_insecure_tls_mode_is_not(compose: Compose) -> None:
     assert _flag(tls["submit"]["command"], "--root-certificates") == "/run/uavfl/certs/ca.crt"
 
 
-def test_tls_keys_registered_and_private(compose: Compose) -> None:
-    """Every UAV's key is registered before it connects; each container mounts only its own key."""
-    services = model(compose, "tls", "--profile", "auth-check")["services"]
-    uavs = _uavs(services)
-    reg = services["register"]["command"]
-    registered = [reg[i + 1] for i, a in enumerate(reg) if a == "--register-key"]
-    assert registered == [f"/run/uavfl/certs/uav-{k}.pub" for k in range(len(uavs))]
-    for k, name in enumerate(uavs):
-        svc = services[name]
-        assert _flag(svc["command"], "--auth-supernode-private-key") == (
-            f"/run/uavfl/certs/uav-{k}.key"
-        )
-        assert svc["depends_on"]["register"]["condition"] == "service_completed_successfully"
-        keys = [v for v in svc["volumes"] if v["target"].endswith(".key")]
-        assert [Path(v["target"]).name for v in keys] == [f"uav-{k}.key"]
-        assert all(v["read_only"] for v in svc["volumes"] if v["type"] == "bind")
+@pytest.mark.parametrize("n", [2, 5])
+def test_tls_overlay_scales_the_same_uav_service(compose: Compose, n: int) -> None:
+    """Over TLS too, one `uav` service: the base file's node command plus TLS and its own key."""
+    env = {"UAVFL_UAVS": str(n)}
+    plain = model(compose, "plain", env=env)["services"]["uav"]
+    tls = model(compose, "tls", env=env)["services"]["uav"]
+    assert tls["deploy"]["replicas"] == n and tls["environment"] == plain["environment"]
+    cmd = tls["command"]
+    assert cmd[: len(plain["command"])] == plain["command"], "the overlay repeats the base command"
+    for k in range(n):
+        args = _parse(substitute(cmd, k))
+        assert args.root_certificates == "/run/uavfl/certs/ca.crt"
+        assert args.auth_supernode_private_key == f"/run/uavfl/certs/uav-{k}.key"
+    mounts = _mounts(tls)
+    assert mounts["/fleet"]["source"] == "fleet"  # the base file's volume survives the overlay
+    keys = mounts["/certs-src/uav-keys"]
+    assert keys["type"] == "bind" and keys["read_only"] is True
+    assert keys["source"].endswith("/uav-keys")
+    assert tls["depends_on"]["register"]["condition"] == "service_completed_successfully"
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_tls_register_step_registers_n_public_keys_only(compose: Compose, n: int) -> None:
+    services = model(compose, "tls", "--profile", "auth-check", env={"UAVFL_UAVS": str(n)})[
+        "services"
+    ]
+    reg = services["register"]
+    assert reg["command"][:2] == ["uavfl-register-keys", "/run/uavfl/certs/uav-pubs"]
+    assert _flag(reg["command"], "--root-certificates") == "/run/uavfl/certs/ca.crt"
+    assert reg["environment"]["UAVFL_UAVS"] == str(n)
+    mounts = _mounts(reg)
+    assert mounts["/certs-src/uav-pubs"]["source"].endswith("/uav-pubs")
+    assert all(v["read_only"] for v in mounts.values() if v["type"] == "bind")
+    # Private keys: UAV keys only in the UAV replicas; the SuperLink's certificate key only in the
+    # SuperLink and the planner, which serves HTTPS with the same certificate (scripts/make-certs:
+    # names superlink, localhost, 127.0.0.1).
+    for name, svc in services.items():
+        targets = set(_mounts(svc))
+        if name != "uav":
+            assert "/certs-src/uav-keys" not in targets, name
+        if name not in ("superlink", "planner"):
+            assert not any(t.endswith("server.key") for t in targets), name
     rogue = services["uav-unregistered"]
     assert rogue["profiles"] == ["auth-check"]
-    key = _flag(rogue["command"], "--auth-supernode-private-key")
-    assert Path(key).stem not in {Path(r).stem for r in registered}
-    # The SuperLink's certificate key is shared only with the planner, which serves HTTPS with the
-    # same certificate (scripts/make-certs: names superlink, localhost, 127.0.0.1).
-    for name, svc in services.items():
-        if name not in ("superlink", "planner"):
-            assert not any(v["target"].endswith("server.key") for v in svc.get("volumes", []))
+    assert _flag(rogue["command"], "--auth-supernode-private-key").endswith("/unregistered.key")
+    assert "/certs-src/uav-keys" not in _mounts(rogue)
+
+
+def test_make_certs_writes_the_layout_the_overlay_mounts(tmp_path: Path) -> None:
+    if not (shutil.which("openssl") and shutil.which("ssh-keygen")):
+        pytest.skip("scripts/make-certs needs openssl and ssh-keygen")
+    certs = tmp_path / "certs"
+    run = [str(ROOT / "scripts" / "make-certs"), str(certs)]
+    subprocess.run([*run, "2"], check=True, capture_output=True, timeout=120)
+    first = (certs / "uav-keys" / "uav-0.key").read_bytes()
+    subprocess.run([*run, "3"], check=True, capture_output=True, timeout=120)  # adds uav-2 only
+    assert (certs / "uav-keys" / "uav-0.key").read_bytes() == first
+    assert sorted(p.name for p in (certs / "uav-keys").iterdir()) == [
+        f"uav-{k}.key" for k in range(3)
+    ]
+    assert sorted(p.name for p in (certs / "uav-pubs").iterdir()) == [
+        f"uav-{k}.pub" for k in range(3)
+    ]
+    assert all(p.stat().st_mode & 0o077 == 0 for p in (certs / "uav-keys").iterdir())
+    for name in ("ca.crt", "server.pem", "server.key", "unregistered.key"):
+        assert (certs / name).is_file(), name
+
+
+def test_register_keys_refuses_a_missing_key_or_a_bad_count(tmp_path: Path) -> None:
+    script = str(ROOT / "docker" / "register-keys.sh")
+    for k in range(2):
+        (tmp_path / f"uav-{k}.pub").write_text("ecdsa-sha2-nistp384 AAAA uav\n")
+
+    def run(uavs: str) -> subprocess.CompletedProcess[str]:
+        env = {**os.environ, "UAVFL_UAVS": uavs}
+        return subprocess.run(
+            ["sh", script, str(tmp_path), "--superlink", "superlink:8000"],
+            capture_output=True, text=True, timeout=30, env=env,
+        )  # fmt: skip
+
+    res = run("3")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1, res
+    assert "uav-2.pub" in res.stderr and "make-certs DIR 3" in res.stderr
+    for bad in ("", "0", "three"):
+        res = run(bad)
+        assert res.returncode == 2 and "UAVFL_UAVS must be a whole number" in res.stderr, res
 
 
 def test_planner_uses_tls_and_an_api_key_in_the_tls_overlay(compose: Compose) -> None:
@@ -234,7 +340,7 @@ def test_planner_uses_tls_and_an_api_key_in_the_tls_overlay(compose: Compose) ->
     assert _flag(cmd, "--ssl-certfile") == "/run/uavfl/certs/server.pem"
     assert _flag(cmd, "--ssl-keyfile") == "/run/uavfl/certs/server.key"
     assert _flag(cmd, "--api-key-file") == "/run/uavfl/certs/planner-api-key"
-    mounts = {v["target"]: v for v in tls["volumes"]}
+    mounts = _mounts(tls)
     for name in ("server.pem", "server.key", "planner-api-key", "ca.crt"):
         m = mounts[f"/certs-src/{name}"]
         assert m["type"] == "bind" and m["read_only"] is True, m

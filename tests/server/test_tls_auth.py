@@ -161,7 +161,7 @@ def test_tls_and_supernode_auth_train_and_refuse_an_unregistered_key(
                 "--root-certificates",
                 ca,
                 "--register-key",
-                str(certs / "uav-0.pub"),
+                str(certs / "uav-pubs" / "uav-0.pub"),
             ),
             capture_output=True,
             text=True,
@@ -172,7 +172,7 @@ def test_tls_and_supernode_auth_train_and_refuse_an_unregistered_key(
         assert "registered SuperNode key" in reg.stderr
 
         intruder = node("intruder", "unregistered.key")
-        uav = node("uav-00", "uav-0.key")
+        uav = node("uav-00", "uav-keys/uav-0.key")
         submit = procs.spawn(
             "submit",
             _uavfl(
