@@ -20,7 +20,7 @@ if [ -n "${UAVFL_CLAIM_DIR:-}" ] && [ -z "${UAVFL_UAV_ID:-}" ]; then
         exit 2
     fi
     exec python -m uavfl.client.claim --dir "$UAVFL_CLAIM_DIR" --num-uavs "$UAVFL_UAVS" \
-        --wait "${UAVFL_CLAIM_WAIT:-60}" -- "$0" "$@"
+        --wait "${UAVFL_CLAIM_WAIT:-15}" -- "$0" "$@"
 fi
 
 if [ "$(id -u)" = 0 ] && id uavfl >/dev/null 2>&1; then
