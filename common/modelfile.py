@@ -14,12 +14,15 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
+from uavfl.common.calibration import Calibration
 from uavfl.common.errors import ModelFileError
 from uavfl.common.files import atomic_write_bytes
 from uavfl.common.model import ModelSpec, OutageNet, build_model, set_weights
 
 FORMAT = "uavfl-outage-model"
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"  # 2: optional calibration block (common/calibration.py)
+READABLE_VERSIONS = ("1", "2")
+CALIBRATION_PREFIX = "calibration."
 MAX_FILE_BYTES = 64 * 1024 * 1024
 
 
@@ -34,6 +37,8 @@ class ModelMeta:
     created_at: str = field(default_factory=lambda: datetime.now(UTC).isoformat())
     metrics: dict[str, float] = field(default_factory=dict)
     version: str = ""  # filled in from the weights when saved
+    # the upper confidence bound learned from held-out measurements; None: the model has none
+    calibration: Calibration | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -44,13 +49,18 @@ class ModelMeta:
             "scenario_sha256": self.scenario_sha256,
             "spec": self.spec.to_dict(),
             "metrics": dict(self.metrics),
+            "calibration": None if self.calibration is None else self.calibration.header(),
         }
 
 
 def _weights_digest(weights: dict[str, np.ndarray]) -> str:
+    return _digest(weights, np.float32)
+
+
+def _digest(arrays: dict[str, np.ndarray], dtype: Any = None) -> str:
     h = hashlib.sha256()
-    for k in sorted(weights):
-        arr = np.ascontiguousarray(weights[k], dtype=np.float32)
+    for k in sorted(arrays):
+        arr = np.ascontiguousarray(arrays[k], dtype=dtype)
         h.update(k.encode())
         h.update(str(arr.shape).encode())
         h.update(arr.tobytes())
@@ -62,6 +72,8 @@ def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes
     for k, v in weights.items():
         if not np.all(np.isfinite(v)):
             raise ModelFileError(f"refusing to write a model with non-finite weights in {k}")
+    if any(k.startswith(CALIBRATION_PREFIX) for k in weights):
+        raise ModelFileError(f"weight names must not start with {CALIBRATION_PREFIX!r}")
     digest = _weights_digest(weights)
     meta = ModelMeta(
         round=meta.round,
@@ -71,6 +83,7 @@ def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes
         created_at=meta.created_at,
         metrics=meta.metrics,
         version=f"r{meta.round:04d}-{digest[:12]}",
+        calibration=meta.calibration,
     )
     header = {
         "format": FORMAT,
@@ -78,7 +91,13 @@ def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes
         "weights_sha256": digest,
         "meta": json.dumps(meta.to_dict(), sort_keys=True),
     }
-    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in weights.items()}
+    tensors: dict[str, np.ndarray] = {
+        k: np.ascontiguousarray(v, dtype=np.float32) for k, v in weights.items()
+    }
+    if meta.calibration is not None:
+        cal = meta.calibration.to_tensors()
+        header["calibration_sha256"] = _digest(cal)
+        tensors.update(cal)
     return st_save(tensors, metadata=header), meta
 
 
@@ -113,18 +132,27 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.nda
             raise ModelFileError(
                 f"foreign file: format is {header.get('format')!r}, not {FORMAT!r}"
             )
-        if header.get("format_version") != FORMAT_VERSION:
+        if header.get("format_version") not in READABLE_VERSIONS:
             raise ModelFileError(
                 f"unsupported format_version {header.get('format_version')!r} "
-                f"(this uavfl reads {FORMAT_VERSION})"
+                f"(this uavfl reads {', '.join(READABLE_VERSIONS)})"
             )
         try:
-            weights = st_load(data)
+            tensors = st_load(data)
         except SafetensorError as err:
             raise ModelFileError(f"corrupt tensor data: {err}") from err
+        weights = {k: v for k, v in tensors.items() if not k.startswith(CALIBRATION_PREFIX)}
+        cal_tensors = {k: v for k, v in tensors.items() if k.startswith(CALIBRATION_PREFIX)}
         if _weights_digest(weights) != header.get("weights_sha256"):
             raise ModelFileError("weights do not match their sha256: the file is corrupt")
         raw = json.loads(header["meta"])
+        calibration = None
+        if raw.get("calibration") is not None:
+            if _digest(cal_tensors) != header.get("calibration_sha256"):
+                raise ModelFileError("calibration does not match its sha256: the file is corrupt")
+            calibration = Calibration.from_parts(raw["calibration"], cal_tensors)
+        elif cal_tensors:
+            raise ModelFileError("calibration tensors without their header: the file is corrupt")
         meta = ModelMeta(
             round=int(raw["round"]),
             scenario_name=str(raw["scenario_name"]),
@@ -133,6 +161,7 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.nda
             created_at=str(raw["created_at"]),
             metrics={str(k): float(v) for k, v in raw.get("metrics", {}).items()},
             version=str(raw["version"]),
+            calibration=calibration,
         )
     except ModelFileError as err:
         raise ModelFileError(f"{source}: {err}") from None

@@ -90,3 +90,73 @@ def test_non_finite_weights_never_replace_a_good_file(tmp_path: Path) -> None:
         save_model(path, w_bad, _meta(2))
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.safetensors"]  # no temp file left
+
+
+def _calibration(model_round: int = 3):  # type: ignore[no-untyped-def]
+    from uavfl.common.calibration import AnchorGrid, calibration_from_sums, residual_sums
+
+    rng = np.random.default_rng(1)
+    grid = AnchorGrid(10_000.0, 10_000.0, 500.0)
+    xy = rng.uniform(0, 10_000, (5000, 2))
+    pred = np.full(5000, 0.3)
+    y = (rng.random(5000) < 0.33).astype(float)
+    return calibration_from_sums(
+        residual_sums(xy, y, pred, grid, 1000.0), grid, 1000.0, 5000, model_round
+    )
+
+
+def test_calibration_travels_in_the_file_and_is_verified(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    weights = get_weights(build_model(_meta().spec, init_seed=4))
+    cal = _calibration()
+    path = tmp_path / "m.safetensors"
+    meta = save_model(path, weights, replace(_meta(), calibration=cal))
+    _, got = load_model(path)
+    assert got.calibration is not None and got.version == meta.version
+    np.testing.assert_array_equal(got.calibration.anchor_margin(0.95), cal.anchor_margin(0.95))
+    assert got.to_dict()["calibration"]["count"] == 5000
+    # the same weights without a calibration: same version (the version names the weights)
+    assert save_model(tmp_path / "n.safetensors", weights, _meta()).version == meta.version
+    _, plain = load_model(tmp_path / "n.safetensors")
+    assert plain.calibration is None and plain.to_dict()["calibration"] is None
+    # a changed calibration tensor is caught by its digest, a bad header by its parser
+    data = bytearray(path.read_bytes())
+    from safetensors.numpy import load as st_load
+
+    tensors = st_load(bytes(data))
+    assert any(k.startswith("calibration.") for k in tensors)
+    bad = {**tensors, "calibration.residual": tensors["calibration.residual"] + 1.0}
+    import json
+
+    from uavfl.common.modelfile import _read_header
+
+    header = _read_header(bytes(data))
+    (tmp_path / "bad.safetensors").write_bytes(st_save(bad, metadata=header))
+    with pytest.raises(ModelFileError, match="calibration does not match"):
+        load_model(tmp_path / "bad.safetensors")
+    raw = json.loads(header["meta"])
+    raw["calibration"]["cell_m"] = "wide"
+    (tmp_path / "hdr.safetensors").write_bytes(
+        st_save(tensors, metadata={**header, "meta": json.dumps(raw)})
+    )
+    with pytest.raises(ModelFileError, match="bad calibration block"):
+        load_model(tmp_path / "hdr.safetensors")
+
+
+def test_version_1_files_still_load(tmp_path: Path) -> None:
+    import json
+
+    from uavfl.common.modelfile import _read_header
+
+    weights = get_weights(build_model(_meta().spec, init_seed=4))
+    path = tmp_path / "m.safetensors"
+    save_model(path, weights, _meta())
+    header = _read_header(path.read_bytes())
+    raw = json.loads(header["meta"])
+    del raw["calibration"]
+    old = {**header, "format_version": "1", "meta": json.dumps(raw)}
+    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in weights.items()}
+    (tmp_path / "v1.safetensors").write_bytes(st_save(tensors, metadata=old))
+    _, got = load_model(tmp_path / "v1.safetensors")
+    assert got.calibration is None and got.round == 3
