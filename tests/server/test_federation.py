@@ -8,6 +8,7 @@ every round and the m_u-weighted FedAvg is told apart from the plain mean of the
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -201,7 +202,9 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     from uavfl.common.processes import descendants
 
     out = tmp_path / "exec-lost"
-    rs = _fault_settings(out, uavs=3, rounds=3, min_uavs=2, timeout=15.0)
+    # The kill lands when the launcher has seen round 1's row, which on a busy machine can be
+    # after round 2 has run: 4 rounds leave at least one round after it either way.
+    rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
     feds: list[LocalFederation] = []
     killed: list[int] = []
 
@@ -217,7 +220,10 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
 
     res = train_local(rs, on_round=kill_executor_of_uav_1, on_started=feds.append)
     assert len(killed) == 1
-    assert [r["uavs_answered"] for r in res.rows] == [3, 2, 2] and res.lost_uavs == [1]
+    answered = [r["uavs_answered"] for r in res.rows]
+    # all three until the kill, then the other two to the end (no round lost, none stalled)
+    assert answered[0] == 3 and answered[-1] == 2 and answered == sorted(answered, reverse=True)
+    assert set(answered) == {3, 2} and res.lost_uavs == [1]
     node_log = (out / "logs" / "uav-01.log").read_text()
     assert "the ClientApp executor exited with code -9" in node_log
     assert leftover_processes(str(out)) == []
@@ -255,10 +261,14 @@ def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
             for p in feds[0].uav_procs():
                 os.killpg(p.popen.pid, signal.SIGKILL)
 
-    with pytest.raises(LaunchError, match="min-uavs is 2"):
+    with pytest.raises(LaunchError, match="min-uavs is 2") as err:
         train_local(rs, on_round=kill_all, on_started=feds.append)
+    # the kill lands after round 1 (or, on a busy machine, after round 2): the failed round
+    # names the round whose model is kept, and the file holds exactly that round
+    failed = int(re.search(r"round (\d+): ", str(err.value)).group(1))  # type: ignore[union-attr]
     _, meta = load_model(out / "global_model.safetensors")
-    assert meta.round == 1
+    assert failed in (2, 3) and meta.round == failed - 1
+    assert f"the model of round {failed - 1} is kept" in str(err.value)
     assert leftover_processes(str(out)) == []
 
 
