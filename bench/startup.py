@@ -1,4 +1,4 @@
-"""Bench: seconds from launching `uavfl serve` to its first /healthz 200 (the model served).
+"""Bench: seconds and CPU seconds from launching `uavfl serve` to its first /healthz 200.
 
 Run from the repository root: python -m bench.startup [--model PATH] [--repeat 2]
 Three starts of the paper-scenario bench model (raster 10 m, the service default):
@@ -6,19 +6,36 @@ Three starts of the paper-scenario bench model (raster 10 m, the service default
   kernels   compiled kernels cached, raster not (a model this host has not served before)
   cached    both cached (a restart, or every `--workers` process after the first)
 The cache is $UAVFL_CACHE (numba/ and planner/ inside; a non-root container sets it to a folder it
-owns). Targets: cached <= 5 s, fresh <= 30 s (PASS/FAIL printed), with the load average and the
-CPU seconds the server had used by then (what the start costs on an idle machine).
+owns). Targets: cached <= 5 s, fresh <= 30 s (PASS/FAIL printed). The machine is shared, so each
+start also gets the load average at launch and the CPU seconds the server had used when it first
+answered 200 (what the start costs on one idle core); "settled" is its CPU seconds once the
+kernels compiled in the background after ready (modes other than the default) are done too.
+The phases come from the server's own log: default-mode kernels ready, all kernels, the raster.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
 import os
+import re
 import shutil
+import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
-from bench.load import bench_model, serve
+import httpx
+
+from bench.load import REPO, bench_model, free_port
+
+PHASES = {
+    "default-mode kernels": re.compile(r"kernels of mode \S+ ready in ([\d.]+) s"),
+    "all kernels": re.compile(r"all planner kernels ready in ([\d.]+) s"),
+    "raster": re.compile(r"\(raster (?:computed|from the cache) in ([\d.]+) s\)"),
+}
 
 
 def cpu_seconds(pid: int) -> float:
@@ -29,6 +46,61 @@ def cpu_seconds(pid: int) -> float:
     p = psutil.Process(pid)
     procs = [p, *p.children(recursive=True)]
     return float(sum(q.cpu_times().user + q.cpu_times().system for q in procs))
+
+
+def settle(pid: int, limit_s: float = 180.0) -> float:
+    """CPU seconds once the server stops working (background compilation done): the first
+    2 s in which it used under 0.05 CPU s; bounded by limit_s."""
+    last = cpu_seconds(pid)
+    t_end = time.monotonic() + limit_s
+    while time.monotonic() < t_end:
+        time.sleep(2.0)
+        now = cpu_seconds(pid)
+        if now - last < 0.05:
+            return now
+        last = now
+    return math.nan
+
+
+def start_once(model: Path, log: Path, env: dict[str, str], ready_s: float) -> dict[str, float]:
+    """One `uavfl serve` on a free port until /healthz 200 and settled; stopped by its PID."""
+    port = free_port()
+    cmd = [sys.executable, "-m", "uavfl", "serve", "--model", str(model), "--host", "127.0.0.1"]
+    cmd += ["--port", str(port), "--log-level", "info"]
+    url = f"http://127.0.0.1:{port}/healthz"
+    load = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    with log.open("wb") as fh:
+        proc = subprocess.Popen(
+            cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, env={**os.environ, **env}
+        )
+    try:
+        while True:
+            if proc.poll() is not None:
+                tail = log.read_text()[-2000:]
+                raise RuntimeError(f"uavfl serve exited {proc.returncode}: {tail}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(url, timeout=2).status_code == 200:
+                    ready = time.perf_counter() - t0
+                    cpu = cpu_seconds(proc.pid)
+                    break
+            if time.perf_counter() - t0 > ready_s:
+                raise RuntimeError(f"no /healthz 200 in {ready_s:g} s: {log.read_text()[-2000:]}")
+            time.sleep(0.05)
+        settled = settle(proc.pid)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=30)
+    text = log.read_text(errors="replace")
+    row = {"ready": ready, "cpu": cpu, "settled": settled, "load": load}
+    for name, rx in PHASES.items():
+        m = rx.search(text)
+        row[name] = float(m.group(1)) if m else math.nan
+    return row
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,21 +119,31 @@ def main(argv: list[str] | None = None) -> int:
         for name in ["fresh", "kernels"] + ["cached"] * args.repeat:
             if name == "kernels":
                 shutil.rmtree(cache / "planner", ignore_errors=True)
-            load = os.getloadavg()[0]
-            with serve(model, work / f"{name}.log", env=env, ready_s=300) as (_, proc, ready):
-                cpu = cpu_seconds(proc.pid)
-            rows.append((name, ready, load, cpu))
+            rows.append((name, start_once(model, work / f"{name}.log", env, ready_s=300)))
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    print("\n| start | launch -> /healthz 200 s | CPU s used by then | load average at launch |")
-    print("|---|---|---|---|")
-    for name, ready, load, cpu in rows:
-        print(f"| {name} | {ready:.2f} | {cpu:.2f} | {load:.1f} |")
+    print(
+        "\n| start | launch -> /healthz 200 s | CPU s to ready | CPU s settled "
+        "| load average at launch | default-mode kernels s | all kernels s | raster s |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for name, r in rows:
+        phases = " | ".join(f"{r[k]:.1f}" for k in PHASES)
+        print(
+            f"| {name} | {r['ready']:.2f} | {r['cpu']:.2f} | {r['settled']:.2f} "
+            f"| {r['load']:.1f} | {phases} |"
+        )
     fresh = rows[0][1]
-    cached = min(r for n, r, _, _ in rows if n == "cached")
+    cached = min(r["ready"] for n, r in rows if n == "cached")
     print(f"{'PASS' if cached <= 5 else 'FAIL'}  cached start <= 5 s ({cached:.2f} s)")
-    print(f"{'PASS' if fresh <= 30 else 'FAIL'}  fresh start <= 30 s ({fresh:.2f} s)")
-    print(f"({os.cpu_count()} cores; the cache was {work / 'cache'}, removed)")
+    print(
+        f"{'PASS' if fresh['ready'] <= 30 else 'FAIL'}  fresh start <= 30 s "
+        f"({fresh['ready']:.2f} s at load {fresh['load']:.1f}; {fresh['cpu']:.2f} CPU s to ready)"
+    )
+    print(
+        f"({os.cpu_count()} cores; phases in seconds from the server's log, the raster's "
+        f"including its connectivity; the cache was {work / 'cache'}, removed)"
+    )
     return 0
 
 

@@ -44,15 +44,31 @@ def _find(parent: np.ndarray, a: int) -> int:
     return a
 
 
-@njit
 def _build(values: np.ndarray, ny: int, nx: int, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(parent, level) of the forest. The sort and the allocations are numpy's: inside the
+    kernel numba would compile its own merge sort, seconds of every fresh start."""
     n = ny * nx
-    order = np.argsort(values, kind="mergesort")
-    parent = np.arange(n)
-    rank = np.zeros(n, dtype=np.int8)
+    order = np.argsort(values, kind="stable")
+    parent = np.arange(n, dtype=np.int64)
     level = np.full(n, np.inf)
-    active = np.zeros(n, dtype=np.bool_)
-    for k in range(n):
+    _link(values, nx, ny, offs, order, parent, np.zeros(n, dtype=np.int8), level, np.zeros(n, bool))
+    return parent, level
+
+
+@njit
+def _link(
+    values: np.ndarray,
+    nx: int,
+    ny: int,
+    offs: np.ndarray,
+    order: np.ndarray,
+    parent: np.ndarray,
+    rank: np.ndarray,
+    level: np.ndarray,
+    active: np.ndarray,
+) -> None:
+    """Union by rank in `order`, stamping each link with the outage it was made at."""
+    for k in range(order.shape[0]):
         c = order[k]
         active[c] = True
         v = values[c]
@@ -76,7 +92,6 @@ def _build(values: np.ndarray, ny: int, nx: int, offs: np.ndarray) -> tuple[np.n
             level[rb] = v
             if rank[ra] == rank[rb]:
                 rank[ra] += 1
-    return parent, level
 
 
 @njit

@@ -334,9 +334,10 @@ def path_valid(
     return bool(point_free(free, cell[0], cell[1], float(path[-1][0]), float(path[-1][1])))
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the service's kernels once, so no request pays for
-    it: both RRT* modes, refinement, the hop-graph search and connectivity on a tiny raster."""
+def warm_up(modes: tuple[str, ...] = MODES, hop_search: bool = True) -> None:
+    """Compile (or load from numba's cache) the kernels the given modes run (RRT*, refinement,
+    connectivity) and, with hop_search, the hop-graph fallback, on a tiny raster: after it a
+    request of those modes compiles nothing."""
     vals = np.full((30, 30), 0.1)
     vals[:22, 12:16] = 0.9  # a wall to plan around
     cell = 10.0
@@ -348,13 +349,16 @@ def warm_up() -> None:
 
     omap = OutageMap(300.0, 300.0, vals, vals, fn)
     # Few iterations: the point is to compile (or load) every kernel, not to plan well (paper
-    # mode would otherwise run its 400,000 iterations on this tiny map: 5 s).
+    # mode would otherwise run its 400,000 iterations on this tiny map: 5 s). No time budget: on
+    # a busy machine compiling takes longer than any budget, and a run cut short before its
+    # first iteration would leave that mode's kernels for the first request to compile.
     pl = Planner(
         omap,
         25.0,
         cfg=RRTConfig(fast_max_iterations=600, fast_patience=300, paper_max_iterations=3000),
     )
     start, goal = (50.0, 50.0), (250.0, 50.0)
-    for mode in MODES:
-        pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=5.0)
-    hop_path(omap.free_mask(0.5), pl.cell, pl.conn.offsets, start, goal, 25.0)
+    for mode in modes:
+        pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=math.inf)
+    if hop_search:
+        hop_path(omap.free_mask(0.5), pl.cell, pl.conn.offsets, start, goal, 25.0)

@@ -182,9 +182,11 @@ def cut_corners(
         if n < 3:
             break
         out = np.empty((2 * n, 2))
-        m = 0
-        out[m] = cur[0]
-        m += 1
+        # Rows are copied element by element: a row assignment (out[m] = cur[0]) makes numba
+        # compile its shape-mismatch error message, seconds of a fresh start.
+        out[0, 0] = cur[0, 0]
+        out[0, 1] = cur[0, 1]
+        m = 1
         changed = False
         for i in range(1, n - 1):
             ax = out[m - 1, 0]
@@ -230,7 +232,8 @@ def cut_corners(
             out[m, 0] = bx + lo * (qx - bx)
             out[m, 1] = by + lo * (qy - by)
             m += 1
-        out[m] = cur[n - 1]
+        out[m, 0] = cur[n - 1, 0]
+        out[m, 1] = cur[n - 1, 1]
         m += 1
         cur = shortcut(free, cx, cy, out[:m].copy(), hop)
         if not changed:

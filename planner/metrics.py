@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
-__all__ = ["CONTENT_TYPE_LATEST", "Metrics"]
+__all__ = ["CONTENT_TYPE_LATEST", "CountRequests", "Metrics"]
 
 
 class Metrics:
@@ -46,3 +49,62 @@ class Metrics:
 
     def render(self) -> bytes:
         return generate_latest(self.registry)
+
+
+class CountRequests:
+    """Outermost ASGI middleware: every HTTP response counted by method, route and status, with
+    its latency, including the 401, 405 and 413 the Guard answers before any route runs.
+
+    `route` is the matched route's path, else the request path when it is one of `routes` (the
+    API's own paths: a refusal before routing still names its route), else "other"; so the
+    label set stays bounded whatever paths clients send. A response is counted as its last body
+    message goes out, before the client can see it complete."""
+
+    def __init__(self, app: Any, metrics: Metrics, routes: frozenset[str]) -> None:
+        self.app = app
+        self.metrics = metrics
+        self.routes = routes
+
+    def _label(self, scope: Any) -> str:
+        route = getattr(scope.get("route"), "path", None)
+        if route:
+            return str(route)
+        path = scope.get("path", "")
+        return path if path in self.routes else "other"
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status: int | None = None
+        counted = False
+
+        def count(code: int) -> None:
+            nonlocal counted
+            counted = True
+            label = self._label(scope)
+            self.metrics.requests.labels(scope["method"], label, str(code)).inc()
+            self.metrics.latency.labels(label).observe(time.perf_counter() - t0)
+
+        async def counting_send(msg: Any) -> None:
+            nonlocal status
+            if msg["type"] == "http.response.start":
+                status = int(msg["status"])
+            elif (
+                msg["type"] == "http.response.body"
+                and not msg.get("more_body", False)
+                and status is not None
+                and not counted
+            ):
+                count(status)
+            await send(msg)
+
+        try:
+            await self.app(scope, receive, counting_send)
+        except BaseException:
+            if not counted:  # no complete response went out: the server's 500
+                count(status or 500)
+            raise
+        if status is not None and not counted:  # a response cut short (client went away)
+            count(status)

@@ -22,10 +22,13 @@ from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
 from uavfl.planner.core import Planner, warm_up
 from uavfl.planner.outage_map import build_map, model_outage_fn
 from uavfl.planner.rastercache import cached_map, file_sha256
+from uavfl.planner.rrt import MODES
 
 log = logging.getLogger("uavfl.planner")
 
 GLOBAL_MODEL = "global_model.safetensors"
+# Compiled before the first model goes live: the request default (schemas: mode "fast").
+FIRST_MODES = ("fast",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,6 +104,7 @@ class ModelStore:
         self.metrics = metrics
         self.last_error: str | None = None
         self.warming_up = False
+        self.compiling: tuple[str, ...] = ()  # kernels still compiling in the background
         self._current: Served | None = None
         self._failed_sig: tuple[int, int, int] | None = None
         self._lock = threading.Lock()
@@ -118,7 +122,10 @@ class ModelStore:
 
     def status_message(self) -> str:
         if self._current is not None:
-            return f"serving {self._current.meta.version} (round {self._current.meta.round})"
+            msg = f"serving {self._current.meta.version} (round {self._current.meta.round})"
+            if self.compiling:  # a first request of these waits for their compilation
+                msg += f"; compiling in the background: {', '.join(self.compiling)}"
+            return msg
         msg = f"no model loaded yet: waiting for a model at {self.target}"
         if self.warming_up:
             msg = f"no model loaded yet: compiling the planner, then loading {self.target}"
@@ -140,6 +147,7 @@ class ModelStore:
                 model, meta = load_model(p)
                 self._admit(meta, cur)
                 fn = model_outage_fn(model)
+                t_map = time.perf_counter()
                 omap, conn, hit = cached_map(
                     self.cache_dir,
                     file_sha256(p),
@@ -149,6 +157,7 @@ class ModelStore:
                     lambda: _build(fn, meta, self.raster_m, all_cores=cur is None),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
+                t_map = time.perf_counter() - t_map
             except (ModelFileError, ValueError, OSError) as err:
                 self._failed_sig = sig
                 self.last_error = str(err)
@@ -172,11 +181,12 @@ class ModelStore:
             )
             self.last_error = None
             log.info(
-                "serving model %s (round %d) from %s (raster %s)",
+                "serving model %s (round %d) from %s (raster %s in %.1f s)",
                 meta.version,
                 meta.round,
                 p,
                 "from the cache" if hit else "computed",
+                t_map,
             )
             if self.metrics is not None:
                 self.metrics.model_swaps.inc()
@@ -199,27 +209,18 @@ class ModelStore:
 
     def start(self, poll_s: float, warm: bool = True) -> None:
         """Follow the target in a daemon thread (a poll every poll_s). The kernels' warm-up runs
-        alongside in its own thread: the first model's raster is built meanwhile, and it goes
-        live once the warm-up is done, so no request waits for a compilation."""
+        alongside in its own thread: first those of the default mode (FIRST_MODES), while the
+        first model's raster is built; the model goes live once they are ready, so no request
+        of that mode waits for a compilation. The other modes and the hop-graph fallback are
+        compiled after that in the background; a request that needs one of them first waits
+        for its compilation (numba compiles a kernel once, under its lock) and is answered."""
         if self._thread is not None:
             return
         self._stop.clear()
         if warm:
             self.warming_up = True
             self._warm.clear()
-
-            def warm_run() -> None:
-                t0 = time.perf_counter()
-                try:
-                    warm_up()
-                    log.info("planner kernels ready in %.1f s", time.perf_counter() - t0)
-                except Exception:  # a failed warm-up only costs the first request time
-                    log.exception("planner warm-up failed")
-                finally:
-                    self.warming_up = False
-                    self._warm.set()
-
-            threading.Thread(target=warm_run, name="uavfl-warm-up", daemon=True).start()
+            threading.Thread(target=self._warm_run, name="uavfl-warm-up", daemon=True).start()
 
         def run() -> None:
             while True:
@@ -232,6 +233,35 @@ class ModelStore:
 
         self._thread = threading.Thread(target=run, name="uavfl-model-watch", daemon=True)
         self._thread.start()
+
+    def _warm_run(self) -> None:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        rest = tuple(m for m in MODES if m not in FIRST_MODES)
+        self.compiling = (*(f"mode {m}" for m in rest), "the hop-graph fallback")
+        try:
+            warm_up(FIRST_MODES, hop_search=False)
+            log.info(
+                "planner kernels of mode %s ready in %.1f s (%.1f CPU s)",
+                "/".join(FIRST_MODES),
+                time.perf_counter() - t0,
+                time.thread_time() - c0,
+            )
+        except Exception:  # a failed warm-up only costs the first request time
+            log.exception("planner warm-up failed")
+        finally:
+            self.warming_up = False
+            self._warm.set()
+        try:
+            warm_up(rest, hop_search=True)
+            log.info(
+                "all planner kernels ready in %.1f s (%.1f CPU s)",
+                time.perf_counter() - t0,
+                time.thread_time() - c0,
+            )
+        except Exception:
+            log.exception("planner warm-up (%s) failed", ", ".join(self.compiling))
+        finally:
+            self.compiling = ()
 
     def stop(self) -> None:
         self._stop.set()

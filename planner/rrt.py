@@ -143,18 +143,27 @@ def _parent_cheapest(px, py, cost, near, k, tx, ty, nn):  # type: ignore[no-unty
 
 @njit
 def _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn):  # type: ignore[no-untyped-def]
-    """fast: the cheapest near vertex with a free edge, checking edges cheapest first."""
+    """fast: the cheapest near vertex with a free edge, checking edges cheapest first.
+
+    The next cheapest is picked by a linear scan, not a sort: the first or second candidate is
+    usually free (so this is O(k), not O(k log k)), and numba's sort would cost a second of
+    compilation at every fresh start."""
     best_p = nn
     best_c = cost[nn] + math.hypot(tx - px[nn], ty - py[nn])
     for m in range(k):
         j = near[m]
         cc[m] = cost[j] + math.hypot(tx - px[j], ty - py[j])
-    order = np.argsort(cc[:k])
-    for m in range(k):
-        j = near[order[m]]
-        c = cc[order[m]]
-        if c >= best_c - 1e-9:
+    for _ in range(k):
+        sel = -1
+        c = best_c - 1e-9
+        for m in range(k):
+            if cc[m] < c:
+                c = cc[m]
+                sel = m
+        if sel < 0:
             break
+        cc[sel] = math.inf  # checked
+        j = near[sel]
         if segment_free(free, cx, cy, px[j], py[j], tx, ty):
             return j, c
     return best_p, best_c

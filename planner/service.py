@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -31,7 +30,7 @@ from uavfl.common.errors import ModelUnavailable
 from uavfl.common.scenario import load_scenario
 from uavfl.planner.core import PlanFailure
 from uavfl.planner.guard import Guard
-from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
+from uavfl.planner.metrics import CONTENT_TYPE_LATEST, CountRequests, Metrics
 from uavfl.planner.model_store import ModelStore, Served
 from uavfl.planner.rastercache import default_cache_dir
 from uavfl.planner.render import outage_png
@@ -169,16 +168,6 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     @app.exception_handler(PlanFailure)
     async def _failure(_: Request, exc: PlanFailure) -> JSONResponse:
         return JSONResponse(status_code=409, content={"detail": exc.to_dict()})
-
-    @app.middleware("http")
-    async def _count(request: Request, call_next: Any) -> Response:
-        t0 = time.perf_counter()
-        response = await call_next(request)
-        route = request.scope.get("route")
-        label = getattr(route, "path", None) or "other"
-        metrics.requests.labels(request.method, label, str(response.status_code)).inc()
-        metrics.latency.labels(label).observe(time.perf_counter() - t0)
-        return response
 
     refusal: dict[int | str, dict[str, Any]] = {
         409: {"model": Failure, "description": "a refusal that is an answer"}
@@ -371,6 +360,8 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
         api_key=api_key,
         max_body=settings.max_body_bytes,
     )
+    # Outside the Guard, so its 401/405/413 are counted too.
+    app.add_middleware(CountRequests, metrics=metrics, routes=frozenset(methods))
     return app
 
 
