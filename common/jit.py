@@ -22,10 +22,12 @@ def _writable(d: Path) -> bool:
 
 
 def _cache_enabled() -> bool:
-    # numba caches next to the source, else in NUMBA_CACHE_DIR; in a container with a read-only
-    # site-packages and no cache folder it would refuse to import the kernels at all, so point it
-    # at a private temporary folder instead, and compile without a cache if even that fails.
-    if getattr(config, "CACHE_DIR", "") or _writable(Path(__file__).parent / "__pycache__"):
+    # numba caches in NUMBA_CACHE_DIR, else next to the source; in a container with a read-only
+    # site-packages (or a NUMBA_CACHE_DIR it cannot write) it would refuse to import the kernels
+    # at all, so point it at a private temporary folder instead, and compile without a cache if
+    # even that fails.
+    configured = getattr(config, "CACHE_DIR", "")
+    if _writable(Path(configured) if configured else Path(__file__).parent / "__pycache__"):
         return True
     fallback = Path(tempfile.gettempdir()) / f"uavfl-numba-{os.getuid()}"
     if _writable(fallback):
