@@ -82,8 +82,13 @@ def shadow_sigma_db(h_ut: float | np.ndarray, los: np.ndarray | bool) -> np.ndar
 
 # Shadow-fading and LoS-state decorrelation distances. TR 36.777 gives none for the aerial rows and
 # points to TR 38.901 for the remaining large-scale parameters; these are TR 38.901 V16.1.0
-# Table 7.5-6 Part-1 (UMa: SF correlation distance 37 m in LoS, 50 m in NLoS) and Table 7.6.3.1-2
-# (spatially consistent LoS state, UMa: d_corr = 50 m).
+# Table 7.5-6 Part-1, UMa, "correlation distance in the horizontal plane" of SF: 37 m in LoS,
+# 50 m in NLoS, and Table 7.6.3.1-2, UMa, row "LOS/NLOS state": 50 m (RMa 60, UMi 50, indoor
+# 10; the row above it, 40/50 m for UMa, is for cluster and ray variables, not the state).
+# Checked on 2026-12-15 against the text of Table 7.6.3.1-2 in TR 38.901 V14.0.0 and against
+# QuaDRiGa's 3GPP_38.901_UMa_LOS/NLOS configs (SF_lambda 37 / 50 m, from V15.0.0 Table 7.5-6):
+# the values agree; tests/common/test_uma_av.py pins them and checks the world's maps
+# decorrelate so.
 SF_DECORRELATION_LOS_M = 37.0
 SF_DECORRELATION_NLOS_M = 50.0
 LOS_STATE_DECORRELATION_M = 50.0

@@ -129,3 +129,48 @@ def test_shadowing_in_the_world_has_the_tr_sigma() -> None:
     )
     x = (largescale.pathloss_db(scn, pts) - mean_db) / uma_av.shadow_sigma_db(100.0, los)
     assert abs(x.mean()) < 0.1 and x.std() == pytest.approx(1.0, abs=0.1)
+
+
+def test_decorrelation_distances_are_the_tr_values() -> None:
+    """TR 38.901 V16.1.0 Table 7.5-6 Part-1 (UMa SF: 37 m LoS, 50 m NLoS) and Table 7.6.3.1-2
+    (UMa LoS/NLoS state: 50 m), which TR 36.777 leaves in force for the aerial rows; the embedded
+    3GPP worlds use them."""
+    assert uma_av.SF_DECORRELATION_LOS_M == 37.0
+    assert uma_av.SF_DECORRELATION_NLOS_M == 50.0
+    assert uma_av.LOS_STATE_DECORRELATION_M == 50.0
+    for name in ("uma-av-18", "city-18"):
+        sh = load_scenario(name).shadowing
+        assert (sh.los_decorrelation_m, sh.nlos_decorrelation_m) == (37.0, 50.0), name
+        assert sh.los_state_decorrelation_m == 50.0, name
+
+
+@pytest.mark.parametrize(("state", "d_corr"), [(True, 37.0), (False, 50.0)])
+def test_world_shadowing_decorrelates_at_the_tr_distance_of_its_state(
+    state: bool, d_corr: float
+) -> None:
+    """The shadowing term of the uma-av-18 world, (PL - PL_state) / sigma_state, correlates as
+    exp(-r / d) with the d of the link's state (37 m in LoS, 50 m in NLoS): at r = 37 m the two
+    laws give 0.37 and 0.48, so a swapped or wrong map is told apart (tolerance 0.05)."""
+    scn = load_scenario("uma-av-18")
+    rng = np.random.default_rng(11)
+    q = rng.uniform(200, 9_800, size=(4000, 2))
+    ang = rng.uniform(0, 2 * np.pi, size=(4000, 1))
+    lag = 37.0
+    q2 = q + lag * np.hstack([np.cos(ang), np.sin(ang)])
+
+    def sf(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        los = largescale.los_state(scn, pts)
+        _, d3 = largescale.distances(scn, pts)
+        mean_db = np.where(
+            los, uma_av.pathloss_los_db(d3, 2.0), uma_av.pathloss_nlos_db(d3, 100.0, 2.0)
+        )
+        return (largescale.pathloss_db(scn, pts) - mean_db) / uma_av.shadow_sigma_db(
+            100.0, los
+        ), los
+
+    x1, los1 = sf(q)
+    x2, los2 = sf(q2)
+    both = (los1 == state) & (los2 == state)
+    assert both.sum() > 3000, both.sum()
+    rho = float(np.mean(x1[both] * x2[both]))
+    assert rho == pytest.approx(math.exp(-lag / d_corr), abs=0.05), rho
