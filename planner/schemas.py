@@ -194,3 +194,37 @@ def min_map_step(width_m: float, length_m: float, max_points: int) -> float:
         if grid_size(width_m, length_m, c) <= max_points:
             return c
     return max(width_m, length_m)
+
+
+# GET /scenario: a city has ~30,000 buildings; beyond this many the tallest are sent.
+MAX_BUILDINGS = 100_000
+_Column = Annotated[list[float], Field(max_length=MAX_BUILDINGS)]
+
+
+class Buildings(BaseModel):
+    """Footprints as columns (one entry per building, metres rounded to 0.1 m): the rectangle
+    [x0, x1] x [y0, y1] of roof height height_m. Empty for a world without buildings."""
+
+    count: int = Field(ge=0, description="buildings in the scenario")
+    sent: int = Field(ge=0, le=MAX_BUILDINGS, description="buildings in this answer (the tallest)")
+    max_height_m: float = Field(ge=0)
+    x0: _Column
+    y0: _Column
+    x1: _Column
+    y1: _Column
+    height_m: _Column
+
+
+class ScenarioResponse(BaseModel):
+    """The served model's scenario as the console draws it."""
+
+    name: str
+    sha256: str
+    known: bool = Field(
+        description="false when the service does not hold this model's scenario (then no "
+        "buildings are known)"
+    )
+    width_m: float
+    length_m: float
+    altitude_m: float | None
+    buildings: Buildings

@@ -35,6 +35,7 @@ from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
 from uavfl.planner.model_store import ModelStore, Served
 from uavfl.planner.rastercache import default_cache_dir
 from uavfl.planner.render import outage_png
+from uavfl.planner.scenario_view import add_scenario_route
 from uavfl.planner.schemas import (
     Failure,
     Health,
@@ -317,6 +318,8 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             },
         )
         return out
+
+    add_scenario_route(app, scn, served, common, secured)
 
     @app.get("/healthz", response_model=Health, responses={503: {"model": Health}})
     def healthz() -> JSONResponse:

@@ -1,4 +1,5 @@
-// uavfl planning console: draws GET /map on a canvas, sends POST /plan, follows GET /model.
+// uavfl planning console: draws GET /map (and the buildings of GET /scenario) on a canvas, sends
+// POST /plan, follows GET /model.
 "use strict";
 
 (() => {
@@ -280,6 +281,7 @@
       ctx.beginPath(); ctx.rect(pr.x, pr.y, pr.w, pr.h); ctx.clip();
       ctx.imageSmoothingEnabled = false;
       ctx.drawImage(img, ax, ay, bx - ax, by - ay);
+      drawBuildings(ctx, pr);
       if (p0 !== null) drawContour(ctx, pr, contourSegments(g, p0));
       ctx.restore();
     }
@@ -405,6 +407,78 @@
     ctx.fillStyle = "#fff"; ctx.font = "bold 10px system-ui, 'DejaVu Sans', sans-serif";
     ctx.textAlign = "center"; ctx.textBaseline = "middle";
     ctx.fillText(label, px, py + 0.5);
+  }
+
+  // ---------- buildings of the served model's scenario (GET /scenario) ----------
+  // Fetched once per scenario (sha256 from GET /model), drawn over the outage colours and under
+  // the contour and the path; a world without buildings draws none and hides the legend entry.
+  const BUILDING_RGB = "20, 20, 20";
+  const BUILDING_ALPHA = [0.3, 0.45, 0.6, 0.75]; // by height quarter of the tallest: darker = taller
+  const bld = { sha: null, cols: null, count: 0, sent: 0, maxH: 0, layer: null, layerKey: "" };
+
+  async function loadBuildings(sha) {
+    if (sha && sha === bld.sha) return;
+    let j = null;
+    try {
+      const resp = await api("scenario");
+      if (!resp.ok) throw new Error(`GET /scenario answered HTTP ${resp.status}`);
+      j = await resp.json();
+    } catch (err) { // the map still works without the buildings layer: say so in the legend
+      console.warn(`buildings not loaded: ${err.message ?? err}`);
+    }
+    const b = j?.buildings;
+    bld.sha = j ? sha : null;
+    bld.count = b?.count ?? 0; bld.sent = b?.sent ?? 0; bld.maxH = b?.max_height_m ?? 0;
+    bld.cols = bld.sent ? ["x0", "y0", "x1", "y1", "height_m"].map((k) => Float64Array.from(b[k])) : null;
+    bld.layer = null;
+    updateBuildingsLegend(j !== null);
+  }
+
+  function buildingsShown() { return Boolean(bld.cols) && $("show-buildings")?.checked !== false; }
+
+  function updateBuildingsLegend(loaded) {
+    const box = $("buildings-legend");
+    if (!box) return;
+    box.hidden = !bld.count;
+    const n = bld.count.toLocaleString("en-US");
+    const tall = `up to ${Math.round(bld.maxH)} m, darker = taller`;
+    $("buildings-count").textContent = !loaded ? "(unavailable)"
+      : bld.sent < bld.count ? `(${n}, the tallest ${bld.sent.toLocaleString("en-US")} shown; ${tall})`
+        : `(${n}; ${tall})`;
+  }
+
+  // One offscreen layer per plot size (device pixels): 30,000 rectangles are drawn once, not on
+  // every redraw (P0 slider, clicks).
+  function buildingsLayer(pr, dpr) {
+    const w = Math.max(1, Math.round(pr.w * dpr)), h = Math.max(1, Math.round(pr.h * dpr));
+    const a = area();
+    const key = `${bld.sha}|${w}|${h}|${a.w}|${a.l}`;
+    if (bld.layer && bld.layerKey === key) return bld.layer;
+    const off = document.createElement("canvas");
+    off.width = w; off.height = h;
+    const ctx = off.getContext("2d");
+    const [x0, y0, x1, y1, hh] = bld.cols;
+    const top = bld.maxH > 0 ? bld.maxH : 1;
+    BUILDING_ALPHA.forEach((alpha, q) => {
+      ctx.beginPath();
+      for (let k = 0; k < bld.sent; k++) {
+        const cls = Math.min(BUILDING_ALPHA.length - 1, Math.floor((hh[k] / top) * BUILDING_ALPHA.length));
+        if (cls !== q) continue;
+        const px = (x0[k] / a.w) * w, py = (1 - y1[k] / a.l) * h;
+        ctx.rect(px, py, Math.max(1, ((x1[k] - x0[k]) / a.w) * w), Math.max(1, ((y1[k] - y0[k]) / a.l) * h));
+      }
+      ctx.fillStyle = `rgba(${BUILDING_RGB}, ${alpha})`;
+      ctx.fill();
+    });
+    bld.layer = off; bld.layerKey = key;
+    return off;
+  }
+
+  function drawBuildings(ctx, pr) {
+    const shown = buildingsShown();
+    el.canvas.dataset.buildings = shown ? String(bld.sent) : "0";
+    if (!shown) return;
+    ctx.drawImage(buildingsLayer(pr, window.devicePixelRatio || 1), pr.x, pr.y, pr.w, pr.h);
   }
 
   // ---------- coordinates typed by the operator ----------
@@ -631,6 +705,7 @@
       const meta = await resp.json();
       if (meta.version !== state.modelVersion || !state.grid) {
         await loadMap();
+        await loadBuildings(meta.scenario_sha256);
         state.modelVersion = meta.version;
         el.version.textContent = meta.version ?? "?";
         el.round.textContent = String(meta.round ?? "?");
@@ -708,6 +783,7 @@
     if (p !== null) setP0(p, el.p0);
   });
 
+  $("show-buildings")?.addEventListener("change", () => draw());
   el.form.addEventListener("submit", (ev) => { ev.preventDefault(); plan(); });
   el.useP0.addEventListener("click", () => {
     if (state.suggestedP0 === null) return;

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -12,6 +20,67 @@ import pytest
 
 PATH_RGB = (255, 45, 85)  # PATH_COLOUR in planner/static/app.js
 WAIT_S = 30.0  # upper bound for any single wait in the page
+REPO = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+INSTALL = REPO / "scripts" / "install-browser.sh"
+CHROME_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+]
+
+
+def browser_ready() -> bool:
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return False
+    return CHROMIUM.is_file() and CHROMEDRIVER.is_file()
+
+
+def ensure_browser() -> None:
+    """Install chromium, chromedriver and selenium if missing; skip only if that fails."""
+    if browser_ready():
+        return
+    try:
+        proc = subprocess.run(
+            ["bash", str(INSTALL), sys.executable],
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        out = (proc.stdout + proc.stderr)[-1500:]
+    except (OSError, subprocess.TimeoutExpired) as err:
+        out = repr(err)
+    if not browser_ready():
+        pytest.skip(f"chromium could not be installed by {INSTALL.name}: {out}")
+
+
+@contextlib.contextmanager
+def chromium_driver() -> Iterator[Any]:
+    """Headless Chromium (1280x800, performance and console logs kept), quit afterwards."""
+    os.environ["SE_OFFLINE"] = "true"  # Selenium Manager must never try to fetch a driver
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service as DriverService
+
+    profile = tempfile.mkdtemp(prefix="uavfl-chromium-")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = str(CHROMIUM)
+    for flag in [*CHROME_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,800"]:
+        opts.add_argument(flag)
+    opts.set_capability("goog:loggingPrefs", {"performance": "ALL", "browser": "ALL"})
+    driver = webdriver.Chrome(options=opts, service=DriverService(str(CHROMEDRIVER)))
+    try:
+        driver.set_script_timeout(30)
+        yield driver
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
 
 
 def grid_arrays(j: dict[str, Any]) -> dict[str, Any]:

@@ -164,3 +164,20 @@ RAW_PLAN: list[tuple[str, str]] = [
     ("[1, 2]", ""),
     ("", ""),
 ]
+
+
+# ---------------------------------------------------------------- models of other worlds
+
+
+def untrained_model(path: Path, scenario: str, round_: int = 1, seed: int = 0) -> Path:
+    """A model file of `scenario` with freshly initialised weights: what the console and the API
+    need of a model of another world (its scenario name and sha256), without a training run."""
+    from uavfl.common.model import ModelSpec, build_model, get_weights
+    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.common.scenario import load_scenario
+
+    scn = load_scenario(scenario)
+    spec = ModelSpec(width_m=scn.width_m, length_m=scn.length_m)
+    meta = ModelMeta(round=round_, scenario_name=scn.name, scenario_sha256=scn.sha256, spec=spec)
+    save_model(path, get_weights(build_model(spec, init_seed=seed)), meta)
+    return path

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shutil
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -21,6 +17,8 @@ import pytest
 
 from tests.planner.browsertest_support import (
     Browser,
+    chromium_driver,
+    ensure_browser,
     feasible_pair,
     grid_arrays,
     infeasible_pair,
@@ -30,49 +28,12 @@ from tests.planner.browsertest_support import (
 )
 from tests.planner.plannertest_support import TrainedModels, run_server
 
-REPO = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
-INSTALL = REPO / "scripts" / "install-browser.sh"
-CHROME_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-]
-
-
 # ---------------------------------------------------------------- browser availability
-
-
-def _browser_ready() -> bool:
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        return False
-    return CHROMIUM.is_file() and CHROMEDRIVER.is_file()
 
 
 @pytest.fixture(scope="module")
 def browser_installed() -> None:
-    """Install chromium, chromedriver and selenium if missing; skip only if that fails."""
-    if _browser_ready():
-        return
-    try:
-        proc = subprocess.run(
-            ["bash", str(INSTALL), sys.executable],
-            capture_output=True,
-            text=True,
-            timeout=900,
-            check=False,
-        )
-        out = (proc.stdout + proc.stderr)[-1500:]
-    except (OSError, subprocess.TimeoutExpired) as err:
-        out = repr(err)
-    if not _browser_ready():
-        pytest.skip(f"chromium could not be installed by {INSTALL.name}: {out}")
+    ensure_browser()
 
 
 # ---------------------------------------------------------------- the real service
@@ -104,23 +65,8 @@ def grid(service: Service) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def browser(browser_installed: None, service: Service) -> Iterator[Browser]:
-    os.environ["SE_OFFLINE"] = "true"  # Selenium Manager must never try to fetch a driver
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service as DriverService
-
-    profile = tempfile.mkdtemp(prefix="uavfl-chromium-")
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = str(CHROMIUM)
-    for flag in [*CHROME_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,800"]:
-        opts.add_argument(flag)
-    opts.set_capability("goog:loggingPrefs", {"performance": "ALL", "browser": "ALL"})
-    driver = webdriver.Chrome(options=opts, service=DriverService(str(CHROMEDRIVER)))
-    try:
-        driver.set_script_timeout(30)
+    with chromium_driver() as driver:
         yield Browser(driver, service.base)
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 @pytest.fixture
