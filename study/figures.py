@@ -167,3 +167,95 @@ def save_path_vs_truth(
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _buildings_axes(ax: plt.Axes, buildings: np.ndarray, window: tuple[float, ...]) -> None:
+    """Footprints inside window (x0, y0, x1, y1 in m), grey by height (darker = taller)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    x0, y0, x1, y1 = window
+    b = np.asarray(buildings, dtype=np.float64).reshape(-1, 5)
+    b = b[(b[:, 2] > x0) & (b[:, 0] < x1) & (b[:, 3] > y0) & (b[:, 1] < y1)]
+    if not len(b):
+        return
+    rects = [Rectangle((r[0] / KM, r[1] / KM), (r[2] - r[0]) / KM, (r[3] - r[1]) / KM) for r in b]
+    top = max(float(b[:, 4].max()), 1.0)
+    shade = plt.get_cmap("Greys")(0.35 + 0.6 * b[:, 4] / top)
+    shade[:, 3] = 0.8
+    ax.add_collection(PatchCollection(rects, facecolor=shade, edgecolor="none", zorder=3))
+
+
+def save_truth_vs_learned_with_path(
+    path: Path,
+    scn: Scenario,
+    truth: np.ndarray,
+    learned: np.ndarray,
+    waypoints: np.ndarray,
+    true_outage: np.ndarray,
+    p0: float,
+    buildings: np.ndarray,
+    window: tuple[float, float, float, float],
+    window_truth: np.ndarray,
+    title: str = "",
+) -> Path:
+    """The true outage map beside the learned one (same colours), with the path planned on the
+    learned map at P0 and its waypoints whose TRUE outage exceeds P0; a third panel zooms into
+    `window` (x0, y0, x1, y1 in m, outlined on the maps) with the buildings over the fine true
+    outage there (window_truth, cell-centred over the window)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(1, 3, figsize=(16.5, 5.4), dpi=80)
+    w = np.asarray(waypoints, dtype=np.float64) / KM
+    bad = np.asarray(true_outage) > p0
+    kw = dict(origin="lower", vmin=0.0, vmax=1.0, cmap="viridis_r", interpolation="nearest")
+    x0, y0, x1, y1 = window
+    for ax, grid, name in ((axes[0], truth, "true outage (Monte Carlo)"), (axes[1], learned, "")):
+        im = ax.imshow(grid, extent=_extent(scn), **kw)
+        ax.add_patch(
+            Rectangle(
+                (x0 / KM, y0 / KM),
+                (x1 - x0) / KM,
+                (y1 - y0) / KM,
+                fill=False,
+                ec="white",
+                lw=1.4,
+                zorder=4,
+            )
+        )
+        _gbs(ax, scn)
+        ax.set_title(name or "learned outage (federated model)")
+        _finish(ax)
+    axes[2].imshow(window_truth, extent=(x0 / KM, x1 / KM, y0 / KM, y1 / KM), **kw)
+    _buildings_axes(axes[2], buildings, window)
+    axes[2].set_xlim(x0 / KM, x1 / KM)
+    axes[2].set_ylim(y0 / KM, y1 / KM)
+    axes[2].set_title("white box: buildings over the true outage")
+    _finish(axes[2])
+    for ax in axes:
+        ax.plot(w[:, 0], w[:, 1], "-", c="red", lw=1.6, zorder=6)
+        ax.plot(w[bad, 0], w[bad, 1], "o", c="orange", mec="black", mew=0.4, ms=3.5, zorder=7)
+        ax.plot(*w[0], "o", c="white", mec="red", ms=7, zorder=8)
+        ax.plot(*w[-1], "*", c="white", mec="red", ms=12, zorder=8)
+    handles = [
+        Line2D([], [], c="red", lw=1.6, label=f"path planned on the learned map, P0 = {p0:g}"),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            c="orange",
+            mec="black",
+            ms=5,
+            label="waypoint with true outage > P0",
+        ),
+        Line2D([], [], ls="", marker="s", c="0.45", ms=5, label="building (darker = taller)"),
+    ]
+    axes[2].legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85)
+    fig.colorbar(im, ax=axes, label="outage probability", shrink=0.85, pad=0.02)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
