@@ -31,21 +31,24 @@ TRAIN = [
 ]
 
 
-def candidate_pairs(planner, learned, xs, ys, p0, rng, min_m):  # type: ignore[no-untyped-def]
-    """Of 400 random pairs of well-covered cells (learned outage <= p0 - 0.1) at least min_m
-    apart: those the learned map joins below p0 - 0.02 (room for a verified corridor) while
-    their straight segment is not connected, farthest first."""
+def candidate_pairs(planner, learned, xs, ys, p0, rng, min_m, want=10):  # type: ignore[no-untyped-def]
+    """Up to `want` of 400 random pairs of well-covered cells (learned outage <= p0 - 0.1) at
+    least min_m apart that the learned map joins below p0 - 0.02 (room for a verified corridor)
+    while their straight segment is not connected, farthest first."""
     cells = np.argwhere(learned <= p0 - 0.1)
-    found = []
+    found: list[tuple[tuple[float, float], tuple[float, float]]] = []
     for _ in range(400):
+        if len(found) >= want:
+            break
         a, b = cells[rng.choice(len(cells), size=2, replace=False)]
         s = (float(xs[a[1]]), float(ys[a[0]]))
         g = (float(xs[b[1]]), float(ys[b[0]]))
-        if math.dist(s, g) < min_m or planner.straight(s, g, p0) is not None:
+        if math.dist(s, g) < min_m:
             continue
-        need = planner.min_feasible_p0(s, g)
-        if need is not None and need <= p0 - 0.02:
-            found.append((s, g))
+        need = planner.min_feasible_p0(s, g)  # cheap (the raster): before the exact check
+        if need is None or need > p0 - 0.02 or planner.straight(s, g, p0) is not None:
+            continue
+        found.append((s, g))
     return sorted(found, key=lambda sg: -math.dist(*sg))
 
 

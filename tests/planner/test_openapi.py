@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tests.planner.plannertest_support import REPO, TrainedModels, run_server
 
-EXAMPLES = 15  # per operation and phase: ~200 cases over the 6 operations
+EXAMPLES = 15  # per operation and phase, over the 7 operations
 
 
 def test_schemathesis_finds_nothing(trained: TrainedModels, tmp_path: Path) -> None:
