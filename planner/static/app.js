@@ -413,7 +413,7 @@
   // Fetched once per scenario (sha256 from GET /model), drawn over the outage colours and under
   // the contour and the path; a world without buildings draws none and hides the legend entry.
   const BUILDING_RGB = "20, 20, 20";
-  const BUILDING_ALPHA = [0.3, 0.45, 0.6, 0.75]; // by height quarter of the tallest: darker = taller
+  const BUILDING_ALPHA = [0.2, 0.3, 0.4, 0.5]; // by height quarter of the tallest: darker = taller
   const bld = { sha: null, cols: null, count: 0, sent: 0, maxH: 0, layer: null, layerKey: "" };
 
   async function loadBuildings(sha) {

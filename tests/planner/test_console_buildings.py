@@ -84,14 +84,14 @@ def test_a_city_model_draws_every_building(driver: Any, tmp_path: Path) -> None:
     # edges, so between that and about twice it of the pixels are darkened, the rest untouched.
     assert 0.25 < darker.mean() < 0.75, darker.mean()
     assert np.all(lum_on <= lum_off + 1)  # the layer only darkens
-    # The centre pixel of each of the tallest buildings (90 m: the darkest class, alpha 0.75)
-    # is mostly the building's colour: at least 60% of the way from the map to it.
+    # The centre pixel of each of the tallest buildings (90 m: the darkest class, alpha 0.5)
+    # is half-way from the map's colour to the buildings' (20, 20, 20): at least 40% of the way.
     tall = b[b[:, 4] >= 90.0]
     col, row = _to_pixel(page, (tall[:, 0] + tall[:, 2]) / 2, (tall[:, 1] + tall[:, 3]) / 2)
     inside = (col >= 0) & (row >= 0) & (col < on.shape[1]) & (row < on.shape[0])
     col, row = col[inside], row[inside]
     frac = (lum_off[row, col] - lum_on[row, col]) / np.maximum(lum_off[row, col] - 20.0, 1.0)
-    assert len(frac) > 1000 and np.mean(frac > 0.6) > 0.9, np.percentile(frac, [5, 50, 95])
+    assert len(frac) > 1000 and np.mean(frac > 0.4) > 0.9, np.percentile(frac, [5, 50, 95])
 
 
 def test_a_paper_model_draws_no_buildings(driver: Any, tmp_path: Path) -> None:
