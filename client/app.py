@@ -19,6 +19,7 @@ import numpy as np
 from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
+from uavfl.common.evalsums import SUMS_KEY
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 
 _IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds go
@@ -59,6 +60,7 @@ def _train_in_process(
         rc.train,
         rc.measurements_per_round,
         None if server_round is None else int(server_round),
+        rc.holdout_every,
     )
     _remember(data_dir, uav)
     header = {
@@ -68,6 +70,29 @@ def _train_in_process(
         "new_measurements": res.new_measurements,
     }
     return header, res.weights
+
+
+def _evaluate_in_process(
+    context: Context, cfg: dict[str, Any], weights: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], np.ndarray]:
+    """The worker's `evaluate` op in this actor; reads the held-out log without opening the UAV.
+
+    Read-only on purpose: the simulation runtime may run this UAV's next training round in
+    another actor at the same time, and the rows of the evaluated round are committed already.
+    """
+    from uavfl.client.holdout import evaluate_request
+    from uavfl.common.runconfig import RunSettings
+
+    rs = RunSettings.from_mapping(context.run_config)
+    uav_id = int(context.node_config["partition-id"])
+    data_dir = Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
+    if "trainer" not in _WARM:
+        from uavfl.client.trainer import Trainer
+
+        _WARM["trainer"] = Trainer()
+        _WARM["uavs"] = OrderedDict()
+    header, sums = evaluate_request(_WARM["trainer"], data_dir, cfg, weights)
+    return {"uav_id": uav_id, **header}, sums
 
 
 def _stamp(data_dir: Path) -> tuple[int, int] | None:
@@ -101,19 +126,25 @@ def _remember(data_dir: Path, uav: Any) -> None:
         cache.popitem(last=False)
 
 
+def _weights_of(msg: Message) -> dict[str, np.ndarray]:
+    """The packed global weights of a train or evaluate message."""
+    arrays = msg.content.array_records["arrays"]
+    layout = msg.content["config"].get(LAYOUT_KEY)
+    if layout is None or FLAT_KEY not in arrays:
+        raise ValueError(
+            f"{msg.metadata.message_type} message without packed weights ('{FLAT_KEY}' + "
+            f"'{LAYOUT_KEY}'): the ServerApp and this UAV run different uavfl versions"
+        )
+    return unpack(arrays[FLAT_KEY].numpy(), str(layout))
+
+
 @app.train()
 def train(msg: Message, context: Context) -> Message:
     """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
     called_at = time.time()
-    arrays = msg.content.array_records["arrays"]
+    weights = _weights_of(msg)
     cfg = dict(msg.content["config"])
-    layout = cfg.pop(LAYOUT_KEY, None)
-    if layout is None or FLAT_KEY not in arrays:
-        raise ValueError(
-            f"train message without packed weights ('{FLAT_KEY}' + '{LAYOUT_KEY}'): the "
-            "ServerApp and this UAV run different uavfl versions"
-        )
-    weights = unpack(arrays[FLAT_KEY].numpy(), str(layout))
+    cfg.pop(LAYOUT_KEY, None)
     data_dir = context.node_config.get("data-dir")
     if data_dir:
         from uavfl.client import wire
@@ -136,3 +167,31 @@ def train(msg: Message, context: Context) -> Message:
     flat, _layout = pack({k: new_weights[k] for k in weights})  # same order as received
     out = ArrayRecord({FLAT_KEY: Array(flat)})
     return Message(RecordDict({"arrays": out, "metrics": metrics}), reply_to=msg)
+
+
+@app.evaluate()
+def evaluate(msg: Message, context: Context) -> Message:
+    """The global model on this UAV's held-out rows: replies sums only (client/holdout.py)."""
+    called_at = time.time()
+    weights = _weights_of(msg)
+    cfg = dict(msg.content["config"])
+    cfg.pop(LAYOUT_KEY, None)
+    data_dir = context.node_config.get("data-dir")
+    if data_dir:
+        from uavfl.client import wire
+
+        header, out = wire.call(str(data_dir), {"op": "evaluate", "config": cfg}, weights)
+        sums = out[SUMS_KEY]
+    else:
+        header, sums = _evaluate_in_process(context, cfg, weights)
+    metrics = MetricRecord(
+        {
+            "uav-id": int(header["uav_id"]),
+            "holdout-count": int(header["count"]),
+            "holdout-sq-err": float(header["sq_err"]),
+            "t-evaluate-called": called_at,
+            "t-evaluate-done": time.time(),
+        }
+    )
+    arrays = ArrayRecord({SUMS_KEY: Array(np.ascontiguousarray(sums, dtype=np.float64))})
+    return Message(RecordDict({"arrays": arrays, "metrics": metrics}), reply_to=msg)

@@ -107,3 +107,27 @@ class DataLog:
             self._put(rows)
         self.state = {**self.state, **extra_state, "count": self._n}
         atomic_write_bytes(self.state_path, json.dumps(self.state).encode())
+
+
+def read_committed(folder: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """(positions (n, 2) float32, labels (n,) int64, state) of a log's committed rows, read only.
+
+    Unlike opening a DataLog, this never truncates an uncommitted tail: another process may be
+    appending to the log right now (the simulation runtime can run one UAV's evaluate and its
+    next round's training at once). A folder without a log reads as empty.
+    """
+    path = Path(folder)
+    try:
+        state = json.loads((path / "state.json").read_text())
+    except FileNotFoundError:
+        return np.empty((0, 2), np.float32), np.empty(0, np.int64), {}
+    except (OSError, json.JSONDecodeError) as err:
+        raise DataLogError(f"{path / 'state.json'}: unreadable ({err})") from err
+    count = int(state.get("count", 0))
+    raw = np.fromfile(path / "measurements.bin", dtype=_ROW, count=count) if count else None
+    if raw is None:
+        return np.empty((0, 2), np.float32), np.empty(0, np.int64), state
+    if len(raw) < count:
+        raise DataLogError(f"{path / 'measurements.bin'}: {len(raw)} rows, {count} committed")
+    xy = np.column_stack([raw["x"], raw["y"]]).astype(np.float32)
+    return xy, raw["label"].astype(np.int64), state

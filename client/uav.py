@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from uavfl.client.dataset import DataLog
+from uavfl.client.holdout import Holdout
 from uavfl.common.channel import sample_labels
 from uavfl.common.flight import Flight
 from uavfl.common.scenario import Scenario
@@ -40,6 +41,7 @@ class UAV:
     ) -> None:
         self.scn = scn
         self.uav_id = uav_id
+        self.seed = seed
         identity = {
             "uav_id": uav_id,
             "num_uavs": num_uavs,
@@ -47,6 +49,8 @@ class UAV:
             "scenario_sha256": scn.sha256,
         }
         self.log = DataLog(data_dir, identity)
+        self._identity = identity
+        self._holdout: Holdout | None = None
         st = self.log.state
         if "flight" in st:
             self.flight = Flight.from_state(scn, st["flight"])
@@ -69,12 +73,27 @@ class UAV:
             self._trainer = Trainer()
         return self._trainer
 
-    def measure(self, n: int, server_round: int | None = None) -> int:
+    @property
+    def holdout(self) -> Holdout:
+        """The held-out log (client/holdout.py), opened on first use."""
+        if self._holdout is None:
+            self._holdout = Holdout(
+                self.scn, self.log.folder, self._identity, self.seed, self.uav_id
+            )
+        return self._holdout
+
+    def measure(self, n: int, server_round: int | None = None, holdout_every: int = 0) -> int:
         """Fly n more measurement steps and append them to the log.
 
         With `server_round`, measuring is idempotent per round: a round that is sent again
         (the federation resumed after a crash mid-round) reuses the measurements this UAV
         already committed for it, so no row is lost or duplicated.
+
+        With `holdout_every` = k > 0, every k-th position of the flight is also reported a
+        second time into the held-out log (client/holdout.py). The training rows and their
+        fading stream are the same as with k = 0. The held-out rows are committed first: a
+        crash between the two commits replays the round's flight (its state is committed with
+        the training rows), and the held-out log skips the round it already holds.
         """
         if n <= 0:
             return 0
@@ -82,6 +101,8 @@ class UAV:
             return 0
         xy = self.flight.fly(n)
         labels = sample_labels(self.scn, xy, self.fading)
+        if holdout_every > 0:
+            self.holdout.record(xy, len(self.log), holdout_every, server_round)
         extra = self._rng_state()
         if server_round is not None:
             extra["measured_round"] = server_round
@@ -102,13 +123,14 @@ class UAV:
         cfg: TrainConfig,
         new_measurements: int,
         server_round: int | None = None,
+        holdout_every: int = 0,
     ) -> RoundResult:
         """Algorithm 1, UAV side: collect new data, set theta, run H steps on F_u.
 
         The cost is O(new measurements + H x batch): the log is appended in place and the
         trainer draws its mini-batches from views of it.
         """
-        added = self.measure(new_measurements, server_round)
+        added = self.measure(new_measurements, server_round, holdout_every)
         if len(self.log) == 0:
             raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
         new_w, loss = self.trainer.train(

@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 
 from uavfl.client import wire
+from uavfl.client.holdout import evaluate_request
 from uavfl.client.uav import UAV
+from uavfl.common.evalsums import SUMS_KEY
 from uavfl.common.scenario import Scenario
 
 log = logging.getLogger("uavfl.worker")
@@ -24,7 +26,7 @@ WARM_UP_TIMEOUT_S = 300.0
 def handle(
     uav: UAV, header: dict[str, Any], arrays: dict[str, np.ndarray], keep_updates: bool = False
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Serve one request: `ping` or `train`."""
+    """Serve one request: `ping`, `train` or `evaluate` (held-out sums of a global model)."""
     op = header.get("op")
     if op == "ping":
         return {"ok": True, "uav_id": uav.uav_id, "num_examples": len(uav.log)}, {}
@@ -39,6 +41,7 @@ def handle(
             rc.train,
             rc.measurements_per_round,
             None if server_round is None else int(server_round),
+            rc.holdout_every,
         )
         reply = {
             "ok": True,
@@ -50,6 +53,9 @@ def handle(
         if keep_updates:  # audit trail: exactly what this UAV sent, with its m_u
             _save_update(uav, int(header["config"].get("server-round", 0)), res.weights, reply)
         return reply, res.weights
+    if op == "evaluate":
+        header_out, sums = evaluate_request(uav.trainer, uav.log.folder, header["config"], arrays)
+        return {"ok": True, "uav_id": uav.uav_id, **header_out}, {SUMS_KEY: sums}
     return {"ok": False, "error": f"unknown op {op!r}"}, {}
 
 

@@ -80,6 +80,9 @@ class RunSettings:
     eval_draws: int = _D["eval-draws"]
     round_timeout: float = _D["round-timeout"]
     node_wait_timeout: float = _D["node-wait-timeout"]
+    holdout_every: int = _D["holdout-every"]
+    calibration_cell: float = _D["calibration-cell"]
+    calibration_bandwidth: float = _D["calibration-bandwidth"]
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -101,6 +104,15 @@ class RunSettings:
         need(self.save_every >= 1, "save-every must be >= 1")
         need(self.eval_grid >= 2 and self.eval_draws >= 10, "eval-grid >= 2, eval-draws >= 10")
         need(self.round_timeout > 0 and self.node_wait_timeout > 0, "timeouts must be > 0")
+        need(self.holdout_every >= 0, "holdout-every must be >= 0 (0: no held-out data)")
+        need(
+            math.isfinite(self.calibration_cell) and self.calibration_cell > 0,
+            "calibration-cell must be > 0",
+        )
+        need(
+            math.isfinite(self.calibration_bandwidth) and self.calibration_bandwidth > 0,
+            "calibration-bandwidth must be > 0",
+        )
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any]) -> RunSettings:
@@ -130,11 +142,16 @@ class RunSettings:
 
 @dataclass(frozen=True)
 class RoundConfig:
-    """What a UAV needs for one round: model spec, local training, new measurements."""
+    """What a UAV needs for one round: model spec, local training, new measurements.
+
+    `holdout_every` = k: every k-th new measurement position is also reported a second time
+    into the UAV's held-out log (client/holdout.py); 0: none.
+    """
 
     spec: ModelSpec
     train: TrainConfig
     measurements_per_round: int
+    holdout_every: int = 0
 
     @classmethod
     def build(
@@ -155,12 +172,13 @@ class RoundConfig:
             optimizer=rs.optimizer,
             momentum=rs.momentum,
         )
-        return cls(spec, train, rs.measurements_per_round)
+        return cls(spec, train, rs.measurements_per_round, rs.holdout_every)
 
     def to_mapping(self) -> dict[str, Any]:
         out: dict[str, Any] = {f"spec.{k}": v for k, v in self.spec.to_dict().items()}
         out.update({f"train.{k}": v for k, v in asdict(self.train).items()})
         out["measurements-per-round"] = self.measurements_per_round
+        out["holdout-every"] = self.holdout_every
         return out
 
     @classmethod
@@ -168,7 +186,10 @@ class RoundConfig:
         spec_kw = {k[5:]: v for k, v in cfg.items() if k.startswith("spec.")}
         train_kw = {k[6:]: v for k, v in cfg.items() if k.startswith("train.")}
         return cls(
-            ModelSpec(**spec_kw), TrainConfig(**train_kw), int(cfg["measurements-per-round"])
+            ModelSpec(**spec_kw),
+            TrainConfig(**train_kw),
+            int(cfg["measurements-per-round"]),
+            int(cfg.get("holdout-every", 0)),  # a server without held-out data sends none
         )
 
 
@@ -219,6 +240,20 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("eval-draws", "--eval-draws", "Monte Carlo draws per ground-truth point", "N"),
     Option("round-timeout", "--round-timeout", "seconds to wait for the UAVs per round", "S"),
     Option("node-wait-timeout", "--node-wait-timeout", "seconds to wait for the UAVs to join", "S"),
+    Option(
+        "holdout-every",
+        "--holdout-every",
+        "every k-th measurement position is also reported a second time, held out for the "
+        "calibrated bound (0: none, the paper)",
+        "K",
+    ),
+    Option("calibration-cell", "--calibration-cell", "calibration anchor grid cell (m)", "M"),
+    Option(
+        "calibration-bandwidth",
+        "--calibration-bandwidth",
+        "kernel bandwidth of the calibration sums (m)",
+        "M",
+    ),
 )
 APP_CONFIG_TABLE = ("tool", "flwr", "app", "config")
 

@@ -3,13 +3,17 @@
 The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled
 every 50-500 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s
 between pulls; aggregation is Flower's own FedAvg.aggregate_train (weighted by the
-"num-examples" metric). Weights travel as one flat vector (common/packing.py).
+"num-examples" metric). Weights travel as one flat vector (common/packing.py). After each
+aggregation an evaluate step on the UAVs' held-out measurements gives the round's model its
+calibrated bound (server/calibrate.py).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
@@ -17,14 +21,17 @@ from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAvg
 
-from uavfl.common.errors import RoundFailed
+from uavfl.common.calibration import AnchorGrid
+from uavfl.common.errors import ModelFileError, RoundFailed
 from uavfl.common.model import build_model, get_weights
 from uavfl.common.modelfile import ModelMeta
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import load_scenario
+from uavfl.server.calibrate import combine, evaluate_messages
 from uavfl.server.evaluate import Evaluator
 from uavfl.server.output import OutputFolder
+from uavfl.server.reliability import write_reliability
 
 log = logging.getLogger("uavfl.server")
 # Reply polling backs off from 50 ms to 0.5 s while nothing arrives: every pull is work for the
@@ -52,6 +59,72 @@ def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> lis
         time.sleep(0.2)
 
 
+@dataclass
+class Batch:
+    """Messages of one kind for one round, and the replies that came back in time."""
+
+    messages: list[Message]
+    timeout: float
+    on_done: Callable[[Batch], None] | None = None
+    replies: list[Message] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)  # seconds after the push
+    pending: dict[str, int] = field(default_factory=dict)  # message id -> node id
+    pushed_at: float = 0.0  # monotonic
+    done_at: float = 0.0
+    done: bool = False
+
+
+def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
+    """Push every batch's messages at once, in order, and collect each batch's replies in time.
+
+    A SuperNode pulls its messages one at a time in the order they were pushed, and pulls the
+    next one right after replying (it sleeps 3 s only when it found none): a round's evaluate
+    messages pushed just before the next round's train messages cost no extra wait.
+
+    A batch is done when every node has answered, at its timeout, or when only nodes that
+    missed the previous round (`suspects`, e.g. a UAV whose process died but whose heartbeat
+    has not expired on the SuperLink yet) are left: those still get the message, but the batch
+    does not wait the full timeout for them again. `on_done` is called as soon as its batch is
+    done (the others may still be running).
+    """
+    msgs = [m for b in batches for m in b.messages]
+    ids = list(grid.push_messages(msgs)) if msgs else []
+    t0 = time.monotonic()
+    owner: dict[str, Batch] = {}
+    it = iter(ids)
+    for b in batches:
+        b.pushed_at = t0
+        for m in b.messages:
+            mid = next(it)
+            if mid:
+                b.pending[mid] = m.metadata.dst_node_id
+                owner[mid] = b
+    poll = POLL_MIN_S
+    while True:
+        now = time.monotonic()
+        for b in batches:
+            if b.done:
+                continue
+            vague = set(b.pending.values()) <= suspects and b.replies
+            if not b.pending or now >= b.pushed_at + b.timeout or vague:
+                b.done, b.done_at = True, now
+                if b.on_done is not None:
+                    b.on_done(b)
+        waiting = [mid for b in batches if not b.done for mid in b.pending]
+        if not waiting:
+            return
+        poll = min(POLL_MAX_S, poll * 1.5)
+        for reply in grid.pull_messages(waiting):
+            b = owner[reply.metadata.reply_to_message_id]
+            b.replies.append(reply)
+            b.arrivals.append(time.monotonic() - t0)
+            b.pending.pop(reply.metadata.reply_to_message_id, None)
+            poll = POLL_MIN_S  # replies come in bursts: look again soon
+        if any(not b.pending for b in batches if not b.done):
+            continue
+        time.sleep(poll)
+
+
 def run_round(
     grid: Grid,
     messages: list[Message],
@@ -60,45 +133,46 @@ def run_round(
     suspects: set[int],
     arrivals: list[float],
 ) -> list[Message]:
-    """Send the round's train messages (one per sampled node) and collect the replies in time.
+    """Send one round's train messages (one per sampled node) and collect the replies in time."""
+    batch = Batch(_typed(messages, MessageType.TRAIN, server_round), timeout)
+    exchange(grid, [batch], suspects)
+    arrivals.extend(batch.arrivals)
+    return batch.replies
 
-    Nodes that missed the previous round (`suspects`, e.g. a UAV whose process died but whose
-    heartbeat has not expired on the SuperLink yet) still get the message, but the round does
-    not wait the full timeout for them again: it ends once every other node has answered.
-    """
-    msgs = [
+
+def _typed(messages: list[Message], kind: str, server_round: int) -> list[Message]:
+    return [
         Message(
             content=m.content,
             dst_node_id=m.metadata.dst_node_id,
-            message_type=MessageType.TRAIN,
+            message_type=kind,
             group_id=str(server_round),
         )
         for m in messages
     ]
-    nodes = [m.metadata.dst_node_id for m in msgs]
-    ids = list(grid.push_messages(msgs))
-    pending = {mid: n for mid, n in zip(ids, nodes, strict=True) if mid}
-    replies: list[Message] = []
-    t0 = time.monotonic()
-    deadline = t0 + timeout
-    poll = POLL_MIN_S
-    while pending and time.monotonic() < deadline:
-        poll = min(POLL_MAX_S, poll * 1.5)
-        for reply in grid.pull_messages(list(pending)):
-            replies.append(reply)
-            arrivals.append(time.monotonic() - t0)
-            pending.pop(reply.metadata.reply_to_message_id, None)
-            poll = POLL_MIN_S  # replies come in bursts: look again soon
-        if pending and set(pending.values()) <= suspects and replies:
-            break
-        if pending:
-            time.sleep(poll)
-    return replies
+
+
+@dataclass
+class _Aggregated:
+    """A round aggregated; its model file and metrics row wait for its evaluate replies."""
+
+    round: int
+    weights: dict[str, np.ndarray]
+    row: dict[str, Any]
+    evaluate: Batch | None = None
 
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
-    """Algorithm 1, GBS side, for num-server-rounds rounds (continuing a resumed run)."""
+    """Algorithm 1, GBS side, for num-server-rounds rounds (continuing a resumed run).
+
+    With held-out data (holdout-every > 0), each aggregated round's weights go to every UAV in
+    an EVALUATE message (server/calibrate.py); the round's model file, written once, carries
+    the Calibration of exactly those weights. The evaluate messages of round r are pushed
+    together with the train messages of round r + 1 (just before them: each SuperNode runs
+    them first), so the step costs a UAV's evaluate time, not one more of Flower's idle waits;
+    round r's file and metrics row are written as soon as its evaluate replies are in.
+    """
     rs = RunSettings.from_mapping(context.run_config)
     scn = load_scenario(rs.scenario or None)
     out = OutputFolder(rs.out_dir)
@@ -121,6 +195,7 @@ def main(grid: Grid, context: Context) -> None:
         if done >= rs.num_server_rounds:
             return  # nothing left to do: the folder holds the whole run
     evaluator = Evaluator(scn, rs.eval_grid, rs.eval_draws)
+    anchors = AnchorGrid(scn.width_m, scn.length_m, rs.calibration_cell)
     # Flower's own FedAvg: it samples the round's UAVs (fraction-train of the connected nodes,
     # at least min-uavs) and aggregates their updates weighted by m_u over the sampled UAVs.
     strategy = FedAvg(
@@ -131,6 +206,48 @@ def main(grid: Grid, context: Context) -> None:
     known: dict[int, int] = {}  # node id -> uav id, learnt from replies
     suspects: set[int] = set()  # nodes that did not answer the last round
     t_start = time.monotonic()
+
+    def finish(agg: _Aggregated) -> None:
+        """Write the round's model file (with its calibration) and metrics row."""
+        row = agg.row
+        calibration = None
+        if agg.evaluate is not None:
+            t0 = time.monotonic()
+            calibration, fields, summary = combine(
+                agg.evaluate.replies, anchors, rs.calibration_bandwidth, agg.round
+            )
+            write_reliability(out.root, summary)
+            row.update(fields)
+            row["evaluate_uavs_asked"] = len(agg.evaluate.messages)
+            row["holdout_evaluate_s"] = agg.evaluate.done_at - agg.evaluate.pushed_at
+            row["holdout_arrivals_s"] = [round(a, 3) for a in agg.evaluate.arrivals]
+            row["calibrate_s"] = time.monotonic() - t0
+        meta = ModelMeta(
+            round=agg.round,
+            scenario_name=scn.name,
+            scenario_sha256=scn.sha256,
+            spec=first.spec,
+            metrics={
+                k: float(row[k]) for k in ("train_loss", "mae", "max_err", "brier", "cross_entropy")
+            },
+            calibration=calibration,
+        )
+        keep = agg.round % rs.save_every == 0 or agg.round == rs.num_server_rounds
+        meta = out.save_round(agg.weights, meta, keep_round_file=keep)
+        row["model_version"] = meta.version
+        row["elapsed_s"] = time.monotonic() - t_start
+        out.append_metrics(row)
+        log.info(
+            "round %d/%d loss %.4f mae %.4f (%d UAVs, %.2f s)",
+            agg.round,
+            rs.num_server_rounds,
+            row["train_loss"],
+            row["mae"],
+            row["uavs_answered"],
+            row["round_s"],
+        )
+
+    pending: _Aggregated | None = None  # the last round, waiting for its evaluate replies
     nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
     for server_round in range(done + 1, rs.num_server_rounds + 1):
         t_round = time.monotonic()
@@ -149,9 +266,14 @@ def main(grid: Grid, context: Context) -> None:
             )
         )
         t_send = time.monotonic()
-        arrivals: list[float] = []  # seconds after the push at which each reply came in
         t_push_unix = time.time()
-        replies = run_round(grid, sampled, server_round, rs.round_timeout, suspects, arrivals)
+        train = Batch(_typed(sampled, MessageType.TRAIN, server_round), rs.round_timeout)
+        # the previous round's evaluate first: each node pulls its messages in push order
+        exchange(
+            grid, [pending.evaluate, train] if pending and pending.evaluate else [train], suspects
+        )
+        pending = None
+        replies, arrivals = train.replies, train.arrivals
         t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
         asked = {m.metadata.dst_node_id for m in sampled}
@@ -176,6 +298,12 @@ def main(grid: Grid, context: Context) -> None:
         arrays, metrics = strategy.aggregate_train(server_round, valid)
         assert arrays is not None and metrics is not None
         new_weights = {k: v.copy() for k, v in unpack(arrays[FLAT_KEY].numpy(), layout).items()}
+        for k, v in new_weights.items():  # before any UAV evaluates or trains on them
+            if not np.all(np.isfinite(v)):
+                raise ModelFileError(
+                    f"round {server_round}: the aggregated weights {k} are not finite; "
+                    f"the model of round {server_round - 1} is kept"
+                )
         t_agg = time.monotonic()
         errors = evaluator.errors(first.spec, new_weights)
         t_eval = time.monotonic()
@@ -207,31 +335,30 @@ def main(grid: Grid, context: Context) -> None:
             ],
             "clientapp_pids": [_metric(m, "clientapp-pid") for m in valid],
             "pushed_at": t_push_unix,
-            "elapsed_s": time.monotonic() - t_start,
         }
-        meta = ModelMeta(
-            round=server_round,
-            scenario_name=scn.name,
-            scenario_sha256=scn.sha256,
-            spec=first.spec,
-            metrics={
-                k: float(row[k]) for k in ("train_loss", "mae", "max_err", "brier", "cross_entropy")
-            },
-        )
-        keep = server_round % rs.save_every == 0 or server_round == rs.num_server_rounds
-        meta = out.save_round(new_weights, meta, keep_round_file=keep)  # raises on NaN weights
+        agg = _Aggregated(server_round, new_weights, row)
+        if rs.holdout_every > 0:
+            new_flat, _ = pack(new_weights)
+            targets = sorted(grid.get_node_ids()) or nodes
+            agg.evaluate = Batch(
+                evaluate_messages(
+                    targets,
+                    new_flat,
+                    layout,
+                    first.spec,
+                    server_round,
+                    anchors,
+                    rs.calibration_bandwidth,
+                ),
+                rs.round_timeout,
+                on_done=lambda _b, a=agg: finish(a),  # type: ignore[misc]
+            )
+            pending = agg
+        else:
+            finish(agg)
         weights = new_weights
-        row["model_version"] = meta.version
-        out.append_metrics(row)
-        log.info(
-            "round %d/%d loss %.4f mae %.4f (%d UAVs, %.2f s)",
-            server_round,
-            rs.num_server_rounds,
-            row["train_loss"],
-            row["mae"],
-            len(valid),
-            row["round_s"],
-        )
+    if pending is not None and pending.evaluate is not None:  # the last round's evaluate
+        exchange(grid, [pending.evaluate], suspects)
 
 
 def _metric(msg: Message, key: str, kind: type = int) -> Any:

@@ -1,0 +1,44 @@
+"""A UAV's evaluate reply: its calibration and reliability sums as one flat float64 vector.
+
+One vector, not seven arrays: Flower moves every Array as separate objects, each an HTTP
+request per hop (see common/packing.py). float64: the sums are added over UAVs and rounds of
+data, and the server's total must equal the sum of the parts. Numpy only (the thin ClientApp
+forwards this vector).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavfl.common.calibration import RELIABILITY_BINS, SUM_KEYS
+from uavfl.common.errors import PackingError
+
+SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
+# The evaluate message's config keys (besides spec.*, server-round and the weight layout).
+GRID_KEYS = ("calibration.width-m", "calibration.length-m", "calibration.cell-m")
+BANDWIDTH_KEY = "calibration.bandwidth-m"
+RELIABILITY_KEYS = ("count", "pred_sum", "outage_sum")
+
+
+def pack_sums(calibration: dict[str, np.ndarray], reliability: dict[str, np.ndarray]) -> np.ndarray:
+    """SUM_KEYS grids, then RELIABILITY_KEYS histograms, raveled in that order."""
+    parts = [np.asarray(calibration[k], np.float64).ravel() for k in SUM_KEYS]
+    parts += [np.asarray(reliability[k], np.float64).ravel() for k in RELIABILITY_KEYS]
+    return np.concatenate(parts)
+
+
+def unpack_sums(
+    flat: np.ndarray, grid_shape: tuple[int, int], bins: int = RELIABILITY_BINS
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Inverse of pack_sums for an anchor grid of `grid_shape`; PackingError if it does not fit."""
+    vec = np.asarray(flat, dtype=np.float64).ravel()
+    cells = int(grid_shape[0]) * int(grid_shape[1])
+    want = len(SUM_KEYS) * cells + len(RELIABILITY_KEYS) * bins
+    if vec.size != want:
+        raise PackingError(f"evaluate sums: {vec.size} values, expected {want}")
+    if not np.all(np.isfinite(vec)):
+        raise PackingError("evaluate sums: non-finite values")
+    cal = {k: vec[i * cells : (i + 1) * cells].reshape(grid_shape) for i, k in enumerate(SUM_KEYS)}
+    lo = len(SUM_KEYS) * cells
+    rel = {k: vec[lo + i * bins : lo + (i + 1) * bins] for i, k in enumerate(RELIABILITY_KEYS)}
+    return cal, rel
