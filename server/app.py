@@ -291,9 +291,11 @@ def main(grid: Grid, context: Context) -> None:
             }
         )
         if len(valid) < rs.min_uavs:
+            failed = [m.error.reason for m in replies if m.has_error()][:1]
             raise RoundFailed(
                 f"round {server_round}: {len(valid)} UAV(s) answered, min-uavs is {rs.min_uavs}"
                 f" (lost: {lost}); the model of round {server_round - 1} is kept"
+                + (f"; a UAV replied: {failed[0][:300]}" if failed else "")
             )
         arrays, metrics = strategy.aggregate_train(server_round, valid)
         assert arrays is not None and metrics is not None

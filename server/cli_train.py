@@ -86,6 +86,16 @@ def run(args: argparse.Namespace) -> int:
         f"{last.get('mae_near_gbs', float('nan')):.4f}; "
         f"model: {res.out_dir / 'global_model.safetensors'}"
     )
+    from uavfl.server.reliability import plot_reliability
+
+    diagram = plot_reliability(res.out_dir)  # held-out reliability of the last round's model
+    if diagram is not None:
+        brier, ece = (last.get(k) for k in ("holdout_brier", "holdout_ece"))
+        stats = f"Brier {brier:.4f}, ECE {ece:.4f}" if brier is not None else "no rows yet"
+        progress.console.print(
+            f"held-out check ({last.get('holdout_count', 0)} measurements, not trained on): "
+            f"{stats}; reliability diagram: {diagram}"
+        )
     if res.lost_uavs:
         progress.console.print(f"[yellow]lost UAVs during the run: {res.lost_uavs}[/]")
     return 0

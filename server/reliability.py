@@ -90,7 +90,7 @@ def plot_reliability(out_dir: str | Path) -> Path | None:
     centres = [(b["lo"] + b["hi"]) / 2 for b in data["bins"]]
     width = data["bins"][0]["hi"] - data["bins"][0]["lo"] if data["bins"] else 0.05
     axn.bar(centres, [b["count"] for b in data["bins"]], width=0.9 * width, color="tab:gray")
-    axn.set_yscale("log")
+    axn.set_yscale("log", nonpositive="clip")
     axn.set_ylabel("count")
     axn.set_xlabel("predicted outage")
     fig.tight_layout()

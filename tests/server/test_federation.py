@@ -7,11 +7,13 @@ every round and the m_u-weighted FedAvg is told apart from the plain mean of the
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +21,15 @@ import numpy as np
 import pytest
 from safetensors import safe_open
 
+from uavfl.client.holdout import committed_holdout
 from uavfl.client.uav import UAV
+from uavfl.common.calibration import AnchorGrid, add_sums, residual_sums
+from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.launcher import LaunchError, LocalFederation, train_local
+from uavfl.server.output import read_metrics
 
 pytestmark = pytest.mark.federation
 
@@ -115,6 +121,32 @@ def test_a_model_file_per_round(deployment_run: Any) -> None:
         assert row["uavs_answered"] == 3 and row["lost_uavs"] == []
 
 
+def _assert_calibrated(out: Path, rs: RunSettings, uavs: list[int], rounds: list[int]) -> None:
+    """Round r's model file carries the Calibration of its own weights over the held-out rows
+    the UAVs `uavs` committed by round r: count = their rows (read from their holdout logs),
+    and the sums = the sum of each UAV's sums recomputed from its log with that model (nothing
+    lost, nothing counted twice)."""
+    scn = load_scenario(rs.scenario or None)
+    grid = AnchorGrid(scn.width_m, scn.length_m, rs.calibration_cell)
+    for r in rounds:
+        model, meta = load_model(out / "models" / f"round-{r:04d}.safetensors")
+        cal = meta.calibration
+        assert cal is not None and cal.round == r and cal.grid == grid
+        parts, count = [], 0
+        for u in uavs:
+            xy, labels = committed_holdout(out / "uavs" / f"uav-{u:02d}", r)
+            count += len(xy)
+            pred = predict_outage(model, xy)
+            parts.append(residual_sums(xy, 1.0 - labels, pred, grid, rs.calibration_bandwidth))
+        assert cal.count == count > 0
+        want = add_sums(parts)
+        for k in want:
+            np.testing.assert_allclose(cal.sums[k], want[k], rtol=1e-6, atol=1e-9, err_msg=k)
+        row = next(x for x in read_metrics(out) if x["round"] == r)
+        assert row["holdout_count"] == count and row["evaluate_uavs_answered"] == len(uavs)
+        assert 0 < row["holdout_brier"] < 1 and 0 <= row["holdout_ece"] < 1
+
+
 def test_each_uav_data_set_grew_between_rounds(deployment_run: Any) -> None:
     res, rs, _ = deployment_run
     per_round = [row["uav_examples"] for row in res.rows]
@@ -124,6 +156,19 @@ def test_each_uav_data_set_grew_between_rounds(deployment_run: Any) -> None:
     for i, before in PREFLOWN.items():  # on each UAV's own storage, not only in what it reported
         rows = (res.out_dir / "uavs" / f"uav-{i:02d}" / "measurements.bin").stat().st_size // 12
         assert rows == before + 400
+        held = (res.out_dir / "uavs" / f"uav-{i:02d}" / "holdout" / "measurements.bin").stat()
+        assert held.st_size // 12 == 400 // rs.holdout_every  # every 5th new position
+
+
+def test_every_model_file_carries_the_calibration_of_its_own_weights(deployment_run: Any) -> None:
+    res, rs, _ = deployment_run
+    assert rs.holdout_every == 5  # the default
+    _assert_calibrated(res.out_dir, rs, [0, 1, 2], [1, 2])
+    _, latest = load_model(res.out_dir / "global_model.safetensors")
+    assert latest.calibration is not None and latest.calibration.round == 2
+    rel = json.loads((res.out_dir / "reliability.json").read_text())
+    assert rel["round"] == 2 and rel["count"] == res.rows[-1]["holdout_count"]
+    assert sum(b["count"] for b in rel["bins"]) == rel["count"]
 
 
 def test_global_model_is_the_m_u_weighted_mean(deployment_run: Any) -> None:
@@ -170,6 +215,10 @@ def test_simulation_runtime_gives_the_same_model(
         assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
         assert a["mae"] == pytest.approx(b["mae"], rel=1e-5)
     _assert_same_models(res.out_dir, sim.out_dir, rounds=2)
+    _assert_calibrated(sim.out_dir, sim_rs, [0, 1, 2], [1, 2])
+    for a, b in zip(res.rows, sim.rows, strict=True):  # same held-out rows, same model
+        assert a["holdout_count"] == b["holdout_count"]
+        assert a["holdout_brier"] == pytest.approx(b["holdout_brier"], rel=1e-4)
     assert leftover_processes(str(out)) == []
 
 
@@ -217,7 +266,10 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
 
     res = train_local(rs, on_round=kill_executor_of_uav_1, on_started=feds.append)
     assert len(killed) == 1
-    assert [r["uavs_answered"] for r in res.rows] == [3, 2, 2] and res.lost_uavs == [1]
+    # killed once round 1 is written, i.e. after its evaluate step, which runs while round 2's
+    # train messages are queued already: UAV 1 may have answered round 2 before it died
+    answered = [r["uavs_answered"] for r in res.rows]
+    assert answered[0] == 3 and answered[-1] == 2 and res.lost_uavs == [1]
     node_log = (out / "logs" / "uav-01.log").read_text()
     assert "the ClientApp executor exited with code -9" in node_log
     assert leftover_processes(str(out)) == []
@@ -239,6 +291,9 @@ def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: An
     assert res.rows[0]["uavs_answered"] == 3
     assert res.rows[-1]["uavs_answered"] == 2 and res.rows[-1]["lost_uavs"] == [2]
     assert res.lost_uavs == [2]
+    # its evaluate went unanswered too: the calibration comes from the two others
+    assert res.rows[0]["evaluate_uavs_answered"] == 3
+    _assert_calibrated(out, rs, [0, 1], [4])
     assert any("UAV 2 was lost" in e for e in events)
     assert leftover_processes(str(out)) == []
 
@@ -255,10 +310,13 @@ def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
             for p in feds[0].uav_procs():
                 os.killpg(p.popen.pid, signal.SIGKILL)
 
+    rs = replace(rs, holdout_every=0)  # the paper: no held-out data, no calibration
     with pytest.raises(LaunchError, match="min-uavs is 2"):
         train_local(rs, on_round=kill_all, on_started=feds.append)
     _, meta = load_model(out / "global_model.safetensors")
-    assert meta.round == 1
+    assert meta.round == 1 and meta.calibration is None
+    assert not (out / "uavs" / "uav-00" / "holdout").exists()
+    assert "holdout_count" not in read_metrics(out)[0]
     assert leftover_processes(str(out)) == []
 
 
@@ -297,6 +355,7 @@ def test_cli_train_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "done 1 rounds" in proc.stderr and "MAE" in proc.stderr
     assert (out / "global_model.safetensors").is_file()
+    assert (out / "reliability.png").stat().st_size > 10_000  # the diagram of the last round
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "already holds a training run" in again.stderr
     assert leftover_processes(str(out)) == []

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from uavfl.client.uav import UAV
+from uavfl.common.modelfile import load_model
 from uavfl.common.processes import descendants
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
@@ -52,15 +53,22 @@ def _stop(proc: subprocess.Popen[bytes], extra: set[int]) -> None:
     proc.wait(timeout=10)
 
 
-def _reference_logs(tmp: Path, rounds: int) -> list[np.ndarray]:
-    """Every UAV's data after `rounds` uninterrupted rounds (flights are deterministic)."""
+def _reference_logs(tmp: Path, rounds: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every UAV's training and held-out data after `rounds` uninterrupted rounds (flights and
+    fading streams are deterministic)."""
     scn = load_scenario(None)
     out = []
     for u in range(U):
         uav = UAV(scn, u, U, tmp / f"ref-{u}", seed=4)
         for r in range(1, rounds + 1):
-            uav.measure(M, r)
-        out.append(np.column_stack([uav.log.xy, uav.log.labels]))
+            uav.measure(M, r, RunSettings().holdout_every)
+        held = uav.holdout.log
+        out.append(
+            (
+                np.column_stack([uav.log.xy, uav.log.labels]),
+                np.column_stack([held.xy, held.labels]),
+            )
+        )
     return out
 
 
@@ -104,10 +112,17 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
     )
     # every UAV's data: exactly the rows of an uninterrupted flight, none lost or duplicated
     scn = load_scenario(None)
-    for u, ref in enumerate(_reference_logs(tmp_path, R)):
-        log = UAV(scn, u, U, out / "uavs" / f"uav-{u:02d}", seed=4).log
-        assert len(log) == R * M
-        np.testing.assert_array_equal(np.column_stack([log.xy, log.labels]), ref)
+    # ... and so is every UAV's held-out log (contiguous: none lost or duplicated either)
+    for u, (ref, ref_held) in enumerate(_reference_logs(tmp_path, R)):
+        uav = UAV(scn, u, U, out / "uavs" / f"uav-{u:02d}", seed=4)
+        assert len(uav.log) == R * M
+        np.testing.assert_array_equal(np.column_stack([uav.log.xy, uav.log.labels]), ref)
+        held = uav.holdout.log
+        assert len(held) == R * M // 5
+        np.testing.assert_array_equal(np.column_stack([held.xy, held.labels]), ref_held)
+    _, meta = load_model(out / "global_model.safetensors")
+    assert meta.calibration is not None and meta.calibration.round == R
+    assert meta.calibration.count == U * R * M // 5 == rows[-1]["holdout_count"]
     assert rows[-1]["uavs_answered"] == U
     assert leftover_processes(str(out)) == []
 
