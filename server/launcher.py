@@ -109,7 +109,14 @@ class LocalFederation:
         return proc
 
     def _env(self, home: str) -> dict[str, str]:
-        return flower_env(FLWR_HOME=str(self.flwr_root / home), PYTHONUNBUFFERED="1")
+        # One OpenBLAS thread per process, as torch has one: the processes already share the
+        # cores, and idle BLAS threads spin (measured: a UAV's evaluate step, two 200 x 200
+        # matrix products per sum, 0.09 CPU-s with the default threads, 0.009 with one).
+        return flower_env(
+            FLWR_HOME=str(self.flwr_root / home),
+            PYTHONUNBUFFERED="1",
+            OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"),
+        )
 
     def start_superlink(self, port: int = 0, simulation: bool = False) -> str:
         if port and not port_is_free(port):
@@ -322,8 +329,7 @@ def train_local(
         )
         lost: list[int] = []
 
-        def check() -> None:
-            fed.remember_tree()
+        def note_lost() -> None:
             for p in fed.uav_procs():
                 if not p.alive() and p.uav_id is not None and p.uav_id not in lost:
                     lost.append(p.uav_id)
@@ -332,6 +338,10 @@ def train_local(
                         f"{p.popen.returncode}); training goes on while >= "
                         f"{settings.min_uavs} UAV(s) answer"
                     )
+
+        def check() -> None:
+            fed.remember_tree()
+            note_lost()
             assert fed.superlink is not None
             if not fed.superlink.alive():
                 raise LaunchError(
@@ -359,6 +369,7 @@ def train_local(
                 f"{err} (logs: {fed.logs}; continue with: uavfl train --resume {out_dir})",
                 detail=err.detail,
             ) from None
+        note_lost()  # the last rows may have come in before a check saw a UAV go
         return TrainResult(out_dir, rows, run_id, lost, time.monotonic() - t0)
     finally:
         fed.close()

@@ -250,7 +250,8 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     from uavfl.common.processes import descendants
 
     out = tmp_path / "exec-lost"
-    rs = _fault_settings(out, uavs=3, rounds=3, min_uavs=2, timeout=15.0)
+    # 4 rounds: the kill comes once round 1's row is written, when round 2 may be done already
+    rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
     feds: list[LocalFederation] = []
     killed: list[int] = []
 
@@ -268,6 +269,7 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     assert len(killed) == 1
     # killed once round 1 is written, i.e. after its evaluate step, which runs while round 2's
     # train messages are queued already: UAV 1 may have answered round 2 before it died
+    # (and a loaded machine delivers the row late)
     answered = [r["uavs_answered"] for r in res.rows]
     assert answered[0] == 3 and answered[-1] == 2 and res.lost_uavs == [1]
     node_log = (out / "logs" / "uav-01.log").read_text()
