@@ -193,5 +193,5 @@ def evaluate(msg: Message, context: Context) -> Message:
             "t-evaluate-done": time.time(),
         }
     )
-    arrays = ArrayRecord({SUMS_KEY: Array(np.ascontiguousarray(sums, dtype=np.float64))})
+    arrays = ArrayRecord({SUMS_KEY: Array(np.ascontiguousarray(sums, dtype=np.float32))})
     return Message(RecordDict({"arrays": arrays, "metrics": metrics}), reply_to=msg)

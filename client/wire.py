@@ -3,8 +3,7 @@
 Only stdlib and numpy are imported here: the ClientApp may run in a process of its own (Flower's
 SuperExec starts one per message with `--executor flower`; the warm executor keeps one), and
 importing torch there would cost ~3 CPU-seconds per UAV per round. No pickle: the
-header is JSON, the arrays are raw little-endian float32 bytes (float64 for float64 arrays: the
-evaluate step's sums must add up exactly), and the socket is authenticated
+header is JSON, the arrays are raw little-endian float32 bytes, and the socket is authenticated
 with a per-UAV key (multiprocessing.connection's HMAC challenge).
 """
 
@@ -29,11 +28,10 @@ KEY_NAME = "uav.key"
 
 def send(conn: Connection, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     names = sorted(arrays)
-    dtypes = {k: "<f8" if np.asarray(arrays[k]).dtype == np.float64 else "<f4" for k in names}
-    meta = [{"name": k, "shape": list(arrays[k].shape), "dtype": dtypes[k]} for k in names]
+    meta = [{"name": k, "shape": list(arrays[k].shape)} for k in names]
     conn.send_bytes(json.dumps({**header, "arrays": meta}).encode())
     for k in names:
-        conn.send_bytes(np.ascontiguousarray(arrays[k], dtype=dtypes[k]).tobytes())
+        conn.send_bytes(np.ascontiguousarray(arrays[k], dtype="<f4").tobytes())
 
 
 def recv(conn: Connection) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -42,10 +40,7 @@ def recv(conn: Connection) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     for item in header.pop("arrays", []):
         buf = conn.recv_bytes(MAX_FRAME)
         shape = tuple(int(s) for s in item["shape"])
-        dtype = item.get("dtype", "<f4")
-        if dtype not in ("<f4", "<f8"):
-            raise WireError(f"array {item['name']}: dtype {dtype!r} is not <f4 or <f8")
-        arr = np.frombuffer(buf, dtype=dtype)
+        arr = np.frombuffer(buf, dtype="<f4")
         if arr.size != int(np.prod(shape)):
             raise WireError(f"array {item['name']}: {arr.size} values for shape {shape}")
         arrays[str(item["name"])] = arr.reshape(shape)

@@ -1,9 +1,13 @@
 """A UAV's evaluate reply: its calibration and reliability sums as one flat float64 vector.
 
 One vector, not seven arrays: Flower moves every Array as separate objects, each an HTTP
-request per hop (see common/packing.py). float64: the sums are added over UAVs and rounds of
-data, and the server's total must equal the sum of the parts. Numpy only (the thin ClientApp
-forwards this vector).
+request per hop (see common/packing.py). float32 on the way (0.64 MB on the 50 m grid over
+10 km, like a weight update): each UAV's sums are computed in float64 and rounded once, to a
+relative 6e-8, far below the statistical error of the bound, and the server adds them up in
+float64. Half the bytes of float64 matter: Flower's ServerApp blocks on a reply whose upload
+its sender never finished (a UAV killed mid-push) until the object-push session expires, so
+the less a UAV uploads, the smaller that window. Numpy only (the thin ClientApp forwards this
+vector).
 """
 
 from __future__ import annotations
@@ -21,16 +25,17 @@ RELIABILITY_KEYS = ("count", "pred_sum", "outage_sum")
 
 
 def pack_sums(calibration: dict[str, np.ndarray], reliability: dict[str, np.ndarray]) -> np.ndarray:
-    """SUM_KEYS grids, then RELIABILITY_KEYS histograms, raveled in that order."""
+    """SUM_KEYS grids, then RELIABILITY_KEYS histograms, raveled in that order (float32)."""
     parts = [np.asarray(calibration[k], np.float64).ravel() for k in SUM_KEYS]
     parts += [np.asarray(reliability[k], np.float64).ravel() for k in RELIABILITY_KEYS]
-    return np.concatenate(parts)
+    return np.concatenate(parts).astype(np.float32)
 
 
 def unpack_sums(
     flat: np.ndarray, grid_shape: tuple[int, int], bins: int = RELIABILITY_BINS
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Inverse of pack_sums for an anchor grid of `grid_shape`; PackingError if it does not fit."""
+    """Inverse of pack_sums (as float64) for an anchor grid of `grid_shape`; PackingError if it
+    does not fit."""
     vec = np.asarray(flat, dtype=np.float64).ravel()
     cells = int(grid_shape[0]) * int(grid_shape[1])
     want = len(SUM_KEYS) * cells + len(RELIABILITY_KEYS) * bins

@@ -17,6 +17,7 @@ from uavfl.client.trainer import Trainer
 from uavfl.client.uav import UAV
 from uavfl.client.worker import serve
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
+from uavfl.common.errors import PackingError
 from uavfl.common.evalsums import SUMS_KEY, pack_sums, unpack_sums
 from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage, set_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings, TrainConfig
@@ -102,13 +103,15 @@ def test_evaluate_returns_exact_sums_of_the_committed_rows(tmp_path: Path) -> No
     )
     assert header["sq_err"] == pytest.approx(float(np.sum((pred - (1 - labels)) ** 2)))
     cal, rel = unpack_sums(pack_sums(sums["calibration"], sums["reliability"]), grid.shape)
-    assert all(np.array_equal(cal[k], sums["calibration"][k]) for k in cal)
+    for k in cal:  # float32 on the way: rounded once
+        np.testing.assert_allclose(cal[k], sums["calibration"][k], rtol=1e-7, atol=1e-30)
+    np.testing.assert_array_equal(rel["count"], sums["reliability"]["count"])
     # a UAV without held-out rows answers zeros, not an error
     empty, zeros = evaluate_holdout(Trainer(), spec, w, tmp_path / "none", 1, grid, 250.0)
     assert empty["count"] == 0 and not np.any(zeros["calibration"]["weight"])
 
 
-def test_worker_evaluate_op_sends_float64_sums(tmp_path: Path) -> None:
+def test_worker_evaluate_op_answers_the_sums(tmp_path: Path) -> None:
     scn = load_scenario()
     ready = tmp_path / "ready"
     t = threading.Thread(target=serve, args=(scn, 0, 2, tmp_path, 0, ready), daemon=True)
@@ -132,10 +135,12 @@ def test_worker_evaluate_op_sends_float64_sums(tmp_path: Path) -> None:
     }
     reply, out = wire.call(tmp_path, {"op": "evaluate", "config": ecfg}, w)
     assert reply["count"] == 10 and reply["uav_id"] == 0
-    assert out[SUMS_KEY].dtype == np.float64
     grid = AnchorGrid(scn.width_m, scn.length_m, 500.0)
-    cal, _ = unpack_sums(out[SUMS_KEY], grid.shape)
     direct, sums = evaluate_holdout(Trainer(), rc.spec, w, tmp_path, 1, grid, 250.0)
-    assert direct["count"] == 10 and float(cal["weight"].sum()) > 0
-    for k, v in sums["calibration"].items():  # float64 end to end: the very same numbers
-        np.testing.assert_array_equal(cal[k], v)
+    assert direct["count"] == 10 and float(sums["calibration"]["weight"].sum()) > 0
+    # the very numbers the UAV computed, rounded once to float32
+    np.testing.assert_array_equal(
+        out[SUMS_KEY], pack_sums(sums["calibration"], sums["reliability"])
+    )
+    with pytest.raises(PackingError, match="expected"):
+        unpack_sums(out[SUMS_KEY][:-1], grid.shape)
