@@ -291,7 +291,7 @@ def main(grid: Grid, context: Context) -> None:
             }
         )
         if len(valid) < rs.min_uavs:
-            failed = [m.error.reason for m in replies if m.has_error()][:1]
+            failed = [str(m.error.reason) for m in replies if m.has_error()][:1]
             raise RoundFailed(
                 f"round {server_round}: {len(valid)} UAV(s) answered, min-uavs is {rs.min_uavs}"
                 f" (lost: {lost}); the model of round {server_round - 1} is kept"
