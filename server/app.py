@@ -79,7 +79,7 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
 
     A SuperNode pulls its messages one at a time in the order they were pushed, and pulls the
     next one right after replying (it sleeps 3 s only when it found none): a round's evaluate
-    messages pushed just before the next round's train messages cost no extra wait.
+    messages pushed just before the next round's train messages cost no extra idle wait.
 
     A batch is done when every node has answered, at its timeout, or when only nodes that
     missed the previous round (`suspects`, e.g. a UAV whose process died but whose heartbeat
@@ -105,8 +105,8 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
         for b in batches:
             if b.done:
                 continue
-            vague = set(b.pending.values()) <= suspects and b.replies
-            if not b.pending or now >= b.pushed_at + b.timeout or vague:
+            only_suspects = set(b.pending.values()) <= suspects and b.replies
+            if not b.pending or now >= b.pushed_at + b.timeout or only_suspects:
                 b.done, b.done_at = True, now
                 if b.on_done is not None:
                     b.on_done(b)
@@ -123,21 +123,6 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
         if any(not b.pending for b in batches if not b.done):
             continue
         time.sleep(poll)
-
-
-def run_round(
-    grid: Grid,
-    messages: list[Message],
-    server_round: int,
-    timeout: float,
-    suspects: set[int],
-    arrivals: list[float],
-) -> list[Message]:
-    """Send one round's train messages (one per sampled node) and collect the replies in time."""
-    batch = Batch(_typed(messages, MessageType.TRAIN, server_round), timeout)
-    exchange(grid, [batch], suspects)
-    arrivals.extend(batch.arrivals)
-    return batch.replies
 
 
 def _typed(messages: list[Message], kind: str, server_round: int) -> list[Message]:
@@ -170,8 +155,9 @@ def main(grid: Grid, context: Context) -> None:
     an EVALUATE message (server/calibrate.py); the round's model file, written once, carries
     the Calibration of exactly those weights. The evaluate messages of round r are pushed
     together with the train messages of round r + 1 (just before them: each SuperNode runs
-    them first), so the step costs a UAV's evaluate time, not one more of Flower's idle waits;
-    round r's file and metrics row are written as soon as its evaluate replies are in.
+    them first), so the step costs one more message per node (Flower's polls and the upload)
+    and the UAV's prediction, not one more 3 s idle wait of the SuperNode; round r's file and
+    metrics row are written as soon as its evaluate replies are in.
     """
     rs = RunSettings.from_mapping(context.run_config)
     scn = load_scenario(rs.scenario or None)
