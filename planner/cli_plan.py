@@ -22,6 +22,14 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
         "--goal", nargs=2, type=float, required=True, metavar=("X", "Y"), help="goal in metres"
     )
     p.add_argument("--p0", type=float, required=True, help="outage threshold P0 in (0, 1)")
+    p.add_argument(
+        "--confidence",
+        type=_confidence,
+        default=0.95,
+        metavar="C|off",
+        help="plan on the calibrated upper bound at confidence C in (0.5, 1); 'off': on the "
+        "predicted outage alone (the paper's planner)",
+    )
     p.add_argument("--mode", choices=["fast", "paper"], default="fast", help="RRT* variant")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same path)")
     p.add_argument(
@@ -45,11 +53,24 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     p.set_defaults(func=run)
 
 
+def _confidence(raw: str) -> float | None:
+    """--confidence: a number in (0.5, 1), or off/none/null."""
+    if raw.strip().lower() in ("off", "none", "null"):
+        return None
+    try:
+        c = float(raw)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{raw!r} is not a number in (0.5, 1) or 'off'") from None
+    if not 0.5 < c < 1.0:
+        raise argparse.ArgumentTypeError(f"{raw} is outside (0.5, 1) (or use 'off')")
+    return c
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from uavfl.common.errors import PlanFailure
-    from uavfl.planner.remote import plan_table, request_plan
+    from uavfl.planner.remote import plan_table, request_plan, waypoint_table
 
     body: dict[str, Any] = {
         "start": args.start,
@@ -57,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         "p0": args.p0,
         "mode": args.mode,
         "seed": args.seed,
+        "confidence": args.confidence,
     }
     if args.budget is not None:
         body["time_budget_s"] = args.budget
@@ -80,6 +102,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(data, indent=2))
         return 0
-    title = f"path {tuple(args.start)} -> {tuple(args.goal)} at p0 = {args.p0:g}"
-    Console().print(plan_table(data, title))
+    conf = "off" if args.confidence is None else f"{args.confidence:g}"
+    title = f"path {tuple(args.start)} -> {tuple(args.goal)} at p0 = {args.p0:g}, confidence {conf}"
+    console = Console()
+    console.print(plan_table(data, title))
+    console.print(waypoint_table(data))
     return 0

@@ -12,6 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from uavfl.common.errors import PlanFailure
+from uavfl.planner.certificate import cell_path
 from uavfl.planner.connectivity import Connectivity
 from uavfl.planner.geometry import max_step, path_length, point_free, resample, segment_free
 from uavfl.planner.graph_search import hop_path
@@ -20,6 +21,24 @@ from uavfl.planner.rrt import MODES, RRTConfig, refine, run_rrt
 
 # The `reason` of a PlanFailure (uavfl.common.errors) this planner raises.
 REASONS = ("start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted")
+
+
+@dataclass(frozen=True, eq=False)
+class Certificate:
+    """A path found at the raster bottleneck, every waypoint checked exactly; valid at P0 >= p0."""
+
+    waypoints: np.ndarray
+    outage: np.ndarray
+    p0: float
+
+
+# Within this much above the raster bottleneck, `plan` computes the certificate first: there the
+# model's rise inside a cell could decide between a path and a refusal.
+NEAR = 1e-3
+
+# Certificates kept per planner: the latest (start, goal) pairs asked, so a refusal followed by
+# the request at its reported P0 reuses the same path.
+CERT_CACHE_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -37,15 +56,9 @@ class PlanResult:
     notes: list[str] = field(default_factory=list)
 
 
-# The raster's bottleneck is a corner maximum; the model can rise a little above it inside a
-# cell, so a P0 of exactly the bottleneck can leave a corridor too narrow for verified 25 m
-# waypoints (seen on trained models). Reported P0s get this margin, then are rounded up (1e-4),
-# so that asking for exactly the reported value succeeds.
-FEASIBILITY_MARGIN = 0.002
-
-
-def _round_up(p: float) -> float:
-    return min(0.9999, math.ceil((p + FEASIBILITY_MARGIN) * 1e4 - 1e-9) / 1e4)
+# The least P0 is exact (no margin): it is the least P0 at which this planner answers with a
+# path, by construction. Below it `plan` refuses; at or above it `plan` returns a path, falling
+# back (fast mode) to the certificate path whose exact outage defines it (see `certificate`).
 
 
 # Free masks kept per planner (one per P0 asked recently): 1 byte a cell, so 8 masks of the
@@ -74,6 +87,7 @@ class Planner:
         self._free_cache: OrderedDict[float, np.ndarray] = OrderedDict()
         self._free_lock = threading.Lock()
         self.free_cache_misses = 0
+        self._cert_cache: OrderedDict[tuple[tuple[float, float], ...], Certificate] = OrderedDict()
 
     def free_mask(self, p0: float) -> np.ndarray:
         """The shared free mask at p0 (cached, LRU-bounded): callers must copy before writing."""
@@ -109,10 +123,64 @@ class Planner:
     def min_feasible_p0(
         self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
     ) -> float | None:
-        """Least P0 joining the pair (exact endpoint outage, raster bottleneck between), as
-        reported: with FEASIBILITY_MARGIN, rounded up."""
-        p = self._bottleneck(start, goal, ex)
-        return _round_up(p) if math.isfinite(p) and p < 1.0 else None
+        """The exact least P0 at which `plan` answers this pair with a path (None: none below 1).
+
+        The least of: the straight segment's largest exact outage, and the certificate's value
+        max(exact endpoint outage, raster bottleneck, certificate path's largest exact outage)."""
+        best = self.least(start, goal, ex)
+        return None if best is None else best.p0
+
+    def least(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> Certificate | None:
+        """The certificate with the least P0 (straight segment or `certificate`), None: no path
+        below P0 = 1 (or an end outside the area)."""
+        pts = np.array([start, goal], dtype=np.float64)
+        if not bool(np.all(self.omap.contains(pts))):
+            return None
+        wp = resample(pts, self.step_m)
+        out = self.omap.exact(wp)
+        best = Certificate(wp, out, float(out.max()))
+        cert = self.certificate(start, goal, ex)
+        if cert is not None and cert.p0 < best.p0:
+            best = cert
+        return best if math.isfinite(best.p0) and best.p0 < 1.0 else None
+
+    def certificate(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> Certificate | None:
+        """A path at the raster bottleneck level and the least P0 it proves (None: no path).
+
+        A weighted A* (planner/certificate.py) over the cell graph the connectivity was built on
+        (hops <= one step plus the edge neighbours) in the free mask at the bottleneck; its cell
+        centres, cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck,
+        endpoint and waypoint outages). Cached per pair."""
+        raw = self._bottleneck(start, goal, ex)
+        if not (math.isfinite(raw) and raw < 1.0):
+            return None
+        key = (start, goal)
+        with self._free_lock:
+            hit = self._cert_cache.get(key)
+        if hit is not None:
+            return hit
+        free = np.ascontiguousarray(self.omap.free_mask(raw))
+        conn = self.conn
+        sc, gc = conn.entry_cells(start), conn.entry_cells(goal)
+        cx, cy = self.cell
+        nx = self.omap.shape[1]
+        cells = cell_path(free, self.cell, conn.offsets, sc, gc, goal)
+        if cells.size == 0:
+            return None
+        iy, ix = np.divmod(cells, nx)
+        mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
+        wp = resample(np.vstack([np.asarray([start]), mid, np.asarray([goal])]), self.step_m)
+        out = self.omap.exact(wp)
+        cert = Certificate(wp, out, max(raw, float(out.max())))
+        with self._free_lock:
+            self._cert_cache[key] = cert
+            while len(self._cert_cache) > CERT_CACHE_SIZE:
+                self._cert_cache.popitem(last=False)
+        return cert
 
     def _bottleneck(
         self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
@@ -123,8 +191,13 @@ class Planner:
 
     def check(
         self, start: tuple[float, float], goal: tuple[float, float], p0: float
-    ) -> float | None:
-        """Raise PlanFailure for the instantly decidable failures; returns min_feasible_p0."""
+    ) -> Certificate | None:
+        """Raise PlanFailure for the instantly decidable failures (the straight segment aside).
+
+        Returns the certificate when it was computed (p0 within NEAR of the bottleneck, where
+        it decides), else None: then the raster says connected and a certificate exists at
+        every P0 >= the bottleneck + NEAR in practice (the model's rise inside a cell is ~1e-5).
+        """
         for name, pt in (("start", start), ("goal", goal)):
             if not bool(self.omap.contains(np.array(pt))):
                 raise PlanFailure(
@@ -134,9 +207,24 @@ class Planner:
                 )
         ex = self.omap.exact(np.array([start, goal]))
         raw = self._bottleneck(start, goal, ex)
-        mfp = _round_up(raw) if math.isfinite(raw) and raw < 1.0 else None
+        cert = None
+        if raw <= p0 < raw + NEAR:
+            cert = self.certificate(start, goal, ex)
+            if cert is not None and cert.p0 <= p0:
+                return cert
+        if ex[0] <= p0 and ex[1] <= p0 and raw <= p0 and cert is None:
+            return None
+        self._refuse(start, goal, p0, ex)
+        raise AssertionError("unreachable")  # _refuse raises
+
+    def _refuse(
+        self, start: tuple[float, float], goal: tuple[float, float], p0: float, ex: np.ndarray
+    ) -> None:
+        """Raise the PlanFailure of a pair that has no path at p0, with the exact least P0."""
+        best = self.least(start, goal, ex)
+        mfp = None if best is None else best.p0
         hint = (
-            f"; the pair becomes feasible from p0 = {mfp:g}"
+            f"; the pair becomes feasible from p0 = {mfp!r}"
             if mfp is not None
             else "; no p0 below 1 joins them on this map"
         )
@@ -152,13 +240,9 @@ class Planner:
                 f"goal is in outage: predicted outage {ex[1]:.4f} > p0 = {p0:g}{hint}",
                 mfp,
             )
-        if mfp is None or raw > p0:
-            raise PlanFailure(
-                "infeasible",
-                f"start and goal lie in different connected regions at p0 = {p0:g}{hint}",
-                mfp,
-            )
-        return mfp
+        raise PlanFailure(
+            "infeasible", f"start and goal are not connected at p0 = {p0:g}{hint}", mfp
+        )
 
     def _free(
         self, p0: float, start: tuple[float, float], goal: tuple[float, float]
@@ -220,7 +304,7 @@ class Planner:
                     planning_ms=(time.perf_counter() - t0) * 1e3,
                     notes=["straight segment connected"],
                 )
-        mfp = self.check(start, goal, p0)
+        cert = self.check(start, goal, p0)
         notes: list[str] = []
         iterations = 0
         timed_out = False
@@ -233,13 +317,15 @@ class Planner:
                 iterations += its
                 timed_out = timed_out or cut
                 if raw is None:
+                    if mode == "fast":
+                        return self._certified(start, goal, p0, cert, t0, iterations, notes)
                     if timed_out or mode == "paper":
                         raise PlanFailure(
                             "budget_exhausted",
                             f"no path found within the budget ({budget_s:g} s, {iterations} "
                             f"iterations, mode {mode}); the pair is feasible at this p0 - "
                             "retry with a larger time_budget_s or mode 'fast'",
-                            mfp,
+                            self.min_feasible_p0(start, goal),
                         )
                     break
             path = raw
@@ -274,12 +360,43 @@ class Planner:
             free[end_cells] = True
             if time.perf_counter() > deadline:
                 break
+        if mode == "fast":
+            return self._certified(start, goal, p0, cert, t0, iterations, notes)
         raise PlanFailure(
             "budget_exhausted" if time.perf_counter() > deadline else "infeasible",
             "no path passed the exact check of every waypoint against the model "
             f"({'; '.join(notes) or 'no candidate'}); the connected corridor is too narrow at "
             f"p0 = {p0:g} - try a slightly larger p0",
-            mfp,
+            self.min_feasible_p0(start, goal),
+        )
+
+    def _certified(
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        p0: float,
+        cert: Certificate | None,
+        t0: float,
+        iterations: int,
+        notes: list[str],
+    ) -> PlanResult:
+        """The certificate path (exactly checked when made, valid at every P0 >= cert.p0) when
+        the search found no verified path; else the refusal with the exact least P0."""
+        if cert is None:
+            cert = self.certificate(start, goal)
+        if cert is None or cert.p0 > p0:
+            self._refuse(start, goal, p0, self.omap.exact(np.array([start, goal])))
+        assert cert is not None
+        return PlanResult(
+            waypoints=cert.waypoints,
+            outage=cert.outage,
+            length_m=path_length(cert.waypoints),
+            max_step_m=max_step(cert.waypoints),
+            max_outage=float(cert.outage.max()),
+            mode="fast",
+            iterations=iterations,
+            planning_ms=(time.perf_counter() - t0) * 1e3,
+            notes=[*notes, "certificate path (the search found no verified path)"],
         )
 
     def _search(
@@ -358,3 +475,4 @@ def warm_up() -> None:
     for mode in MODES:
         pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=5.0)
     hop_path(omap.free_mask(0.5), pl.cell, pl.conn.offsets, start, goal, 25.0)
+    pl.min_feasible_p0(start, goal)  # the certificate's search

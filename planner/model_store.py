@@ -8,6 +8,7 @@ it. A corrupt file, a model of another scenario, or an older round than the one 
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import threading
@@ -19,8 +20,10 @@ from typing import Any
 
 from uavfl.common.errors import ConfigError
 from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
+from uavfl.planner.bound import bound_fn, bound_map
+from uavfl.planner.confidence import BOUND_PLANNERS, DEFAULT_CONFIDENCE, PlannerSet
 from uavfl.planner.core import Planner, warm_up
-from uavfl.planner.outage_map import build_map, model_outage_fn
+from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 from uavfl.planner.rastercache import cached_map, file_sha256
 
 log = logging.getLogger("uavfl.planner")
@@ -30,14 +33,21 @@ GLOBAL_MODEL = "global_model.safetensors"
 
 @dataclass(frozen=True, eq=False)
 class Served:
-    """Everything one request needs, immutable: model, metadata, raster planner."""
+    """Everything one request needs, immutable: model, metadata, raster planners."""
 
     model: Any
     meta: ModelMeta
-    planner: Planner
+    planner: Planner  # the mean map's (confidence None)
     path: Path
     signature: tuple[int, int, int]
     loaded_at: str
+    planners: PlannerSet | None = None  # per confidence; None: only `planner`
+
+    def __post_init__(self) -> None:
+        if self.planners is None:
+            object.__setattr__(
+                self, "planners", PlannerSet(self.planner, self.meta.calibration, self.meta.version)
+            )
 
     @property
     def ref(self) -> dict[str, object]:
@@ -92,8 +102,12 @@ class ModelStore:
         scenario_sha256: str | None = None,
         metrics: Any = None,
         cache_dir: Path | None = None,
+        bound_planners: int = BOUND_PLANNERS,
+        default_confidence: float | None = DEFAULT_CONFIDENCE,
     ) -> None:
         self.source = Path(source)
+        self.bound_planners = bound_planners
+        self.default_confidence = default_confidence
         self.cache_dir = cache_dir
         self.raster_m = float(raster_m)
         self.step_m = float(step_m)
@@ -149,6 +163,7 @@ class ModelStore:
                     lambda: _build(fn, meta, self.raster_m, all_cores=cur is None),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
+                planners = self._planners(planner, meta, file_sha256(p))
             except (ModelFileError, ValueError, OSError) as err:
                 self._failed_sig = sig
                 self.last_error = str(err)
@@ -169,6 +184,7 @@ class ModelStore:
                 path=p,
                 signature=sig,
                 loaded_at=datetime.now(UTC).isoformat(),
+                planners=planners,
             )
             self.last_error = None
             log.info(
@@ -182,6 +198,35 @@ class ModelStore:
                 self.metrics.model_swaps.inc()
                 self.metrics.model_round.set(meta.round)
             return True
+
+    def _planners(self, mean: Planner, meta: ModelMeta, sha256: str) -> PlannerSet:
+        """The model's PlannerSet, with the default confidence's planner built now (so the first
+        request does not wait for it); bound rasters go through the raster cache too."""
+        cal = meta.calibration
+
+        def bound_maps(c: float) -> tuple[OutageMap, Any]:
+            assert cal is not None
+            key = hashlib.sha256(f"{sha256}|bound|{c!r}".encode()).hexdigest()
+            omap, conn, _ = cached_map(
+                self.cache_dir,
+                key,
+                self.raster_m,
+                self.step_m,
+                bound_fn(mean.omap.fn, cal, c),
+                lambda: bound_map(mean.omap, cal, c),
+            )
+            return omap, conn
+
+        ps = PlannerSet(mean, cal, meta.version, self.bound_planners, bound_maps)
+        if cal is not None and self.default_confidence is not None:
+            t0 = time.perf_counter()
+            ps.get(self.default_confidence)
+            log.info(
+                "bound planner at confidence %g ready in %.2f s",
+                self.default_confidence,
+                time.perf_counter() - t0,
+            )
+        return ps
 
     def _admit(self, meta: ModelMeta, cur: Served | None) -> None:
         """ModelFileError unless this model may replace `cur`: same scenario, not older."""

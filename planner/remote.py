@@ -12,8 +12,13 @@ def explain_refusal(detail: Any) -> str:
     """One line for a 409 or 422 body: the planner's reason, or the invalid fields."""
     if isinstance(detail, dict):
         out = f"{detail.get('reason')}: {detail.get('message')}"
+        conf = detail.get("confidence")
+        at = f" at confidence {conf:g}" if isinstance(conf, int | float) else ""
         if detail.get("min_feasible_p0") is not None:
-            out += f"; the least P0 that connects them is {detail['min_feasible_p0']}"
+            out += f"; the least P0 that connects them{at} is {detail['min_feasible_p0']}"
+        mean = detail.get("min_feasible_p0_mean")
+        if at and mean is not None and mean != detail.get("min_feasible_p0"):
+            out += f" ({mean} on the predicted outage alone, --confidence off)"
         return out
     if isinstance(detail, list):
         return "invalid request: " + "; ".join(
@@ -93,11 +98,15 @@ def plan_table(data: dict[str, Any], title: str) -> Any:
     table.add_column("quantity")
     table.add_column("value", justify="right")
     wp = data["waypoints"]
+    conf = data.get("confidence")
     rows = [
         ("waypoints", str(len(wp))),
         ("path length", f"{data['length_m']:.1f} m"),
         ("flight time", f"{data['flight_time_s']:.1f} s ({data['flight_time_s'] / 60:.1f} min)"),
+        ("confidence", "off (predicted outage)" if conf is None else f"{conf:g}"),
         ("max predicted outage", f"{data['max_outage']:.4f}"),
+        ("max bound", "-" if data.get("max_bound") is None else f"{data['max_bound']:.4f}"),
+        ("expected outage time", f"{data.get('expected_outage_time_s', float('nan')):.1f} s"),
         ("longest step", f"{data['max_step_m']:.2f} m"),
         ("mode", str(data["mode"])),
         ("iterations", str(data["iterations"])),
@@ -108,4 +117,31 @@ def plan_table(data: dict[str, Any], title: str) -> Any:
     ]
     for k, v in rows:
         table.add_row(k, v)
+    return table
+
+
+def waypoint_table(data: dict[str, Any], rows: int = 12) -> Any:
+    """Waypoints with their predicted outage and bound: the first and last rows/2, and the
+    waypoint where the bound (or the outage) is largest."""
+    from rich.table import Table
+
+    wp = data["waypoints"]
+    out = data["outage"]
+    bound = data.get("bound")
+    key = bound if bound is not None else out
+    worst = max(range(len(wp)), key=lambda i: key[i])
+    keep = sorted({*range(min(rows // 2, len(wp))), *range(max(0, len(wp) - rows // 2), len(wp))})
+    if worst not in keep:
+        keep = sorted([*keep, worst])
+    table = Table(title=f"waypoints ({len(wp)}; largest {'bound' if bound else 'outage'} marked)")
+    for col in ("#", "x (m)", "y (m)", "predicted outage", "bound"):
+        table.add_column(col, justify="right")
+    prev = -1
+    for i in keep:
+        if i != prev + 1:
+            table.add_row("...", "", "", "", "")
+        b = "-" if bound is None else f"{bound[i]:.4f}"
+        mark = " *" if i == worst else ""
+        table.add_row(f"{i}{mark}", f"{wp[i][0]:.1f}", f"{wp[i][1]:.1f}", f"{out[i]:.4f}", b)
+        prev = i
     return table

@@ -11,6 +11,18 @@ Coord = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Point = Annotated[
     list[Coord], Field(min_length=2, max_length=2, description="[x, y] in metres, area coordinates")
 ]
+DEFAULT_CONFIDENCE = 0.95
+CONFIDENCE_DOC = (
+    "confidence level c of the calibrated upper bound: every waypoint's bound (an upper "
+    "confidence bound on the true outage, learned from held-out UAV measurements) must be "
+    "<= p0, and the start/goal checks and min_feasible_p0 are the bound's; 0.5 < c < 1. null: "
+    "plan on the predicted outage alone (the paper's planner). A model without calibration "
+    "refuses a confidence (409 reason 'uncalibrated')"
+)
+Confidence = Annotated[
+    float | None,
+    Field(strict=True, gt=0.5, lt=1.0, allow_inf_nan=False, description=CONFIDENCE_DOC),
+]
 # A hard ceiling independent of the settings, so no request body can ask for unbounded work.
 HARD_MAX_BATCH = 1_000_000
 
@@ -47,6 +59,7 @@ class PlanRequest(_Strict):
         float | None,
         Field(strict=True, gt=0.0, allow_inf_nan=False, description="default and cap: GET /model"),
     ] = None
+    confidence: Confidence = DEFAULT_CONFIDENCE
 
 
 class ModelRef(BaseModel):
@@ -58,8 +71,17 @@ class PlanResponse(BaseModel):
     waypoints: list[list[float]]
     length_m: float
     flight_time_s: float
-    outage: list[float]
-    max_outage: float
+    outage: list[float] = Field(description="predicted outage at each waypoint (the mean map)")
+    bound: list[float] | None = Field(
+        description="upper confidence bound at each waypoint (each <= p0); null: confidence null"
+    )
+    max_outage: float = Field(description="largest predicted outage over the waypoints")
+    max_bound: float | None = Field(description="largest bound over the waypoints")
+    expected_outage_time_s: float = Field(
+        description="expected time in outage along the path: sum over waypoints of the "
+        "predicted outage x delta (the scenario's time step), in seconds"
+    )
+    confidence: float | None = Field(description="the confidence planned at (null: the mean)")
     max_step_m: float
     mode: str
     iterations: int
@@ -69,10 +91,30 @@ class PlanResponse(BaseModel):
 
 class FailureDetail(BaseModel):
     reason: Literal[
-        "start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted"
-    ]
+        "start_in_outage",
+        "goal_in_outage",
+        "infeasible",
+        "start_in_outage_at_confidence",
+        "goal_in_outage_at_confidence",
+        "infeasible_at_confidence",
+        "out_of_area",
+        "budget_exhausted",
+        "uncalibrated",
+    ] = Field(
+        description="start_in_outage / goal_in_outage / infeasible: the pair fails on the "
+        "predicted outage itself; the same with _at_confidence: it fails only on the bound at "
+        "this confidence (the predicted outage alone would connect it); uncalibrated: the "
+        "model has no calibration, so no bound (retrain with held-out measurements, or send "
+        "confidence null); budget_exhausted: feasible, but no path within the time budget"
+    )
     message: str
-    min_feasible_p0: float | None
+    min_feasible_p0: float | None = Field(
+        description="the exact least p0 at which this request (same confidence) gets a path"
+    )
+    min_feasible_p0_mean: float | None = Field(
+        None, description="the least p0 on the predicted outage alone (confidence null)"
+    )
+    confidence: float | None = Field(None, description="the confidence of the request")
 
 
 class Failure(BaseModel):
@@ -81,10 +123,15 @@ class Failure(BaseModel):
 
 class OutageRequest(_Strict):
     points: Annotated[list[Point], Field(min_length=1, max_length=HARD_MAX_BATCH)]
+    confidence: Confidence = DEFAULT_CONFIDENCE
 
 
 class OutageResponse(BaseModel):
-    outage: list[float]
+    outage: list[float] = Field(description="predicted outage at each point")
+    bound: list[float] | None = Field(
+        description="upper confidence bound at each point; null when confidence is null"
+    )
+    confidence: float | None
     model: ModelRef
 
 
@@ -93,6 +140,11 @@ class MapResponse(BaseModel):
     xs: list[float]
     ys: list[float]
     outage: list[list[float]] = Field(description="outage[iy][ix] at (xs[ix], ys[iy])")
+    bound: list[list[float]] | None = Field(
+        description="the bound at the confidence asked, same layout; null: no confidence asked "
+        "or the model has no calibration"
+    )
+    confidence: float | None
     model: ModelRef
 
 

@@ -29,6 +29,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from uavfl.common.errors import ModelUnavailable
 from uavfl.common.scenario import load_scenario
+from uavfl.planner.confidence import uncalibrated
 from uavfl.planner.core import PlanFailure
 from uavfl.planner.guard import Guard
 from uavfl.planner.metrics import CONTENT_TYPE_LATEST, Metrics
@@ -36,6 +37,7 @@ from uavfl.planner.model_store import ModelStore, Served
 from uavfl.planner.rastercache import default_cache_dir
 from uavfl.planner.render import outage_png
 from uavfl.planner.schemas import (
+    DEFAULT_CONFIDENCE,
     Failure,
     Health,
     MapResponse,
@@ -185,17 +187,24 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     }
 
     def plan(req: Any) -> PlanResponse:
-        """A shortest connected path: every waypoint's outage <= p0, every step <= v_max * delta.
+        """A shortest connected path: every waypoint's outage bound <= p0 at `confidence`
+        (the predicted outage itself when confidence is null), every step <= v_max * delta.
 
         409 when there is none at this p0 on the served model (or not within the time budget):
-        `detail.reason` says why and `detail.min_feasible_p0` from which p0 on there is one."""
+        `detail.reason` says why (on the predicted outage, or only on the bound:
+        `..._at_confidence`) and `detail.min_feasible_p0` from which p0 on there is one (the
+        exact least: that p0 gets a path, anything below a refusal); `min_feasible_p0_mean` is
+        the same on the predicted outage alone. A model without calibration answers a request
+        with a confidence with 409 `uncalibrated` (send confidence null)."""
         cur = served()
         budget = settings.default_budget_s if req.time_budget_s is None else req.time_budget_s
+        planners = cur.planners
         try:
-            res = cur.planner.plan(
+            res = planners.plan(  # type: ignore[union-attr]
                 (req.start[0], req.start[1]),
                 (req.goal[0], req.goal[1]),
                 req.p0,
+                req.confidence,
                 mode=req.mode,
                 seed=req.seed,
                 budget_s=budget,
@@ -205,12 +214,20 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             raise
         metrics.plans.labels(req.mode, "ok").inc()
         metrics.plan_seconds.labels(req.mode).observe(res.planning_ms / 1e3)
+        if req.confidence is None:
+            mean, bound = res.outage, None
+        else:  # the planner's exact outage is the bound; the predicted outage is the model's
+            mean, bound = cur.planner.omap.exact(res.waypoints), res.outage
         return PlanResponse(
             waypoints=res.waypoints.tolist(),
             length_m=res.length_m,
             flight_time_s=res.length_m / scn.v_max_mps,
-            outage=res.outage.tolist(),
-            max_outage=res.max_outage,
+            outage=mean.tolist(),
+            bound=None if bound is None else bound.tolist(),
+            max_outage=float(mean.max()),
+            max_bound=None if bound is None else float(bound.max()),
+            expected_outage_time_s=float(mean.sum()) * scn.delta_s,
+            confidence=req.confidence,
             max_step_m=res.max_step_m,
             mode=res.mode,
             iterations=res.iterations,
@@ -229,16 +246,35 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     )(plan)
 
     def outage(req: Any) -> OutageResponse:
-        """The model's predicted outage at each point (at most max_batch points, see GET /model)."""
+        """The model's predicted outage at each point, and its upper confidence bound at
+        `confidence` (null: no bound). At most max_batch points, see GET /model. 409
+        `uncalibrated` for a confidence on a model without calibration."""
         cur = served()
         pts = np.asarray(req.points, dtype=np.float64)
-        return OutageResponse(outage=cur.planner.omap.exact(pts).tolist(), model=cur.ref)  # type: ignore[arg-type]
+        mean = cur.planner.omap.exact(pts)
+        bound = None
+        if req.confidence is not None:
+            cal = cur.meta.calibration
+            if cal is None:
+                raise uncalibrated(cur.meta.version)
+            bound = cal.bound(pts, mean, req.confidence).tolist()
+        return OutageResponse(
+            outage=mean.tolist(),
+            bound=bound,
+            confidence=req.confidence,
+            model=cur.ref,  # type: ignore[arg-type]
+        )
 
     outage.__annotations__ = {"req": OutageRequest, "return": OutageResponse}
     app.post(
         "/outage",
         response_model=OutageResponse,
-        responses={**invalid, **too_large, **common},
+        responses={
+            409: {"model": Failure, "description": "uncalibrated: the model has no bound"},
+            **invalid,
+            **too_large,
+            **common,
+        },
         dependencies=secured,
     )(outage)
 
@@ -261,6 +297,14 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             f"(at most {settings.max_map_points} grid points)",
         ),
         format: Literal["json", "png"] = Query("json"),
+        confidence: float | None = Query(
+            None,
+            gt=0.5,
+            lt=1.0,
+            allow_inf_nan=False,
+            description="also return the bound at this confidence (JSON only; null when the "
+            "model has no calibration); omitted: no bound",
+        ),
     ) -> Any:
         """The predicted outage on a regular grid of cell centres (JSON, or a PNG picture)."""
         cur = served()
@@ -282,7 +326,13 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
         xs = np.minimum((np.arange(nx) + 0.5) * step_m, om.width_m)
         ys = np.minimum((np.arange(ny) + 0.5) * step_m, om.length_m)
         gx, gy = np.meshgrid(xs, ys)
-        grid = om.exact(np.column_stack([gx.ravel(), gy.ravel()])).reshape(ny, nx)
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        flat = om.exact(pts)
+        grid = flat.reshape(ny, nx)
+        cal = cur.meta.calibration
+        bound = None
+        if confidence is not None and cal is not None and format == "json":
+            bound = cal.bound(pts, flat, confidence).reshape(ny, nx).tolist()
         if format == "png":
             return Response(outage_png(grid, om.width_m, om.length_m, cur), media_type="image/png")
         # Straight to JSON (the MapResponse schema documents it): validating 40,000 floats
@@ -292,6 +342,8 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             "xs": xs.tolist(),
             "ys": ys.tolist(),
             "outage": grid.tolist(),
+            "bound": bound,
+            "confidence": confidence if bound is not None else None,
             "model": cur.ref,
         }
         return Response(json.dumps(body, allow_nan=False), media_type="application/json")
@@ -314,6 +366,10 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
                 "max_batch": settings.max_batch,
                 "max_body_bytes": settings.max_body_bytes,
                 "min_map_step_m": step_min,
+                "delta_s": scn.delta_s,
+                "default_confidence": DEFAULT_CONFIDENCE,
+                "calibrated": cur.meta.calibration is not None,
+                "bound_planners": cur.planners.cached(),  # type: ignore[union-attr]
             },
         )
         return out

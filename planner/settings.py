@@ -53,6 +53,13 @@ class Settings(BaseSettings):
         le=64,
         description="torch threads per process; 1 keeps small per-request batches fast under load",
     )
+    bound_planners: int = Field(
+        default=4,
+        ge=1,
+        le=64,
+        description="planners on the calibrated bound kept per model, one per confidence asked "
+        "recently (LRU; ~40 MB each on the 10 m raster); the default confidence's is built at load",
+    )
     warm_up: bool = Field(default=True, description="compile the planner kernels before serving")
     cache: str = Field(
         default="",

@@ -18,6 +18,10 @@
     goal_in_outage: (p0) => `The goal is in outage at P0 = ${fmtP(p0)}: its predicted outage probability is above the threshold.`,
     out_of_area: () => "A point lies outside the planning area.",
     infeasible: (p0) => `No connected route at P0 = ${fmtP(p0)}: the start and the goal are in different connected regions.`,
+    start_in_outage_at_confidence: (p0) => `The start's bound is above P0 = ${fmtP(p0)} at this confidence (its predicted outage alone is not).`,
+    goal_in_outage_at_confidence: (p0) => `The goal's bound is above P0 = ${fmtP(p0)} at this confidence (its predicted outage alone is not).`,
+    infeasible_at_confidence: (p0) => `No route whose bound stays ≤ P0 = ${fmtP(p0)} at this confidence; the predicted outage alone would connect the pair.`,
+    uncalibrated: () => "The served model has no calibration, so it has no bound: set Confidence to off (or retrain with held-out measurements).",
     budget_exhausted: () => "The planner used up its time budget before it found a path. Try again, raise P0, or use the fast mode.",
   };
 
@@ -67,6 +71,9 @@
     suggestedP0: null,
     dotEvery: 1,         // waypoint dots drawn: every k-th
     maxBudget: null,     // the service's cap on time_budget_s (GET /model planner.max_budget_s)
+    bound: null,         // the bound's grid at state.boundConfidence: Float64Array like grid.v
+    boundConfidence: null,
+    calibrated: null,    // GET /model planner.calibrated
   };
 
   // ---------- formatting ----------
@@ -281,6 +288,7 @@
       ctx.imageSmoothingEnabled = false;
       ctx.drawImage(img, ax, ay, bx - ax, by - ay);
       if (p0 !== null) drawContour(ctx, pr, contourSegments(g, p0));
+      if (p0 !== null) drawBoundContour(ctx, pr, p0);
       ctx.restore();
     }
     drawAxes(ctx, pr);
@@ -488,6 +496,7 @@
     updateWaypointNote();
     $("r-outage").textContent = `${Number(res.max_outage).toFixed(3)} (P0 ${fmtP(currentP0() ?? 0)})`;
     $("r-step").textContent = `${Number(res.max_step_m).toFixed(1)} m`;
+    showBoundResult(res);
     $("r-planning").textContent = `${Math.round(res.planning_ms)} ms`;
     $("r-mode").textContent = `${res.mode} / ${res.iterations}`;
     updateResultModel();
@@ -567,6 +576,7 @@
     draw();
     const body = { start: s.value, goal: g.value, p0: p.value, mode: el.mode.value, seed: 0 };
     if (b.value !== null) body.time_budget_s = b.value;
+    body.confidence = readConfidence();
     state.busy = true;
     el.plan.disabled = true;
     el.plan.textContent = "Planning…";
@@ -603,10 +613,13 @@
 
   // ---------- model and map loading ----------
   async function loadMap() {
-    const resp = await api(`map?step_m=${MAP_STEP_M}`);
+    const c = readConfidence();
+    const resp = await api(`map?step_m=${MAP_STEP_M}${c === null ? "" : `&confidence=${c}`}`);
     if (!resp.ok) throw new Error(`GET /map answered HTTP ${resp.status}`);
-    const g = normaliseMap(await resp.json());
+    const j = await resp.json();
+    const g = normaliseMap(j);
     state.grid = g;
+    setBoundGrid(j, g);
     document.querySelectorAll(".area-w").forEach((n) => { n.textContent = fmtKm(g.w); });
     document.querySelectorAll(".area-l").forEach((n) => { n.textContent = fmtKm(g.l); });
     baseImage = null;
@@ -637,6 +650,7 @@
         el.created.textContent = fmtCreated(meta.created_at);
         el.created.title = `scenario ${meta.scenario_name ?? "?"} (${(meta.scenario_sha256 ?? "").slice(0, 12)})`;
         state.maxBudget = meta.planner?.max_budget_s ?? null;
+        setCalibrated(meta.planner?.calibrated ?? null);
         $("budget-default").textContent = String(meta.planner?.default_budget_s ?? "–");
         $("budget-max").textContent = String(meta.planner?.max_budget_s ?? "–");
         el.canvas.dataset.version = meta.version ?? "";
@@ -650,6 +664,78 @@
       setTimeout(poll, POLL_MS);
     }
   }
+
+  // ---------- the calibrated bound: confidence control, its contour, the result's numbers ----------
+  const BOUND_COLOUR = "#ff9500";
+  const confIn = $("confidence"), showBoundIn = $("show-bound");
+
+  // The confidence to send: a number in (0.5, 1), or null (off: the predicted outage alone).
+  function readConfidence() {
+    const v = confIn ? confIn.value : "off";
+    const c = Number(v);
+    return v === "off" || !Number.isFinite(c) ? null : c;
+  }
+
+  function setBoundGrid(j, g) {
+    const rows = j.bound;
+    if (!Array.isArray(rows) || rows.length !== g.ny) { state.bound = null; state.boundConfidence = null; return; }
+    const v = new Float64Array(g.nx * g.ny);
+    rows.forEach((row, jy) => row.forEach((val, ix) => { v[jy * g.nx + ix] = val; }));
+    state.bound = v; state.boundConfidence = j.confidence ?? null;
+  }
+
+  // A model without calibration has no bound: the control falls back to off and says why.
+  function setCalibrated(cal) {
+    state.calibrated = cal;
+    const note = $("confidence-note");
+    if (!confIn) return;
+    for (const o of confIn.options) o.disabled = cal === false && o.value !== "off";
+    if (cal === false) {
+      confIn.value = "off";
+      note.textContent = "The served model has no calibration: only off is available.";
+    } else {
+      note.textContent = "";
+    }
+  }
+
+  function drawBoundContour(ctx, pr, p0) {
+    const g = state.grid;
+    if (!g || !state.bound || !showBoundIn || !showBoundIn.checked || readConfidence() === null) {
+      el.canvas.dataset.boundSegments = "0";
+      return;
+    }
+    const segs = contourSegments({ ...g, v: state.bound }, p0);
+    ctx.save();
+    ctx.beginPath();
+    for (const [p, q] of segs) {
+      const [x0, y0] = toPx(pr, p[0], p[1]);
+      const [x1, y1] = toPx(pr, q[0], q[1]);
+      ctx.moveTo(x0, y0); ctx.lineTo(x1, y1);
+    }
+    ctx.setLineDash([5, 3]);
+    ctx.strokeStyle = BOUND_COLOUR; ctx.lineWidth = 2; ctx.lineCap = "butt"; ctx.stroke();
+    ctx.restore();
+    el.canvas.dataset.boundSegments = String(segs.length); // for tests and screen readers' summary
+    el.canvas.dataset.boundConfidence = String(state.boundConfidence ?? "");
+  }
+
+  function showBoundResult(res) {
+    const c = res.confidence;
+    $("r-bound").textContent = c === null || c === undefined || res.max_bound === null
+      ? "– (confidence off)"
+      : `${Number(res.max_bound).toFixed(3)} (confidence ${c})`;
+    const t = Number(res.expected_outage_time_s);
+    $("r-expected").textContent = Number.isFinite(t) ? `${t.toFixed(1)} s` : "–";
+  }
+
+  if (confIn) {
+    confIn.addEventListener("change", async () => {
+      state.path = null; el.result.hidden = true; hideMessage();
+      try { await loadMap(); } catch (err) { showMessage(["Could not load the map.", String(err)]); }
+      draw();
+    });
+  }
+  if (showBoundIn) showBoundIn.addEventListener("change", () => draw());
 
   // ---------- events ----------
   function setClickTarget(which) {
