@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench.oracles import disks_outage_fn, train_model
-from tests.planner.plannertest_support import TrainedModels, derive_model
+from tests.planner.plannertest_support import TrainedModels, calibrate_model, derive_model
 from uavfl.planner.outage_map import OutageMap, build_map
 
 
@@ -14,9 +14,12 @@ from uavfl.planner.outage_map import OutageMap, build_map
 def trained(tmp_path_factory: pytest.TempPathFactory) -> TrainedModels:
     d = tmp_path_factory.mktemp("trained")
     r1, r2 = d / "round-0001.safetensors", d / "round-0002.safetensors"
-    train_model(r1, round_=1, steps=150, seed=0)
+    bare = d / "uncalibrated" / "round-0001.safetensors"
+    bare.parent.mkdir()
+    train_model(bare, round_=1, steps=150, seed=0)
+    calibrate_model(bare, r1)
     derive_model(r1, r2, round_=2, outage_logit_shift=0.4)
-    return TrainedModels(r1, r2)
+    return TrainedModels(r1, r2, bare)
 
 
 @pytest.fixture(scope="session")

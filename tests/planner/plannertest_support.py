@@ -1,6 +1,8 @@
-"""Helpers shared by the planner tests: a second model from a first, a real `uavfl serve`.
+"""Helpers shared by the planner tests: a second model from a first, calibrations, `uavfl serve`.
 
-The first model is fitted centrally by `bench.oracles.train_model` (conftest `trained`).
+The first model is fitted centrally by `bench.oracles.train_model` (conftest `trained`); its
+calibration is made the way the UAVs make theirs: held-out labels drawn from the channel at
+positions the model never trained on, kernel residual sums against its predictions.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model lo
 
 
 def derive_model(src: Path, dst: Path, round_: int, outage_logit_shift: float) -> None:
-    """A second, different model without a second training: shift the outage logit."""
+    """A second, different model without a second training: shift the outage logit (and, if
+    the first was calibrated, calibrate the second against its own predictions)."""
     from dataclasses import replace
 
     from uavfl.common.model import get_weights
@@ -35,15 +38,70 @@ def derive_model(src: Path, dst: Path, round_: int, outage_logit_shift: float) -
     w = get_weights(model)
     last = sorted(k for k in w if k.endswith(".bias"))[-1]
     w[last] = w[last] + np.array([outage_logit_shift, -outage_logit_shift], dtype=np.float32)
-    save_model(dst, w, replace(meta, round=round_, version=""))
+    save_model(dst, w, replace(meta, round=round_, version="", calibration=None))
+    if meta.calibration is not None:
+        calibrate_model(dst, dst)
+
+
+def holdout_calibration(model_path: Path, n: int = 40_000, seed: int = 7) -> Any:
+    """The Calibration a federation would aggregate: `n` held-out measurements (one fading draw
+    each, common.channel.sample_labels) at uniform positions, split over 4 "UAVs" whose kernel
+    sums are added, as the server adds them."""
+    from uavfl.common.calibration import (
+        DEFAULT_BANDWIDTH_M,
+        AnchorGrid,
+        add_sums,
+        calibration_from_sums,
+        residual_sums,
+    )
+    from uavfl.common.channel import sample_labels
+    from uavfl.common.model import predict_outage
+    from uavfl.common.modelfile import load_model
+    from uavfl.common.scenario import load_scenario
+
+    model, meta = load_model(model_path)
+    scn = load_scenario()
+    rng = np.random.default_rng(seed)
+    grid = AnchorGrid(meta.spec.width_m, meta.spec.length_m)
+    parts = []
+    for _ in range(4):
+        xy = rng.uniform([0.0, 0.0], [meta.spec.width_m, meta.spec.length_m], (n // 4, 2))
+        outage = 1 - sample_labels(scn, xy, rng)  # labels are 1 = connected
+        parts.append(residual_sums(xy, outage, predict_outage(model, xy), grid))
+    return calibration_from_sums(add_sums(parts), grid, DEFAULT_BANDWIDTH_M, n, meta.round)
+
+
+def constant_calibration(width_m: float, length_m: float, margin: float) -> Any:
+    """A calibration that says "+margin everywhere": bias `margin`, no spread, plenty of data."""
+    from uavfl.common.calibration import DEFAULT_BANDWIDTH_M, AnchorGrid, calibration_from_sums
+
+    grid = AnchorGrid(width_m, length_m)
+    w = np.full(grid.shape, 1e4)
+    sums = {"weight": w, "residual": margin * w, "variance": 0.0 * w, "weight_sq": w * 10.0}
+    return calibration_from_sums(sums, grid, DEFAULT_BANDWIDTH_M, 10**6, 0)
+
+
+def calibrate_model(src: Path, dst: Path, calibration: Any = None) -> Path:
+    """`src` with a calibration (default: holdout_calibration of src) saved at `dst`."""
+    from dataclasses import replace
+
+    from uavfl.common.model import get_weights
+    from uavfl.common.modelfile import load_model, save_model
+
+    cal = calibration if calibration is not None else holdout_calibration(src)
+    model, meta = load_model(src)
+    save_model(dst, get_weights(model), replace(meta, version="", calibration=cal))
+    return dst
 
 
 @dataclass(frozen=True)
 class TrainedModels:
-    """Two different trained models of the paper scenario (rounds 1 and 2)."""
+    """Two different trained, calibrated models of the paper scenario (rounds 1 and 2), and
+    round 1 without its calibration (a model trained without held-out measurements)."""
 
     round1: Path
     round2: Path
+    uncalibrated: Path
 
 
 # ---------------------------------------------------------------- a real uvicorn process
@@ -150,6 +208,12 @@ BAD_PLAN: list[tuple[dict[str, Any], str]] = [
     ({**GOOD, "time_budget_s": 11.0}, "time_budget_s"),  # above the 10 s cap
     ({**GOOD, "time_budget_s": "2"}, "time_budget_s"),
     ({**GOOD, "speed": 3}, "speed"),
+    ({**GOOD, "confidence": 0.5}, "confidence"),  # (0.5, 1) exclusive
+    ({**GOOD, "confidence": 1.0}, "confidence"),
+    ({**GOOD, "confidence": 0.3}, "confidence"),
+    ({**GOOD, "confidence": "0.95"}, "confidence"),
+    ({**GOOD, "confidence": True}, "confidence"),
+    ({**GOOD, "confidence": "off"}, "confidence"),
 ]
 RAW_PLAN: list[tuple[str, str]] = [
     ('{"start": [NaN, 1000], "goal": [2000, 2000], "p0": 0.5}', "start.0"),
@@ -160,6 +224,7 @@ RAW_PLAN: list[tuple[str, str]] = [
         '{"start": [1000, 1000], "goal": [2000, 2000], "time_budget_s": Infinity, "p0": 0.5}',
         "time_budget_s",
     ),
+    ('{"start": [1000, 1000], "goal": [2000, 2000], "p0": 0.5, "confidence": NaN}', "confidence"),
     ('{"start": [1000, 1000], "goal": ', ""),
     ("[1, 2]", ""),
     ("", ""),

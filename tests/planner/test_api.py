@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 from tests.planner.plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
+from uavfl.planner.confidence import DEFAULT_CONFIDENCE
 from uavfl.planner.core import Planner
 from uavfl.planner.model_store import ModelStore
 from uavfl.planner.service import STATIC_DIR, create_app
@@ -79,8 +80,10 @@ def _pairs(planner: Planner) -> tuple[Any, Any, Any]:
     ex = planner.omap.exact(np.array(many))
     for i, a in enumerate(many):
         for j, b in enumerate(many):
-            m = planner.min_feasible_p0(tuple(a), tuple(b))
             ends = float(max(ex[i], ex[j]))
+            if planner._bottleneck(tuple(a), tuple(b)) <= ends + 0.05:  # cheap: no search
+                continue
+            m = planner.min_feasible_p0(tuple(a), tuple(b))
             if m is not None and m > ends + 0.05:
                 return cross, near, (a, b, ends + 0.02, m)
     raise AssertionError("the fixture model has no pair split by an outage ridge")
@@ -93,7 +96,12 @@ def api(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) -> Ite
     settings = _settings(folder)
     store = ModelStore(folder, settings.raster_m, 25.0)
     assert store.poll()
-    cross, near, split = _pairs(store.current().planner)  # type: ignore[union-attr]
+    cur = store.current()
+    assert cur is not None and cur.planners is not None
+    # Requests default to confidence 0.95: the pairs with known answers are the bound's, the
+    # ridge-split pair (asked with confidence null) the mean map's.
+    cross, near, _ = _pairs(cur.planners.get(DEFAULT_CONFIDENCE))
+    split = _pairs(cur.planner)[2]
     with TestClient(create_app(settings, store=store)) as client:
         yield Api(client, store, folder, *cross, near, split)
 
@@ -117,6 +125,13 @@ def test_plan_returns_a_verified_path(api: Api, trained: TrainedModels) -> None:
     out = predict_outage(model, wp)  # the model itself, independent of the service
     assert np.all(out <= api.p0) and np.allclose(out, d["outage"], atol=1e-6)
     assert d["max_outage"] == pytest.approx(max(d["outage"]))
+    # The promise is the bound's: the calibration in the file, recomputed here.
+    assert meta.calibration is not None and d["confidence"] == DEFAULT_CONFIDENCE
+    bound = meta.calibration.bound(wp, out, DEFAULT_CONFIDENCE)
+    assert np.allclose(bound, d["bound"], atol=1e-6) and max(d["bound"]) <= api.p0
+    assert np.all(np.asarray(d["bound"]) >= np.asarray(d["outage"]))
+    assert d["max_bound"] == pytest.approx(max(d["bound"]))
+    assert d["expected_outage_time_s"] == pytest.approx(5.0 * float(np.sum(out)), rel=1e-5)
     assert d["mode"] == "fast" and d["iterations"] > 0 and d["planning_ms"] > 0
     assert d["model"] == {"version": meta.version, "round": 1}
     assert d["length_m"] >= np.hypot(api.goal[0] - api.start[0], api.goal[1] - api.start[1])
@@ -161,12 +176,16 @@ def test_domain_failures_say_why_and_from_which_p0(api: Api) -> None:
     r = api.client.post("/plan", json={"start": [10_000.5, 10.0], "goal": api.goal, "p0": 0.5})
     assert r.status_code == 422 and "start.0" in _fields(r), r.text
     a, b, p0, mfp = api.split  # chosen in a fixed order on the fixture model: never skipped
-    r = api.client.post("/plan", json={"start": a, "goal": b, "p0": p0})
+    off = {"start": a, "goal": b, "confidence": None}
+    r = api.client.post("/plan", json={**off, "p0": p0})
     d = r.json()["detail"]
     assert r.status_code == 409 and d["reason"] == "infeasible"
-    assert d["min_feasible_p0"] == pytest.approx(mfp) and str(mfp) in d["message"]
-    ok = api.client.post("/plan", json={"start": a, "goal": b, "p0": min(mfp, 0.999)})
+    assert d["min_feasible_p0"] == mfp and repr(mfp) in d["message"]
+    assert d["min_feasible_p0_mean"] == mfp and d["confidence"] is None
+    ok = api.client.post("/plan", json={**off, "p0": mfp})  # exactly the reported P0
     assert ok.status_code == 200, ok.text
+    below = api.client.post("/plan", json={**off, "p0": mfp - 1e-6})
+    assert below.status_code == 409 and below.json()["detail"]["reason"] == "infeasible"
 
 
 def test_budget_exhausted_is_reported(api: Api) -> None:
@@ -315,7 +334,9 @@ def test_swap_to_a_newer_model_and_refuse_a_corrupt_one(
         assert store.poll()
         assert client.get("/model").json()["version"] == meta2.version
         # Round 2 predicts more outage: ask at the P0 the new model needs for this pair.
-        p0 = store.current().planner.min_feasible_p0(tuple(api.start), tuple(api.goal))  # type: ignore[union-attr]
+        cur = store.current()
+        assert cur is not None and cur.planners is not None
+        p0 = cur.planners.get(DEFAULT_CONFIDENCE).min_feasible_p0(tuple(api.start), tuple(api.goal))
         assert p0 is not None
         r = client.post("/plan", json={**body, "p0": p0})
         assert r.status_code == 200, r.text

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.oracles import reference_path
-from uavfl.planner.core import FEASIBILITY_MARGIN, PlanFailure, Planner
+from uavfl.planner.core import PlanFailure, Planner
 from uavfl.planner.geometry import path_length
 from uavfl.planner.outage_map import OutageMap
 from uavfl.planner.rrt import RRTConfig
@@ -75,9 +75,7 @@ def test_constraints_hold_on_every_returned_path(disk_map: OutageMap, mode: str)
             res = pl.plan(start, goal, 0.5, mode=mode, seed=3, budget_s=10.0)
         except PlanFailure as err:
             # Only the island is unreachable on this map, and that is said with its P0.
-            assert err.reason == "infeasible" and err.min_feasible_p0 == pytest.approx(
-                0.9 + FEASIBILITY_MARGIN
-            )
+            assert err.reason == "infeasible" and err.min_feasible_p0 == pytest.approx(0.9)
             continue
         _assert_valid(res, disk_map, start, goal, 0.5)
         done += 1
@@ -101,15 +99,11 @@ def test_infeasible_pairs_are_detected_with_their_least_p0(disk_map: OutageMap) 
     pl = Planner(disk_map, STEP)
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (1700.0, 500.0), 0.5)  # the island
-    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(
-        0.9 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.9)
     assert "0.9" in e.value.message
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 950.0), (1100.0, 500.0), 0.5)
-    assert e.value.reason == "start_in_outage" and e.value.min_feasible_p0 == pytest.approx(
-        0.9 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "start_in_outage" and e.value.min_feasible_p0 == pytest.approx(0.9)
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (1990.0, 10.0), 0.5)
     assert e.value.reason == "goal_in_outage"
@@ -145,9 +139,7 @@ def test_a_gap_narrower_than_a_step_is_hopped() -> None:
     wide = Planner(_banded_map(slice(50, 53), 0.7), STEP)
     with pytest.raises(PlanFailure) as e:
         wide.plan((100.0, 250.0), (900.0, 250.0), 0.5)
-    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(
-        0.7 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.7)
 
 
 def test_a_tiny_budget_is_reported_as_exhausted(disk_map: OutageMap) -> None:
