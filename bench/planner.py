@@ -1,6 +1,9 @@
 """Bench: planning time and length/reference of `fast`, `paper`, OMPL RRT*; infeasible latency.
 
 Run from the repository root: python -m bench.planner [--model PATH] [--seeds 5] [--budget 2]
+The trained map is also planned on its calibrated upper bound at --confidence (0.95, the
+service's default): the file's calibration, or for a model without one a calibration made as the
+UAVs make it (held-out labels from the channel at uniform points, kernel residual sums).
 Maps: a synthetic 10 km union-of-disks raster (10 m cells, ~50% connected) and a trained model
 of the paper scenario (--model FILE or training output folder; default: a model fitted centrally
 to the truth grid, cached). The reference optimum is Theta* (any-angle) over the same raster.
@@ -88,6 +91,27 @@ def synthetic(seed: int) -> tuple[OutageMap, list[Query]]:
     return omap, qs
 
 
+def holdout_calibration(model: object, meta: object, n: int = 40_000, seed: int = 7) -> object:
+    """A calibration from n held-out measurements (one fading draw each) at uniform points."""
+    from uavfl.common.calibration import (
+        DEFAULT_BANDWIDTH_M,
+        AnchorGrid,
+        calibration_from_sums,
+        residual_sums,
+    )
+    from uavfl.common.channel import sample_labels
+    from uavfl.common.model import predict_outage
+    from uavfl.common.scenario import load_scenario
+
+    spec = meta.spec  # type: ignore[attr-defined]
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([0.0, 0.0], [spec.width_m, spec.length_m], (n, 2))
+    outage = 1 - sample_labels(load_scenario(), xy, rng)  # labels are 1 = connected
+    grid = AnchorGrid(spec.width_m, spec.length_m)
+    sums = residual_sums(xy, outage, predict_outage(model, xy), grid)  # type: ignore[arg-type]
+    return calibration_from_sums(sums, grid, DEFAULT_BANDWIDTH_M, n, meta.round)  # type: ignore[attr-defined]
+
+
 def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
     from uavfl.common.modelfile import load_model
     from uavfl.planner.model_store import resolve_target
@@ -103,6 +127,11 @@ def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
             train_model(path, round_=1, steps=300)
     model, meta = load_model(path)
     omap = build_map(model_outage_fn(model), meta.spec.width_m, meta.spec.length_m, raster_m)
+    cal = meta.calibration
+    src = "the file's calibration"
+    if cal is None:
+        cal, src = holdout_calibration(model, meta), "a held-out calibration made here (40,000)"
+    trained.calibration = (cal, src)  # type: ignore[attr-defined]
     return omap, f"{meta.version} ({path})"
 
 
@@ -226,7 +255,12 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def bench_map(  # type: ignore[type-arg]
-    name: str, pl: Planner, queries: list[Query], args: argparse.Namespace, has_ompl: bool
+    name: str,
+    pl: Planner,
+    queries: list[Query],
+    args: argparse.Namespace,
+    has_ompl: bool,
+    paper: bool = True,
 ) -> list[tuple]:
     refs = []
     for q in queries:
@@ -243,7 +277,7 @@ def bench_map(  # type: ignore[type-arg]
         )
     stats = {"fast": Stats(), "paper": Stats(), "ompl RRT*": Stats()}
     for q, ref in zip(queries, refs, strict=True):
-        for mode, seeds in (("fast", args.seeds), ("paper", args.paper_seeds)):
+        for mode, seeds in (("fast", args.seeds), ("paper", args.paper_seeds if paper else 0)):
             for seed in range(seeds):
                 t0, c0 = time.perf_counter(), time.thread_time()
                 try:
@@ -255,7 +289,7 @@ def bench_map(  # type: ignore[type-arg]
                 stats[mode].cpu.append(time.thread_time() - c0)
                 stats[mode].ratios.append(res.length_m / ref)
                 stats[mode].violations += violations(pl, q, res.waypoints)
-        if has_ompl:
+        if has_ompl and paper:
             for _ in range(args.paper_seeds):
                 pts, dt = ompl_plan(pl, q, args.ompl_time)
                 st = stats["ompl RRT*"]
@@ -269,6 +303,8 @@ def bench_map(  # type: ignore[type-arg]
     rows = []
     base = pct(stats["fast"].times, 50)
     for method, st in stats.items():
+        if not paper and method != "fast":
+            continue
         if method.startswith("ompl") and not has_ompl:
             skip = "skipped: pip install 'uavfl[bench]' (ompl)"
             rows.append((name, method, skip, "", "", "", "", "", "", "", ""))
@@ -349,6 +385,8 @@ def targets(  # type: ignore[type-arg]
             out.append((f"{name} fast: len/ref max <= {lim} ({r[9]})", num(r[9]) <= lim))
             out.append((f"{name} fast: p50 <= 0.2 s ({r[3]} s)", num(r[3]) <= 0.2))
             out.append((f"{name} fast: p99 <= 1 s ({r[4]} s)", num(r[4]) <= 1.0))
+            if name.startswith("trained"):
+                out.append((f"{name} fast: p50 <= 0.1 s ({r[3]} s)", num(r[3]) <= 0.1))
         if method in ("fast", "paper"):
             out.append((f"{name} {method}: 0 violations ({r[10]})", r[10] == "0"))
     for name, _wall, cpu, _ in lat:
@@ -374,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--ompl-time", type=float, default=2.0, help="OMPL time limit per query")
     ap.add_argument("--infeasible", type=int, default=200, help="infeasible queries per map")
+    ap.add_argument(
+        "--confidence", type=float, default=0.95, help="confidence of the bound mode (0.5, 1)"
+    )
     args = ap.parse_args(argv)
     try:
         import ompl  # noqa: F401
@@ -393,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[tuple] = []  # type: ignore[type-arg]
     lat = []
     straight: list[tuple[str, int, list[float], int]] = []
+    new_conf: list[tuple[str, float, float]] = []
     for name, make in (("synthetic", lambda: synthetic(1)), ("trained", None)):
         t0 = time.perf_counter()
         if make is not None:
@@ -415,6 +457,27 @@ def main(argv: list[str] | None = None) -> int:
         rows += bench_map(name, pl, queries, args, has_ompl)
         wall, cpu, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
         lat.append((name, wall, cpu, reasons))
+        if make is None:  # the same model on its calibrated bound, as the service plans
+            from uavfl.planner.bound import bound_map
+
+            cal, src = trained.calibration  # type: ignore[attr-defined]
+            bname = f"trained @{args.confidence:g}"
+            t0 = time.perf_counter()
+            bmap = bound_map(omap, cal, args.confidence)
+            t_bmap = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            bpl = Planner(bmap, STEP)
+            t_bconn = time.perf_counter() - t0
+            new_conf.append((bname, t_bmap, t_bconn))
+            bq = trained_queries(bpl)
+            print(
+                f"{bname}: bound from {src}; a new confidence costs {t_bmap:.2f} s (bound "
+                f"rasters) + {t_bconn:.2f} s (connectivity); {len(bq)} queries",
+                flush=True,
+            )
+            rows += bench_map(bname, bpl, bq, args, has_ompl, paper=False)
+            wall, cpu, reasons = infeasible_latency(bpl, args.infeasible, np.random.default_rng(0))
+            lat.append((bname, wall, cpu, reasons))
         sq = straight_pairs(pl, 20, np.random.default_rng(1))
         sms, sits = straight_latency(pl, sq, 10) if sq else ([], 0)
         straight.append((name, len(sq), sms, sits))
@@ -450,6 +513,11 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|")
     for name, n, sms, sits in straight:
         print(f"| {name} | {n} | {pct(sms, 50):.2f} | {pct(sms, 99):.2f} | {sits} |")
+    print()
+    print("| map | a new confidence: bound rasters s | connectivity s |")
+    print("|---|---|---|")
+    for name, tb, tc in new_conf:
+        print(f"| {name} | {tb:.2f} | {tc:.2f} |")
     print(
         f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include "
         f"waiting for a core; cpu = this thread's CPU time); budget {args.budget} s per request; "

@@ -95,6 +95,36 @@ def test_plan_over_http_is_verified_against_the_model(
     assert again["waypoints"] == d["waypoints"]
 
 
+def test_confidence_over_http_bound_refusals_and_exact_least_p0(
+    server: Server, pair: dict[str, Any], trained: TrainedModels
+) -> None:
+    b = server.base
+    d = httpx.post(b + "/plan", json=pair, timeout=30).json()  # default confidence 0.95
+    model, meta = load_model(trained.round1)
+    assert meta.calibration is not None and d["confidence"] == 0.95
+    wp = np.asarray(d["waypoints"])
+    mean = predict_outage(model, wp)
+    assert np.allclose(d["bound"], meta.calibration.bound(wp, mean, 0.95), atol=1e-6)
+    assert max(d["bound"]) <= pair["p0"]
+    assert d["expected_outage_time_s"] == pytest.approx(5.0 * float(mean.sum()), rel=1e-5)
+    off = httpx.post(b + "/plan", json={**pair, "confidence": None}, timeout=30).json()
+    assert off["confidence"] is None and off["bound"] is None
+    # The refusal's least P0 is exact: at it a path, a hair below a refusal, at both levels.
+    for conf in (0.95, None):
+        body = {**pair, "p0": 0.02, "confidence": conf}
+        r = httpx.post(b + "/plan", json=body, timeout=30)
+        assert r.status_code == 409, r.text
+        det = r.json()["detail"]
+        mfp = det["min_feasible_p0"]
+        assert det["confidence"] == conf and det["min_feasible_p0_mean"] <= mfp
+        ok = httpx.post(b + "/plan", json={**body, "p0": mfp}, timeout=30)
+        assert ok.status_code == 200, ok.text
+        no = httpx.post(b + "/plan", json={**body, "p0": mfp - 1e-6}, timeout=30)
+        assert no.status_code == 409 and no.json()["detail"]["min_feasible_p0"] == mfp
+    o = httpx.post(b + "/outage", json={"points": [pair["start"]], "confidence": 0.99}, timeout=10)
+    assert o.json()["bound"][0] >= o.json()["outage"][0] and o.json()["confidence"] == 0.99
+
+
 def test_outage_map_model_metrics_docs_over_http(server: Server, pair: dict[str, Any]) -> None:
     b = server.base
     o = httpx.post(b + "/outage", json={"points": [pair["start"], pair["goal"]]}, timeout=10).json()

@@ -97,9 +97,12 @@ def service(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) ->
 
 @pytest.fixture(scope="module")
 def grid(service: Service) -> dict[str, Any]:
-    """The same map the page draws, as numpy arrays."""
-    j = httpx.get(service.base + "map", params={"step_m": 100}, timeout=30).json()
-    return grid_arrays(j)
+    """The map the page plans on by default, as numpy arrays: the bound at confidence 0.95
+    (the page's default), so pairs chosen on it are the ones the page's requests can join."""
+    j = httpx.get(service.base + "map", params={"step_m": 100, "confidence": 0.95}, timeout=30)
+    d = j.json()
+    assert d["bound"] is not None and d["confidence"] == 0.95
+    return grid_arrays({**d, "outage": d["bound"]})
 
 
 @pytest.fixture(scope="module")
@@ -300,7 +303,7 @@ def test_keyboard_focus_order(page: Browser) -> None:
 
     page.by_id("start-x").click()
     order = ["start-x"]
-    for _ in range(9):
+    for _ in range(11):
         page.driver.switch_to.active_element.send_keys(Keys.TAB)
         order.append(page.js("return document.activeElement.id"))
     assert order == [
@@ -310,6 +313,8 @@ def test_keyboard_focus_order(page: Browser) -> None:
         "goal-y",
         "p0-range",
         "p0",
+        "confidence",
+        "show-bound",
         "mode",
         "budget",
         "plan-btn",
@@ -406,3 +411,63 @@ def test_page_requests_only_the_service(page: Browser, grid: dict[str, Any]) -> 
     assert [u for u in net if not u.startswith(page.base)] == []
     errors = [e for e in page.driver.get_log("browser") if e["level"] == "SEVERE"]
     assert [e for e in errors if e.get("source") != "network"] == [], errors
+
+
+def test_bound_contour_is_drawn_and_expected_outage_time_shown(
+    page: Browser, service: Service, grid: dict[str, Any]
+) -> None:
+    """The bound's P0 contour (dashed orange) beside the mean's, the confidence sent, the
+    expected outage time and the bound shown; confidence off removes the bound contour."""
+    from selenium.webdriver.support.ui import Select
+
+    def orange() -> int:  # pixels of the bound contour's colour (#ff9500) in the plot
+        return int(
+            page.js(
+                """
+                const c = document.getElementById('map');
+                const [px, py, pw, ph] = c.dataset.plot.split(',').map(Number);
+                const s = c.width / c.getBoundingClientRect().width;
+                const d = c.getContext('2d').getImageData(Math.ceil(px * s), Math.ceil(py * s),
+                  Math.floor(pw * s), Math.floor(ph * s)).data;
+                let n = 0;
+                for (let k = 0; k < d.length; k += 4)
+                  if (d[k] > 230 && Math.abs(d[k + 1] - 149) < 30 && d[k + 2] < 60) n++;
+                return n;
+                """
+            )
+        )
+
+    page.type_into("p0", "0.3")
+    canvas = page.by_id("map")
+    page.wait(lambda: int(canvas.get_attribute("data-bound-segments") or 0) > 0, "bound contour")
+    assert canvas.get_attribute("data-bound-confidence") == "0.95"
+    with_bound = orange()
+    assert with_bound > 200, with_bound
+    page.by_id("show-bound").click()  # the toggle hides it
+    assert canvas.get_attribute("data-bound-segments") == "0" and orange() < with_bound / 10
+    page.by_id("show-bound").click()
+    assert int(canvas.get_attribute("data-bound-segments")) > 0
+
+    start, goal = feasible_pair(grid, 0.3)
+    for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
+        page.type_into(ident, km(val))
+    page.drain()
+    page.by_id("plan-btn").click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+    sent = plan_requests(page.drain())
+    body = json.loads(sent[0]["body"])
+    assert body["confidence"] == 0.95
+    ref = httpx.post(service.base + "plan", json=body, timeout=60).json()
+    assert page.by_id("r-expected").text == f"{ref['expected_outage_time_s']:.1f} s"
+    assert page.by_id("r-bound").text == f"{ref['max_bound']:.3f} (confidence 0.95)"
+
+    # Confidence off: the map is fetched without the bound, no bound contour, null is sent.
+    Select(page.by_id("confidence")).select_by_value("off")
+    page.wait(lambda: canvas.get_attribute("data-bound-segments") == "0", "no bound contour")
+    page.drain()
+    page.by_id("plan-btn").click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+    body = json.loads(plan_requests(page.drain())[0]["body"])
+    assert body["confidence"] is None
+    assert page.by_id("r-bound").text.startswith("– (confidence off)")
+    Select(page.by_id("confidence")).select_by_value("0.95")
