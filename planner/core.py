@@ -141,6 +141,8 @@ class Planner:
         wp = resample(pts, self.step_m)
         out = self.omap.exact(wp)
         best = Certificate(wp, out, float(out.max()))
+        if best.p0 <= self._bottleneck(start, goal, ex):  # no certificate can beat it: skip
+            return best if best.p0 < 1.0 else None
         cert = self.certificate(start, goal, ex)
         if cert is not None and cert.p0 < best.p0:
             best = cert

@@ -63,19 +63,25 @@ def _pairs(planner: Planner) -> tuple[Any, Any, Any]:
     """Pairs with known answers on the fixture model, in a fixed order (no skips): the longest
     pair joined below P0 0.6, a short feasible pair, a pair split by an outage ridge."""
     pts = _low_points(planner, 4)
-    mfp = {
-        (i, j): planner.min_feasible_p0(tuple(a), tuple(b))
+    # The raster bottleneck (cheap) picks the pairs; the exact least P0 (a certificate search
+    # each) is asked only of the two chosen, and the P0 used leaves 0.05 above it.
+    raw = {
+        (i, j): planner._bottleneck(tuple(a), tuple(b))
         for i, a in enumerate(pts)
         for j, b in enumerate(pts)
         if i != j
     }
-    ok = [(ij, p) for ij, p in mfp.items() if p is not None and p <= 0.6]
-    (i, j), p = max(ok, key=lambda t: math.dist(pts[t[0][0]], pts[t[0][1]]))
-    cross = (pts[i], pts[j], min(0.95, p + 0.05))
-    short = [(ij, p) for ij, p in ok if 1500.0 <= math.dist(pts[ij[0]], pts[ij[1]]) <= 3500.0]
+    ok = [ij for ij, p in raw.items() if p <= 0.6]
+
+    def with_p0(ij: tuple[int, int]) -> tuple[list[float], list[float], float]:
+        p = planner.min_feasible_p0(tuple(pts[ij[0]]), tuple(pts[ij[1]]))
+        assert p is not None
+        return pts[ij[0]], pts[ij[1]], min(0.95, p + 0.05)
+
+    cross = with_p0(max(ok, key=lambda t: math.dist(pts[t[0]], pts[t[1]])))
+    short = [ij for ij in ok if 1500.0 <= math.dist(pts[ij[0]], pts[ij[1]]) <= 3500.0]
     assert short, "the fixture model has no short feasible pair"
-    (i, j), p = short[0]
-    near = (pts[i], pts[j], min(0.95, p + 0.05))
+    near = with_p0(short[0])
     many = _low_points(planner, 10)
     ex = planner.omap.exact(np.array(many))
     for i, a in enumerate(many):

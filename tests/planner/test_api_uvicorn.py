@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import threading
@@ -27,6 +28,7 @@ from tests.planner.plannertest_support import (
 )
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
+from uavfl.planner.confidence import DEFAULT_CONFIDENCE
 from uavfl.planner.model_store import ModelStore
 
 
@@ -186,10 +188,37 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
     r = subprocess.run(base + q, capture_output=True, text=True, timeout=120, cwd=REPO, check=False)
     assert r.returncode == 0, r.stderr
     assert "length" in r.stdout and "flight time" in r.stdout and "max predicted outage" in r.stdout
+    assert "confidence" in r.stdout and "max bound" in r.stdout and "bound" in r.stdout
+    assert "expected outage time" in r.stdout
+    off = subprocess.run(
+        [*base, *q, "--confidence", "off", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert off.returncode == 0 and json.loads(off.stdout)["confidence"] is None, off.stderr
+    c99 = subprocess.run(
+        [*base, *q[:-1], "0.999", "--confidence", "0.99", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert c99.returncode in (0, 2), c99.stderr  # a path, or a refusal at that confidence
+    if c99.returncode == 0:
+        assert json.loads(c99.stdout)["confidence"] == 0.99
+    else:
+        assert "confidence 0.99" in c99.stderr and "Traceback" not in c99.stderr
+    worse = subprocess.run(
+        [*base, *q, "--confidence", "1"], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert worse.returncode == 2 and "--confidence" in worse.stderr
     j = subprocess.run(
         base + q + ["--json"], capture_output=True, text=True, timeout=120, cwd=REPO, check=False
     )
-    import json
 
     assert j.returncode == 0 and json.loads(j.stdout)["max_step_m"] <= 25.0
     bad = subprocess.run(
@@ -219,10 +248,13 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
 
 
 def _min_p0(model: Path, start: list[float], goal: list[float]) -> float:
-    """The least P0 for the pair as a service serving `model` computes it."""
+    """The least P0 for the pair as a service serving `model` computes it (the requests'
+    default confidence)."""
     store = ModelStore(model, TEST_RASTER_M, 25.0)
     assert store.poll()
-    p = store.current().planner.min_feasible_p0(tuple(start), tuple(goal))  # type: ignore[union-attr]
+    cur = store.current()
+    assert cur is not None and cur.planners is not None
+    p = cur.planners.get(DEFAULT_CONFIDENCE).min_feasible_p0(tuple(start), tuple(goal))
     assert p is not None
     return p
 

@@ -110,9 +110,29 @@ def test_infeasible_pairs_are_detected_with_their_least_p0(disk_map: OutageMap) 
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (2000.5, 500.0), 0.5)
     assert e.value.reason == "out_of_area" and "goal" in e.value.message
-    # At the reported P0 the island pair is plannable.
+    # At the reported P0 the island pair is plannable, a hair below it is not (exact, no margin).
     res = pl.plan((300.0, 500.0), (1700.0, 500.0), 0.9)
     _assert_valid(res, disk_map, (300.0, 500.0), (1700.0, 500.0), 0.9)
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 500.0), (1700.0, 500.0), 0.9 - 1e-6)
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == 0.9
+
+
+def test_the_certificate_path_answers_where_the_search_finds_none(disk_map: OutageMap) -> None:
+    """At exactly the least P0 fast mode returns a path even when its search finds none: the
+    certificate (a path at the raster bottleneck, checked through the map's function)."""
+    pl = Planner(disk_map, STEP)
+    pl._search = lambda *a, **k: (None, 0, False)  # type: ignore[method-assign]
+    start, goal = (150.0, 500.0), (1250.0, 650.0)  # through the corridor, not straight
+    cert = pl.certificate(start, goal)
+    assert cert is not None and cert.p0 == pl.min_feasible_p0(start, goal) < 0.5
+    assert float(cert.outage.max()) <= cert.p0
+    res = pl.plan(start, goal, cert.p0, seed=0)
+    _assert_valid(res, disk_map, start, goal, cert.p0)
+    assert "certificate path" in res.notes[-1] and np.array_equal(res.waypoints, cert.waypoints)
+    with pytest.raises(PlanFailure) as e:  # and below it, the refusal with the same number
+        pl.plan(start, goal, cert.p0 - 1e-6)
+    assert e.value.min_feasible_p0 == cert.p0
 
 
 def _banded_map(wall: slice, wall_outage: float) -> OutageMap:
