@@ -34,6 +34,9 @@ REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 INSTALL = REPO / "scripts" / "install-browser.sh"
+# Pairs are chosen on the 100 m grid of cell centres; the planner's raster bounds each cell by
+# its corners' maximum, so a pair chosen at P0 - SLACK is feasible at P0.
+SLACK = 0.05
 CHROME_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -164,7 +167,7 @@ def test_click_start_goal_and_plan_draws_path(
     page: Browser, service: Service, grid: dict[str, Any]
 ) -> None:
     p0 = 0.3
-    start, goal = feasible_pair(grid, p0)
+    start, goal = feasible_pair(grid, p0 - SLACK)
     page.type_into("p0", f"{p0}")
     page.click_area(*start)
     page.click_area(*goal)
@@ -278,7 +281,7 @@ def test_paper_mode_with_a_tiny_budget(page: Browser, grid: dict[str, Any]) -> N
     """The mode and budget reach the service; a budget it cannot meet is explained in words."""
     from selenium.webdriver.support.ui import Select
 
-    start, goal = feasible_pair(grid, 0.5)
+    start, goal = feasible_pair(grid, 0.5 - SLACK)
     for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
         page.type_into(ident, km(val))
     page.type_into("p0", "0.5")
@@ -389,7 +392,7 @@ def test_page_requests_only_the_service(page: Browser, grid: dict[str, Any]) -> 
     page.driver.get_log("browser")  # only this test's entries from here on
     page.open()
     p0 = 0.3
-    start, goal = feasible_pair(grid, p0)
+    start, goal = feasible_pair(grid, p0 - SLACK)
     from selenium.webdriver.common.keys import Keys
 
     page.type_into("start-x", km(start[0]))
@@ -448,7 +451,7 @@ def test_bound_contour_is_drawn_and_expected_outage_time_shown(
     page.by_id("show-bound").click()
     assert int(canvas.get_attribute("data-bound-segments")) > 0
 
-    start, goal = feasible_pair(grid, 0.3)
+    start, goal = feasible_pair(grid, 0.3 - SLACK)
     for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
         page.type_into(ident, km(val))
     page.drain()
