@@ -1,9 +1,16 @@
 """The FastAPI app: thin routes over the model store and the planner; failures are clear 4xx/503.
 
-Statuses: 200 an answer; 409 a refusal that is an answer (no connected path at this P0 on the
-served model, or not within the time budget: `reason` and `min_feasible_p0` say why and from which
-P0 on); 422 a request that does not match the schema (every limit is in the OpenAPI document);
-401 no or wrong API key (when one is set); 413 body too large; 503 no model yet.
+Planning honours a `confidence` (default 0.95): every waypoint's calibrated upper bound on the
+outage (learned from held-out UAV measurements) must be <= P0; `confidence: null` plans on the
+predicted outage alone (the paper's planner). Answers carry per waypoint the predicted outage and
+its bound, and the expected outage time (sum of predicted outage x delta).
+
+Statuses: 200 an answer; 409 a refusal that is an answer (no path at this P0 and confidence on
+the served model, or not within the time budget: `reason` says why - on the predicted outage
+itself, or `..._at_confidence` only on the bound - and `min_feasible_p0` from which P0 on, exactly;
+`uncalibrated`: the model has no bound, send confidence null); 422 a request that does not match
+the schema (every limit is in the OpenAPI document); 401 no or wrong API key (when one is set);
+413 body too large; 503 no model yet.
 """
 
 from __future__ import annotations
