@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import threading
@@ -27,6 +28,7 @@ from tests.planner.plannertest_support import (
 )
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
+from uavfl.planner.confidence import DEFAULT_CONFIDENCE
 from uavfl.planner.model_store import ModelStore
 
 
@@ -95,6 +97,36 @@ def test_plan_over_http_is_verified_against_the_model(
     assert again["waypoints"] == d["waypoints"]
 
 
+def test_confidence_over_http_bound_refusals_and_exact_least_p0(
+    server: Server, pair: dict[str, Any], trained: TrainedModels
+) -> None:
+    b = server.base
+    d = httpx.post(b + "/plan", json=pair, timeout=30).json()  # default confidence 0.95
+    model, meta = load_model(trained.round1)
+    assert meta.calibration is not None and d["confidence"] == 0.95
+    wp = np.asarray(d["waypoints"])
+    mean = predict_outage(model, wp)
+    assert np.allclose(d["bound"], meta.calibration.bound(wp, mean, 0.95), atol=1e-6)
+    assert max(d["bound"]) <= pair["p0"]
+    assert d["expected_outage_time_s"] == pytest.approx(5.0 * float(mean.sum()), rel=1e-5)
+    off = httpx.post(b + "/plan", json={**pair, "confidence": None}, timeout=30).json()
+    assert off["confidence"] is None and off["bound"] is None
+    # The refusal's least P0 is exact: at it a path, a hair below a refusal, at both levels.
+    for conf in (0.95, None):
+        body = {**pair, "p0": 0.02, "confidence": conf}
+        r = httpx.post(b + "/plan", json=body, timeout=30)
+        assert r.status_code == 409, r.text
+        det = r.json()["detail"]
+        mfp = det["min_feasible_p0"]
+        assert det["confidence"] == conf and det["min_feasible_p0_mean"] <= mfp
+        ok = httpx.post(b + "/plan", json={**body, "p0": mfp}, timeout=30)
+        assert ok.status_code == 200, ok.text
+        no = httpx.post(b + "/plan", json={**body, "p0": mfp - 1e-6}, timeout=30)
+        assert no.status_code == 409 and no.json()["detail"]["min_feasible_p0"] == mfp
+    o = httpx.post(b + "/outage", json={"points": [pair["start"]], "confidence": 0.99}, timeout=10)
+    assert o.json()["bound"][0] >= o.json()["outage"][0] and o.json()["confidence"] == 0.99
+
+
 def test_outage_map_model_metrics_docs_over_http(server: Server, pair: dict[str, Any]) -> None:
     b = server.base
     o = httpx.post(b + "/outage", json={"points": [pair["start"], pair["goal"]]}, timeout=10).json()
@@ -156,10 +188,37 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
     r = subprocess.run(base + q, capture_output=True, text=True, timeout=120, cwd=REPO, check=False)
     assert r.returncode == 0, r.stderr
     assert "length" in r.stdout and "flight time" in r.stdout and "max predicted outage" in r.stdout
+    assert "confidence" in r.stdout and "max bound" in r.stdout and "bound" in r.stdout
+    assert "expected outage time" in r.stdout
+    off = subprocess.run(
+        [*base, *q, "--confidence", "off", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert off.returncode == 0 and json.loads(off.stdout)["confidence"] is None, off.stderr
+    c99 = subprocess.run(
+        [*base, *q[:-1], "0.999", "--confidence", "0.99", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        check=False,
+    )
+    assert c99.returncode in (0, 2), c99.stderr  # a path, or a refusal at that confidence
+    if c99.returncode == 0:
+        assert json.loads(c99.stdout)["confidence"] == 0.99
+    else:
+        assert "confidence 0.99" in c99.stderr and "Traceback" not in c99.stderr
+    worse = subprocess.run(
+        [*base, *q, "--confidence", "1"], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert worse.returncode == 2 and "--confidence" in worse.stderr
     j = subprocess.run(
         base + q + ["--json"], capture_output=True, text=True, timeout=120, cwd=REPO, check=False
     )
-    import json
 
     assert j.returncode == 0 and json.loads(j.stdout)["max_step_m"] <= 25.0
     bad = subprocess.run(
@@ -189,10 +248,13 @@ def test_cli_plan_against_the_service(server: Server, pair: dict[str, Any]) -> N
 
 
 def _min_p0(model: Path, start: list[float], goal: list[float]) -> float:
-    """The least P0 for the pair as a service serving `model` computes it."""
+    """The least P0 for the pair as a service serving `model` computes it (the requests'
+    default confidence)."""
     store = ModelStore(model, TEST_RASTER_M, 25.0)
     assert store.poll()
-    p = store.current().planner.min_feasible_p0(tuple(start), tuple(goal))  # type: ignore[union-attr]
+    cur = store.current()
+    assert cur is not None and cur.planners is not None
+    p = cur.planners.get(DEFAULT_CONFIDENCE).min_feasible_p0(tuple(start), tuple(goal))
     assert p is not None
     return p
 

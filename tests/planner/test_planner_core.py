@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.oracles import reference_path
-from uavfl.planner.core import FEASIBILITY_MARGIN, PlanFailure, Planner
+from uavfl.planner.core import PlanFailure, Planner
 from uavfl.planner.geometry import path_length
 from uavfl.planner.outage_map import OutageMap
 from uavfl.planner.rrt import RRTConfig
@@ -75,9 +75,7 @@ def test_constraints_hold_on_every_returned_path(disk_map: OutageMap, mode: str)
             res = pl.plan(start, goal, 0.5, mode=mode, seed=3, budget_s=10.0)
         except PlanFailure as err:
             # Only the island is unreachable on this map, and that is said with its P0.
-            assert err.reason == "infeasible" and err.min_feasible_p0 == pytest.approx(
-                0.9 + FEASIBILITY_MARGIN
-            )
+            assert err.reason == "infeasible" and err.min_feasible_p0 == pytest.approx(0.9)
             continue
         _assert_valid(res, disk_map, start, goal, 0.5)
         done += 1
@@ -101,24 +99,40 @@ def test_infeasible_pairs_are_detected_with_their_least_p0(disk_map: OutageMap) 
     pl = Planner(disk_map, STEP)
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (1700.0, 500.0), 0.5)  # the island
-    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(
-        0.9 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.9)
     assert "0.9" in e.value.message
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 950.0), (1100.0, 500.0), 0.5)
-    assert e.value.reason == "start_in_outage" and e.value.min_feasible_p0 == pytest.approx(
-        0.9 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "start_in_outage" and e.value.min_feasible_p0 == pytest.approx(0.9)
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (1990.0, 10.0), 0.5)
     assert e.value.reason == "goal_in_outage"
     with pytest.raises(PlanFailure) as e:
         pl.plan((300.0, 500.0), (2000.5, 500.0), 0.5)
     assert e.value.reason == "out_of_area" and "goal" in e.value.message
-    # At the reported P0 the island pair is plannable.
+    # At the reported P0 the island pair is plannable, a hair below it is not (exact, no margin).
     res = pl.plan((300.0, 500.0), (1700.0, 500.0), 0.9)
     _assert_valid(res, disk_map, (300.0, 500.0), (1700.0, 500.0), 0.9)
+    with pytest.raises(PlanFailure) as e:
+        pl.plan((300.0, 500.0), (1700.0, 500.0), 0.9 - 1e-6)
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == 0.9
+
+
+def test_the_certificate_path_answers_where_the_search_finds_none(disk_map: OutageMap) -> None:
+    """At exactly the least P0 fast mode returns a path even when its search finds none: the
+    certificate (a path at the raster bottleneck, checked through the map's function)."""
+    pl = Planner(disk_map, STEP)
+    pl._search = lambda *a, **k: (None, 0, False)  # type: ignore[method-assign]
+    start, goal = (150.0, 500.0), (1250.0, 650.0)  # through the corridor, not straight
+    cert = pl.certificate(start, goal)
+    assert cert is not None and cert.p0 == pl.min_feasible_p0(start, goal) < 0.5
+    assert float(cert.outage.max()) <= cert.p0
+    res = pl.plan(start, goal, cert.p0, seed=0)
+    _assert_valid(res, disk_map, start, goal, cert.p0)
+    assert "certificate path" in res.notes[-1] and np.array_equal(res.waypoints, cert.waypoints)
+    with pytest.raises(PlanFailure) as e:  # and below it, the refusal with the same number
+        pl.plan(start, goal, cert.p0 - 1e-6)
+    assert e.value.min_feasible_p0 == cert.p0
 
 
 def _banded_map(wall: slice, wall_outage: float) -> OutageMap:
@@ -145,9 +159,7 @@ def test_a_gap_narrower_than_a_step_is_hopped() -> None:
     wide = Planner(_banded_map(slice(50, 53), 0.7), STEP)
     with pytest.raises(PlanFailure) as e:
         wide.plan((100.0, 250.0), (900.0, 250.0), 0.5)
-    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(
-        0.7 + FEASIBILITY_MARGIN
-    )
+    assert e.value.reason == "infeasible" and e.value.min_feasible_p0 == pytest.approx(0.7)
 
 
 def test_a_tiny_budget_is_reported_as_exhausted(disk_map: OutageMap) -> None:
