@@ -33,6 +33,18 @@ STUDY_OPTIONS: tuple[Option, ...] = (
     Option("pairs", "--pairs", "random truth-feasible start/goal pairs per P0", "N"),
     Option("p0s", "--p0s", "comma-separated P0 values of the path-safety study", "P,P,..."),
     Option("margins", "--margins", "comma-separated safety margins (plan at P0 - m)", "M,M,..."),
+    Option(
+        "confidences",
+        "--confidences",
+        "comma-separated confidences of the calibrated bound in the safety trade-off",
+        "C,C,...",
+    ),
+    Option(
+        "margin-grid",
+        "--margin-grid",
+        "fixed margins the trade-off's best margin is picked from (on other pairs)",
+        "M,M,...",
+    ),
     Option("waypoint-draws", "--waypoint-draws", "Monte Carlo draws per waypoint check", "N"),
     Option("min-pair-m", "--min-pair-distance", "least start-goal distance (m)", "M"),
     Option("plan-budget-s", "--plan-budget", "planning time budget per path (s)", "S"),

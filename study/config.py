@@ -41,6 +41,10 @@ class StudyConfig:
     pairs: int = 50
     p0s: tuple[float, ...] = (0.2, 0.3, 0.4)
     margins: tuple[float, ...] = (0.02, 0.05, 0.1)
+    # The safety trade-off (issue 12): calibrated bound at these confidences vs the best fixed
+    # margin of margin_grid (picked on other pairs, seed + 1) vs no margin, on slack pairs.
+    confidences: tuple[float, ...] = (0.9, 0.95, 0.99)
+    margin_grid: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15)
     waypoint_draws: int = 2000
     min_pair_m: float = 500.0
     plan_budget_s: float = 2.0
@@ -66,6 +70,11 @@ class StudyConfig:
         need(self.pairs >= 1, "--pairs must be >= 1")
         need(all(0 < p < 1 for p in self.p0s), "--p0s must lie in (0, 1)")
         need(all(0 < m < min(self.p0s) for m in self.margins), "--margins in (0, min P0)")
+        need(all(0.5 < c < 1 for c in self.confidences), "--confidences must lie in (0.5, 1)")
+        need(
+            bool(self.margin_grid) and all(0 < m < min(self.p0s) for m in self.margin_grid),
+            "--margin-grid in (0, min P0)",
+        )
         need(math.isfinite(self.raster_m) and 5 <= self.raster_m <= 200, "--raster in [5, 200] m")
         need(self.plan_budget_s > 0 and self.min_pair_m >= 0, "budget > 0, min pair distance >= 0")
 
@@ -92,6 +101,7 @@ class StudyConfig:
             raster_m=50.0,
             pairs=3,
             margins=(0.05,),
+            margin_grid=(0.02, 0.05, 0.1),
             waypoint_draws=300,
             plan_budget_s=1.0,
             quick=True,

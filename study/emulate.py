@@ -1,4 +1,4 @@
-"""Algorithm 1 and its baselines in one process: FL, centralised (pooled), local-only."""
+"""Algorithm 1 and its baselines in one process (FL, centralised, local-only); calibration."""
 
 from __future__ import annotations
 
@@ -10,6 +10,14 @@ import numpy as np
 
 from uavfl.client.trainer import Trainer
 from uavfl.client.uav import UAV
+from uavfl.common.calibration import (
+    DEFAULT_BANDWIDTH_M,
+    AnchorGrid,
+    Calibration,
+    add_sums,
+    calibration_from_sums,
+    residual_sums,
+)
 from uavfl.common.model import ModelSpec, build_model, get_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import Scenario
@@ -24,6 +32,7 @@ class Trained:
     spec: ModelSpec
     weights: Weights
     losses: list[float]
+    calibration: Calibration | None = None
 
 
 def _uavs(scn: Scenario, rs: RunSettings, root: Path, trainer: Trainer) -> list[UAV]:
@@ -72,7 +81,8 @@ def federated(
         losses.append(float(np.dot(frac, [x.train_loss for x in res])))
         if on_round:
             on_round(r)
-    return Trained(rc.spec, w, losses)
+    cal = calibrate(scn, rc.spec, w, [u.log.xy for u in uavs], rs.seed, rs.num_server_rounds)
+    return Trained(rc.spec, w, losses, cal)
 
 
 def centralised(
@@ -121,3 +131,82 @@ def local_only(
         if on_round:
             on_round(r)
     return [Trained(rc.spec, w, ls) for w, ls in zip(ws, losses, strict=True)]
+
+
+# The held-out rule (the federation's, see the module docstring of common/calibration.py): every
+# k-th position a UAV flies gets one extra fading draw from the UAV's own held-out stream; those
+# labels never enter training. Only the kernel sums of (label - prediction) leave the UAV.
+HOLDOUT_EVERY = 5
+HOLDOUT_STREAM = 0x4E1D
+
+
+def holdout_draws(
+    scn: Scenario, uav_id: int, seed: int, flown: np.ndarray, every: int = HOLDOUT_EVERY
+) -> tuple[np.ndarray, np.ndarray]:
+    """One UAV's held-out measurements over its whole flight: (positions, outage 0/1).
+
+    `flown` is every position the UAV flew, in order (its data log). The draws come from their
+    own stream, in flight order, so they neither disturb nor depend on the training labels.
+    """
+    from uavfl.common.channel import sample_labels
+
+    if every < 1:
+        raise ValueError("the held-out rule needs every >= 1")
+    xy = np.asarray(flown, dtype=np.float64).reshape(-1, 2)[::every]
+    rng = np.random.default_rng([seed, uav_id, HOLDOUT_STREAM])
+    connected = sample_labels(scn, xy, rng) if len(xy) else np.empty(0, dtype=np.int64)
+    return xy, 1 - connected
+
+
+def calibrate(
+    scn: Scenario,
+    spec: ModelSpec,
+    weights: Weights,
+    flown: list[np.ndarray],
+    seed: int,
+    model_round: int,
+    every: int = HOLDOUT_EVERY,
+    grid: AnchorGrid | None = None,
+    bandwidth_m: float = DEFAULT_BANDWIDTH_M,
+) -> Calibration:
+    """The global model's Calibration as the federation computes it: per UAV u (flown[u] its
+    positions) the kernel sums of its held-out residuals under this model, added over UAVs."""
+    from uavfl.common.model import predict_outage, set_weights
+
+    model = build_model(spec)
+    set_weights(model, weights)
+    grid = grid or AnchorGrid(scn.width_m, scn.length_m)
+    parts, count = [], 0
+    for uav_id, xy_flown in enumerate(flown):
+        xy, outage = holdout_draws(scn, uav_id, seed, xy_flown, every)
+        parts.append(residual_sums(xy, outage, predict_outage(model, xy), grid, bandwidth_m))
+        count += len(xy)
+    return calibration_from_sums(add_sums(parts), grid, bandwidth_m, count, model_round)
+
+
+def flown_positions(run_dir: Path, num_uavs: int) -> list[np.ndarray]:
+    """Every UAV's flown positions, read from its data log in a training folder (the Flower
+    runs' OUT/uavs/uav-XX, or this module's OUT/uav-XX)."""
+    import json
+
+    from uavfl.client.dataset import DataLog
+    from uavfl.common.errors import DataLogError
+
+    out: list[np.ndarray] = []
+    for i in range(num_uavs):
+        folder = next(
+            (
+                d
+                for d in (run_dir / "uavs" / f"uav-{i:02d}", run_dir / f"uav-{i:02d}")
+                if d.is_dir()
+            ),
+            None,
+        )
+        if folder is None:
+            raise DataLogError(f"{run_dir}: no data log of UAV {i} (uavs/uav-{i:02d})")
+        try:
+            identity = json.loads((folder / "state.json").read_text())["identity"]
+        except (OSError, ValueError, KeyError) as err:
+            raise DataLogError(f"{folder}/state.json: unreadable ({err})") from None
+        out.append(np.array(DataLog(folder, identity).xy, dtype=np.float64))
+    return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -12,6 +13,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from uavfl.common.scenario import Scenario  # noqa: E402
+
+if TYPE_CHECKING:
+    from uavfl.study.safety import TradeoffRow
 
 KM = 1000.0
 
@@ -163,6 +167,40 @@ def save_path_vs_truth(
         handles += [s, g]
     fig.colorbar(im, ax=ax, label="learned coverage probability 1 - P_out")
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def save_safety_tradeoff(path: Path, rows: Sequence[TradeoffRow]) -> Path:
+    """The safety trade-off, one panel per P0: pairs planned (availability) against the share
+    of waypoints above P0 (filled) and above P0 + 0.02 (hollow) in truth, one colour per method;
+    the dotted lines are the issue's targets (5%, 1%, 95% planned). `rows`: TradeoffRow."""
+    p0s = sorted({float(r.p0) for r in rows})
+    fig, axes = plt.subplots(1, max(1, len(p0s)), figsize=(5.2 * max(1, len(p0s)), 4.6), dpi=100)
+    axes = np.atleast_1d(axes)
+    labels = list(dict.fromkeys(r.method.label for r in rows))
+    colours = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
+    for ax, p0 in zip(axes, p0s, strict=False):
+        for r in (r for r in rows if float(r.p0) == p0):
+            f0, f2 = 100 * r.frac_over[0], 100 * r.frac_over[1]
+            y = 100 * r.planned / max(1, r.pairs)
+            c = colours[r.method.label]
+            ax.plot([f2, f0], [y, y], "-", c=c, lw=1)
+            ax.plot(f0, y, "o", c=c, ms=7, label=r.method.label)
+            ax.plot(f2, y, "o", mfc="none", mec=c, ms=7)
+        ax.axvline(5, c="grey", ls=":", lw=1)
+        ax.axvline(1, c="grey", ls=":", lw=1)
+        ax.axhline(95, c="grey", ls=":", lw=1)
+        ax.set_xlabel("waypoints above P0 (filled) / P0 + 0.02 (hollow) in truth, %")
+        ax.set_ylabel("pairs planned, %")
+        ax.set_ylim(-3, 103)
+        ax.set_xlim(left=-0.5)
+        ax.set_title(f"P0 = {p0:g}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Safety vs availability: no margin, fixed margin, calibrated bound")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

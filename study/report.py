@@ -13,7 +13,16 @@ import numpy as np
 
 from uavfl.common.scenario import Scenario
 from uavfl.study.config import StudyConfig
-from uavfl.study.safety import Fig5Path, SafetyRow, SafetyStudy
+from uavfl.study.safety import (
+    DEFAULT_CONFIDENCE,
+    SLACK,
+    SLACK_PAIR_M,
+    Fig5Path,
+    SafetyRow,
+    SafetyStudy,
+    Tradeoff,
+    verdicts,
+)
 from uavfl.study.training import ERR_KEYS, Comparison, Curve
 
 SAFETY_HEADER = [
@@ -45,6 +54,8 @@ class StudyResults:
     figs: dict[str, str]
     elapsed_s: float
     n_areas: int
+    tradeoff: Tradeoff | None = None
+    calibration_source: str = ""
 
 
 def fmt(x: float | None, nd: int = 4) -> str:
@@ -300,6 +311,76 @@ def margin_section(res: StudyResults) -> list[str]:
     return L
 
 
+TRADEOFF_HEADER = [
+    "P0",
+    "method",
+    "pairs",
+    "planned",
+    "waypoints",
+    "frac > P0",
+    "frac > P0+0.02",
+    "frac > P0+0.05",
+    "paths with a waypoint > P0+0.02",
+    "median length / no margin",
+    "median expected outage time s",
+    "median true outage time s",
+    "not planned (reason: n)",
+]
+
+
+def tradeoff_section(res: StudyResults) -> list[str]:
+    """Per P0: safety, availability and length of no margin, the best fixed margin and the
+    calibrated bound at each confidence, on pairs feasible in truth with slack."""
+    t = res.tradeoff
+    if t is None:
+        return []
+    cfg = res.cfg
+    L = ["## Safety trade-off: no margin, the best fixed margin, the calibrated bound", ""]
+    L.append(
+        f"Up to {cfg.pairs} pairs per P0 feasible in truth with slack: one connected region of "
+        f"the TRUE map at P0 - {SLACK:g}, both ends at true outage <= P0 - {SLACK:g}, >= "
+        f"{SLACK_PAIR_M:.0f} m apart where the region allows (pair seed {cfg.seed}). Each "
+        "method plans the same pairs on the same learned model; every waypoint's TRUE outage "
+        f"by Monte Carlo ({cfg.waypoint_draws} draws, 8 x more near a threshold). The bound is "
+        f"the model's calibration ({res.calibration_source or 'none'}). Best fixed margin: "
+        f"{t.margin_rule}. Expected outage time = sum over waypoints of outage x delta "
+        "(predicted, and the same with the true outage); length ratio over the pairs planned "
+        "both ways."
+    )
+    L.append("")
+    rows = []
+    for r in t.rows:
+        fails = ", ".join(f"{k}: {v}" for k, v in sorted(r.failures.items())) or "-"
+        rows.append(
+            [
+                f"{r.p0:g}",
+                r.method.label,
+                str(r.pairs),
+                str(r.planned),
+                str(r.waypoints),
+                fmt(r.frac_over[0]),
+                fmt(r.frac_over[1]),
+                fmt(r.frac_over[2]),
+                fmt(r.paths_over_002),
+                fmt(r.length_ratio, 3),
+                fmt(r.expected_outage_s, 1),
+                fmt(r.true_outage_s, 1),
+                fails,
+            ]
+        )
+    L += [md_table(TRADEOFF_HEADER, rows), ""]
+    if "tradeoff" in res.figs:
+        L += [f"![Safety trade-off]({res.figs['tradeoff']})", ""]
+    for r in t.rows:
+        if r.method.confidence == DEFAULT_CONFIDENCE:
+            checks = "; ".join(
+                f"{what}: {'PASS' if ok else 'FAIL'} ({v})" for what, (ok, v) in verdicts(r).items()
+            )
+            L.append(f"- P0 = {r.p0:g}, bound at c = {DEFAULT_CONFIDENCE:g}: {checks}.")
+    L.append("")
+    return L
+
+
 def footer_section(res: StudyResults) -> list[str]:
     """Where the report comes from."""
     return [
@@ -316,6 +397,7 @@ SECTIONS = (
     fig5_section,
     safety_section,
     margin_section,
+    tradeoff_section,
     footer_section,
 )
 

@@ -22,7 +22,13 @@ def run_study(cfg: StudyConfig) -> Path:
     from uavfl.study.emulate import model_spec
     from uavfl.study.progress import StageProgress
     from uavfl.study.report import StudyResults, write_report
-    from uavfl.study.safety import build_planner, fig5_paths, safety_study
+    from uavfl.study.safety import (
+        PlannerSet,
+        build_planner,
+        fig5_paths,
+        safety_study,
+        safety_tradeoff,
+    )
     from uavfl.study.training import compare_training, predict, run_sweeps, train_curve
 
     rep = StageProgress()
@@ -38,7 +44,9 @@ def run_study(cfg: StudyConfig) -> Path:
 
     # --- the main federation (Fig. 2b, the comparison table, the planner's model)
     rs_main = run_settings(cfg, cfg.num_uavs, cfg.local_steps, cfg.rounds, cfg.work / "fl-main")
-    main_curve, fl_w = train_curve(scn, rs_main, cfg.fl_engine, "main federation", rep)
+    main_curve, fl_w = train_curve(
+        scn, rs_main, cfg.fl_engine, "main federation", rep, calibrate=True
+    )
     spec = model_spec(scn, rs_main)
     learned = predict(spec, fl_w, truth.points).reshape(truth.outage.shape)
     figs["fig2b"] = figures.save_learned_vs_truth(
@@ -71,6 +79,28 @@ def run_study(cfg: StudyConfig) -> Path:
     fig5 = fig5_paths(planner, scn, truth, learned, cfg, rng)
     figs.update({f"fig5_{f.p0:.2f}": f.fig for f in fig5})
     safety = safety_study(planner, scn, truth, cfg, rng, rep)
+    # --- the trade-off: no margin, the best fixed margin, the calibrated bound (issue 12)
+    ps = PlannerSet(planner, main_curve.calibration, scn.step_m)
+    # at most: the margin scan on the tuning pairs (no margin + each margin), then the methods
+    most = len(cfg.p0s) * cfg.pairs * (1 + len(cfg.margin_grid) + 2 + len(cfg.confidences))
+    with rep.task("safety trade-off (slack pairs; margins vs calibrated bound)", most) as adv:
+        tradeoff = safety_tradeoff(
+            ps,
+            scn,
+            truth,
+            cfg.p0s,
+            cfg.pairs,
+            cfg.seed,
+            cfg.seed + 1,
+            cfg.confidences,
+            cfg.margin_grid,
+            cfg.waypoint_draws,
+            cfg.plan_budget_s,
+            adv,
+        )
+    figs["tradeoff"] = figures.save_safety_tradeoff(
+        cfg.out / "safety_tradeoff.png", tradeoff.rows
+    ).name
 
     report = write_report(
         StudyResults(
@@ -81,6 +111,8 @@ def run_study(cfg: StudyConfig) -> Path:
             comparison=comparison,
             fig5=fig5,
             safety=safety,
+            tradeoff=tradeoff,
+            calibration_source=main_curve.calibration_source,
             figs=figs,
             elapsed_s=time.monotonic() - t_start,
             n_areas=len(mission_areas(scn, cfg.num_uavs)),

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from uavfl.common.calibration import Calibration
 from uavfl.common.model import ModelSpec
 from uavfl.common.scenario import Scenario
 from uavfl.common.truth import TruthGrid
@@ -282,3 +283,398 @@ def safety_study(
                     adv(1)
                 out.margin_rows.append(summarise(p0, m, outs, scn.v_max_mps, base))
     return out
+
+
+# --- the safety trade-off (issue 12): pairs feasible in truth with slack, several methods ----
+
+SLACK = 0.05  # pairs: both ends and a connecting region at true outage <= P0 - SLACK
+SLACK_PAIR_M = 2000.0  # least start-goal distance, where the region allows it
+CONFIDENCES = (0.9, 0.95, 0.99)
+DEFAULT_CONFIDENCE = 0.95
+MARGIN_GRID = (0.01, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15)
+# The issue's targets, judged at DEFAULT_CONFIDENCE.
+TARGET_WITHIN_002 = 0.99  # waypoints with true outage <= P0 + 0.02
+TARGET_WITHIN_P0 = 0.95  # waypoints with true outage <= P0
+TARGET_PLANNED = 0.95  # pairs planned
+TARGET_LENGTH = 1.03  # median length / margin-free path on the same model
+REFINE_FACTOR = 8  # a waypoint near a threshold is re-drawn with this many times the draws
+
+
+def slack_pairs(
+    truth: TruthGrid,
+    p0: float,
+    n: int,
+    rng: np.random.Generator,
+    slack: float = SLACK,
+    min_dist: float = SLACK_PAIR_M,
+) -> list[tuple[Point, Point]]:
+    """n pairs feasible in truth with slack: two cells of one connected region of the TRUE map
+    at p0 - slack (so both ends too are at true outage <= p0 - slack), >= min_dist apart, or,
+    in a region whose extent is below min_dist, at least half its extent apart.
+
+    A region is drawn with probability proportional to its size squared (the law of a uniformly
+    random connected pair of cells); within it, pairs are drawn at random among those far enough.
+    """
+    lab, k = truth_components(truth, p0 - slack)
+    if k == 0 or n <= 0:
+        return []
+    flat = lab.ravel()
+    nx = truth.xs.size
+    sizes = np.bincount(flat, minlength=k + 1)[1:].astype(np.float64)
+    prob = sizes**2 / np.sum(sizes**2)
+    cells = [np.flatnonzero(flat == c + 1) for c in range(k)]
+    xy = np.column_stack(
+        [truth.xs[np.arange(flat.size) % nx], truth.ys[np.arange(flat.size) // nx]]
+    )
+    need: dict[int, float] = {}
+    out: list[tuple[Point, Point]] = []
+    for c in rng.choice(k, size=n, p=prob):
+        c = int(c)
+        pts = xy[cells[c]]
+        if c not in need:
+            extent = float(np.hypot(*(pts.max(axis=0) - pts.min(axis=0))))
+            need[c] = min(min_dist, 0.5 * extent) if extent < min_dist else min_dist
+        # Bounded: 64 candidate pairs a try, 16 tries; the farthest candidate if none is far
+        # enough (a region whose bounding box is long but whose cells are not).
+        best, best_d = (0, 0), -1.0
+        for _ in range(16):
+            i = rng.integers(0, len(pts), size=(64, 2))
+            d = np.hypot(*(pts[i[:, 0]] - pts[i[:, 1]]).T)
+            ok = np.flatnonzero(d >= need[c])
+            j = int(ok[0]) if ok.size else int(np.argmax(d))
+            if d[j] > best_d:
+                best, best_d = (int(i[j, 0]), int(i[j, 1])), float(d[j])
+            if ok.size:
+                break
+        a, b = pts[best[0]], pts[best[1]]
+        out.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
+    return out
+
+
+def true_outage(
+    scn: Scenario, xy: np.ndarray, p0: float, draws: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Monte Carlo true outage at waypoints; a waypoint within 3 std errors of P0, P0 + 0.02 or
+    P0 + 0.05 is drawn again with REFINE_FACTOR x draws (and the two estimates pooled), so that
+    the side of the threshold it falls on is not left to Monte Carlo noise."""
+    from uavfl.common.channel import outage_monte_carlo
+
+    est, se = outage_monte_carlo(scn, xy, draws=draws, rng=rng)
+    se = np.maximum(se, 1.0 / draws)
+    near = np.zeros(len(est), dtype=bool)
+    for t in (p0, p0 + 0.02, p0 + 0.05):
+        near |= np.abs(est - t) < 3.0 * se
+    if near.any():
+        more = REFINE_FACTOR * draws
+        est2, _ = outage_monte_carlo(scn, xy[near], draws=more, rng=rng)
+        est = est.copy()
+        est[near] = (est[near] * draws + est2 * more) / (draws + more)
+    return est
+
+
+@dataclass(frozen=True)
+class Method:
+    """How a path is planned: on the mean at P0 - margin, or on the bound at a confidence."""
+
+    label: str
+    margin: float = 0.0
+    confidence: float | None = None  # None: the mean map (the paper's planner)
+
+
+def no_margin() -> Method:
+    return Method("no margin (paper)")
+
+
+def fixed_margin(m: float, how: str = "") -> Method:
+    return Method(f"fixed margin {m:g}{how}", margin=m)
+
+
+def bound_method(c: float) -> Method:
+    return Method(f"bound c = {c:g}", confidence=c)
+
+
+@dataclass
+class PlannerSet:
+    """The mean-map planner and, built on first use, one planner per confidence on its bound."""
+
+    mean: Planner
+    calibration: Calibration | None
+    step_m: float
+    _bounds: dict[float, Planner] = field(default_factory=dict)
+
+    def for_method(self, m: Method) -> Planner:
+        if m.confidence is None:
+            return self.mean
+        if self.calibration is None:
+            raise ValueError("a bound method needs a calibration")
+        from uavfl.planner.bound import bound_map
+
+        hit = self._bounds.get(m.confidence)
+        if hit is None:
+            hit = Planner(bound_map(self.mean.omap, self.calibration, m.confidence), self.step_m)
+            self._bounds[m.confidence] = hit
+        return hit
+
+
+def build_planner_set(
+    spec: ModelSpec, weights: Weights, scn: Scenario, raster_m: float, cal: Calibration | None
+) -> PlannerSet:
+    """The planners of one model: mean map rastered at raster_m, bounds from `cal`."""
+    return PlannerSet(build_planner(spec, weights, scn, raster_m), cal, scn.step_m)
+
+
+@dataclass
+class Check:
+    """One pair planned by one method, judged in truth: TRUE and predicted outage per waypoint."""
+
+    start: Point
+    goal: Point
+    failure: str
+    length_m: float = math.nan
+    true: np.ndarray | None = None
+    pred: np.ndarray | None = None
+    planning_ms: float = math.nan
+
+    @property
+    def planned(self) -> bool:
+        return self.true is not None
+
+
+def check_pair(
+    ps: PlannerSet,
+    method: Method,
+    scn: Scenario,
+    a: Point,
+    b: Point,
+    p0: float,
+    draws: int,
+    seed: int,
+    budget_s: float,
+) -> Check:
+    """Plan one pair with one method (seeded), then judge every waypoint in truth."""
+    from uavfl.planner.core import PlanFailure
+
+    planner = ps.for_method(method)
+    try:
+        res = planner.plan(a, b, p0 - method.margin, mode="fast", seed=seed, budget_s=budget_s)
+    except PlanFailure as err:
+        return Check(a, b, err.reason)
+    # The same truth draws for a pair whatever the method: differences are the paths'.
+    true = true_outage(scn, res.waypoints, p0, draws, np.random.default_rng([seed, 0x7E57]))
+    pred = np.asarray(ps.mean.omap.exact(res.waypoints))
+    return Check(a, b, "", res.length_m, true, pred, res.planning_ms)
+
+
+@dataclass
+class TradeoffRow:
+    """One method at one P0, over the same pairs as every other method of that P0."""
+
+    p0: float
+    method: Method
+    pairs: int
+    planned: int
+    failures: dict[str, int]
+    waypoints: int
+    frac_over: tuple[float, float, float]  # waypoints with TRUE outage > P0, P0 + .02, P0 + .05
+    paths_over_002: float  # planned paths with a waypoint > P0 + 0.02
+    length_ratio: float  # median over pairs planned by both: length / no-margin length
+    common: int  # pairs planned by both this method and no margin
+    expected_outage_s: float  # median per path: sum of predicted outage x delta
+    true_outage_s: float  # the same with the TRUE outage
+    planning_ms: float  # median
+
+    @property
+    def planned_frac(self) -> float:
+        return self.planned / self.pairs if self.pairs else math.nan
+
+
+def tradeoff_row(
+    p0: float, method: Method, checks: list[Check], base: list[Check], delta_s: float
+) -> TradeoffRow:
+    """Summarise one method's checks; `base` is the no-margin checks of the same pairs."""
+    ok = [c for c in checks if c.planned]
+    fails: dict[str, int] = {}
+    for c in checks:
+        if c.failure:
+            fails[c.failure] = fails.get(c.failure, 0) + 1
+    nan3 = (math.nan, math.nan, math.nan)
+    if ok:
+        allw = np.concatenate([c.true for c in ok])  # type: ignore[misc]
+        frac = tuple(float(np.mean(allw > p0 + d)) for d in (0.0, 0.02, 0.05))
+        over = float(np.mean([np.any(c.true > p0 + 0.02) for c in ok]))  # type: ignore[operator]
+        exp_s = float(np.median([np.sum(c.pred) * delta_s for c in ok]))  # type: ignore[arg-type]
+        true_s = float(np.median([np.sum(c.true) * delta_s for c in ok]))  # type: ignore[arg-type]
+        ms = float(np.median([c.planning_ms for c in ok]))
+    else:
+        allw, frac, over, exp_s, true_s, ms = (
+            np.empty(0),
+            nan3,
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+        )
+    both = [(c, b) for c, b in zip(checks, base, strict=True) if c.planned and b.planned]
+    ratio = float(np.median([c.length_m / b.length_m for c, b in both])) if both else math.nan
+    return TradeoffRow(
+        p0,
+        method,
+        len(checks),
+        len(ok),
+        fails,
+        int(allw.size),
+        frac,  # type: ignore[arg-type]
+        over,
+        ratio,
+        len(both),
+        exp_s,
+        true_s,
+        ms,
+    )
+
+
+def meets_safety(row: TradeoffRow) -> bool:
+    """The issue's two waypoint targets (on what was planned)."""
+    f0, f2, _ = row.frac_over
+    return row.planned > 0 and (1 - f2) >= TARGET_WITHIN_002 and (1 - f0) >= TARGET_WITHIN_P0
+
+
+def verdicts(row: TradeoffRow) -> dict[str, tuple[bool, str]]:
+    """PASS/FAIL per target of the issue for one row, with the measured value."""
+    f0, f2, _ = row.frac_over
+    w2, w0 = 1 - f2, 1 - f0
+    return {
+        f"waypoints <= P0+0.02 >= {TARGET_WITHIN_002:.0%}": (
+            math.isfinite(w2) and w2 >= TARGET_WITHIN_002,
+            f"{w2:.2%}" if math.isfinite(w2) else "n/a",
+        ),
+        f"waypoints <= P0 >= {TARGET_WITHIN_P0:.0%}": (
+            math.isfinite(w0) and w0 >= TARGET_WITHIN_P0,
+            f"{w0:.2%}" if math.isfinite(w0) else "n/a",
+        ),
+        f"pairs planned >= {TARGET_PLANNED:.0%}": (
+            row.planned_frac >= TARGET_PLANNED,
+            f"{row.planned}/{row.pairs} = {row.planned_frac:.0%}",
+        ),
+        f"median length <= {TARGET_LENGTH:g} x margin-free": (
+            math.isfinite(row.length_ratio) and row.length_ratio <= TARGET_LENGTH,
+            f"{row.length_ratio:.3f}" if math.isfinite(row.length_ratio) else "n/a",
+        ),
+    }
+
+
+@dataclass
+class Tradeoff:
+    """The trade-off at every P0: rows per method, the chosen fixed margins and how."""
+
+    rows: list[TradeoffRow]
+    chosen_margin: dict[float, float]
+    margin_rule: str
+    pair_counts: dict[float, int]
+    tuning_seed: int
+    elapsed_s: float = 0.0
+    truncated: bool = False  # the deadline stopped it: rows of later methods / P0s missing
+
+
+def pick_margin(
+    ps: PlannerSet,
+    scn: Scenario,
+    pairs: list[tuple[Point, Point]],
+    p0: float,
+    grid: Sequence[float],
+    draws: int,
+    seed: int,
+    budget_s: float,
+    tick: Callable[[int], None] | None = None,
+) -> float:
+    """The smallest margin of `grid` (ascending) whose paths on `pairs` meet the safety targets
+    in truth (the largest if none does): an oracle's choice, it needs the truth."""
+    base = [
+        check_pair(ps, no_margin(), scn, a, b, p0, draws, seed + i, budget_s)
+        for i, (a, b) in enumerate(pairs)
+    ]
+    if tick:
+        tick(len(pairs))
+    if meets_safety(tradeoff_row(p0, no_margin(), base, base, scn.delta_s)):
+        return 0.0
+    for m in sorted(grid):
+        meth = fixed_margin(m)
+        checks = [
+            check_pair(ps, meth, scn, a, b, p0, draws, seed + i, budget_s)
+            for i, (a, b) in enumerate(pairs)
+        ]
+        if tick:
+            tick(len(pairs))
+        if meets_safety(tradeoff_row(p0, meth, checks, base, scn.delta_s)):
+            return float(m)
+    return float(max(grid))
+
+
+def safety_tradeoff(
+    ps: PlannerSet,
+    scn: Scenario,
+    truth: TruthGrid,
+    p0s: Sequence[float],
+    n_pairs: int,
+    seed: int,
+    tuning_seed: int,
+    confidences: Sequence[float] = CONFIDENCES,
+    margin_grid: Sequence[float] = MARGIN_GRID,
+    draws: int = 2000,
+    budget_s: float = 2.0,
+    tick: Callable[[int], None] | None = None,
+    deadline: float | None = None,
+) -> Tradeoff:
+    """Per P0: pairs feasible in truth with slack (from `seed`), planned by no margin, by the
+    best fixed margin (picked on other pairs, from `tuning_seed`) and on the calibrated bound at
+    each confidence (none without a calibration); every waypoint judged against the truth.
+    Past `deadline` (time.monotonic()) no new method is started: the result says truncated."""
+    import time
+
+    t0 = time.monotonic()
+    rows: list[TradeoffRow] = []
+    chosen: dict[float, float] = {}
+    counts: dict[float, int] = {}
+    truncated = False
+
+    def late() -> bool:
+        return deadline is not None and time.monotonic() > deadline
+
+    for p0 in p0s:
+        if late():
+            truncated = True
+            break
+        # One stream per P0 and purpose: the evaluation pairs never depend on the tuning.
+        pairs = slack_pairs(
+            truth, p0, n_pairs, np.random.default_rng([seed, 0x5AFE, round(p0 * 1e4)])
+        )
+        tune = slack_pairs(
+            truth, p0, n_pairs, np.random.default_rng([tuning_seed, 0x5AFE, round(p0 * 1e4)])
+        )
+        counts[p0] = len(pairs)
+        m = pick_margin(ps, scn, tune, p0, margin_grid, draws, tuning_seed, budget_s, tick)
+        chosen[p0] = m
+        methods = [no_margin(), fixed_margin(m, " (oracle)")]
+        if ps.calibration is not None:
+            methods += [bound_method(c) for c in confidences]
+        base: list[Check] = []
+        for meth in methods:
+            if late():
+                truncated = True
+                break
+            checks = [
+                check_pair(ps, meth, scn, a, b, p0, draws, seed + i, budget_s)
+                for i, (a, b) in enumerate(pairs)
+            ]
+            if tick:
+                tick(len(pairs))
+            if not base:
+                base = checks
+            rows.append(tradeoff_row(p0, meth, checks, base, scn.delta_s))
+    rule = (
+        "the smallest margin of "
+        + ", ".join(f"{g:g}" for g in sorted(margin_grid))
+        + f" meeting both waypoint targets in truth on {n_pairs} other pairs per P0 (pair seed "
+        f"{tuning_seed}, not the evaluation pairs): an oracle choice, it is picked with the truth"
+    )
+    return Tradeoff(rows, chosen, rule, counts, tuning_seed, time.monotonic() - t0, truncated)

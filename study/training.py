@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.calibration import Calibration
 from uavfl.common.model import ModelSpec
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import Scenario
@@ -28,6 +29,9 @@ class Curve:
     losses: list[float]
     engine: str
     rows: list[dict[str, Any]] = field(default_factory=list)
+    # the final model's calibrated bound, and where it comes from
+    calibration: Calibration | None = None
+    calibration_source: str = ""
 
 
 @dataclass
@@ -49,9 +53,15 @@ class Comparison:
 
 
 def train_curve(
-    scn: Scenario, rs: RunSettings, engine: str, label: str, rep: StageProgress
+    scn: Scenario,
+    rs: RunSettings,
+    engine: str,
+    label: str,
+    rep: StageProgress,
+    calibrate: bool = False,
 ) -> tuple[Curve, Weights]:
-    """One training (Flower simulation runtime or in-process); returns its curve and weights."""
+    """One training (Flower simulation runtime or in-process); returns its curve and weights,
+    with `calibrate` also the final model's Calibration (in the curve)."""
     from uavfl.common.model import get_weights
     from uavfl.common.modelfile import load_model
     from uavfl.server.launcher import train_local
@@ -66,11 +76,34 @@ def train_curve(
                 on_round=lambda _row: adv(1),
                 on_event=lambda m: rep.say(f"  [dim]{m}[/]"),
             )
-            model, _meta = load_model(Path(rs.out_dir) / "global_model.safetensors")
+            model, meta = load_model(Path(rs.out_dir) / "global_model.safetensors")
             curve = Curve(label, [float(r["train_loss"]) for r in res.rows], engine, res.rows)
-            return curve, get_weights(model)
+            weights = get_weights(model)
+            if not calibrate:
+                pass
+            elif meta.calibration is not None:
+                curve.calibration = meta.calibration
+                curve.calibration_source = "the federation's (in the model file)"
+            else:
+                # A model file without one (a federation that does not compute it): the same
+                # rule on the same UAVs' flown positions, here (study/emulate.py).
+                curve.calibration = emulate.calibrate(
+                    scn,
+                    meta.spec,
+                    weights,
+                    emulate.flown_positions(Path(rs.out_dir), rs.num_uavs),
+                    rs.seed,
+                    meta.round,
+                )
+                curve.calibration_source = (
+                    "emulated on the UAVs' flown positions (the model file carries none)"
+                )
+            return curve, weights
         tr = emulate.federated(scn, rs, Path(rs.out_dir), on_round=lambda _r: adv(1))
-        return Curve(label, tr.losses, engine), tr.weights
+        curve = Curve(label, tr.losses, engine)
+        if calibrate:
+            curve.calibration, curve.calibration_source = tr.calibration, "in-process"
+        return curve, tr.weights
 
 
 def run_sweeps(
