@@ -133,11 +133,13 @@ def local_only(
     return [Trained(rc.spec, w, ls) for w, ls in zip(ws, losses, strict=True)]
 
 
-# The held-out rule (the federation's, see the module docstring of common/calibration.py): every
-# k-th position a UAV flies gets one extra fading draw from the UAV's own held-out stream; those
-# labels never enter training. Only the kernel sums of (label - prediction) leave the UAV.
+# The federation's held-out rule (client/holdout.py on the `calib` branch, run config
+# `holdout-every`): at every k-th position of the flight (flight indices k-1, 2k-1, ...) the
+# UAV reports its link a second time, an independent fading draw from its own stream
+# (seed, uav_id, 0xCA1); those labels never enter training, and only the kernel sums of
+# (label - prediction) leave the UAV. Kept identical here until the UAV's held-out log lands.
 HOLDOUT_EVERY = 5
-HOLDOUT_STREAM = 0x4E1D
+HOLDOUT_STREAM = 0xCA1
 
 
 def holdout_draws(
@@ -152,7 +154,7 @@ def holdout_draws(
 
     if every < 1:
         raise ValueError("the held-out rule needs every >= 1")
-    xy = np.asarray(flown, dtype=np.float64).reshape(-1, 2)[::every]
+    xy = np.asarray(flown, dtype=np.float64).reshape(-1, 2)[every - 1 :: every]
     rng = np.random.default_rng([seed, uav_id, HOLDOUT_STREAM])
     connected = sample_labels(scn, xy, rng) if len(xy) else np.empty(0, dtype=np.int64)
     return xy, 1 - connected

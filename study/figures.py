@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -13,9 +12,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from uavfl.common.scenario import Scenario  # noqa: E402
-
-if TYPE_CHECKING:
-    from uavfl.study.safety import TradeoffRow
 
 KM = 1000.0
 
@@ -173,22 +169,24 @@ def save_path_vs_truth(
     return path
 
 
-def save_safety_tradeoff(path: Path, rows: Sequence[TradeoffRow]) -> Path:
+def save_safety_tradeoff(
+    path: Path, points: Sequence[tuple[float, str, float, float, float]]
+) -> Path:
     """The safety trade-off, one panel per P0: pairs planned (availability) against the share
     of waypoints above P0 (filled) and above P0 + 0.02 (hollow) in truth, one colour per method;
-    the dotted lines are the issue's targets (5%, 1%, 95% planned). `rows`: TradeoffRow."""
-    p0s = sorted({float(r.p0) for r in rows})
+    the dotted lines are the issue's targets (5%, 1%, 95% planned). `points`: (P0, method,
+    fraction > P0, fraction > P0 + 0.02, fraction of pairs planned) per row."""
+    p0s = sorted({p[0] for p in points})
     fig, axes = plt.subplots(1, max(1, len(p0s)), figsize=(5.2 * max(1, len(p0s)), 4.6), dpi=100)
     axes = np.atleast_1d(axes)
-    labels = list(dict.fromkeys(r.method.label for r in rows))
+    labels = list(dict.fromkeys(p[1] for p in points))
     colours = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
     for ax, p0 in zip(axes, p0s, strict=False):
-        for r in (r for r in rows if float(r.p0) == p0):
-            f0, f2 = 100 * r.frac_over[0], 100 * r.frac_over[1]
-            y = 100 * r.planned / max(1, r.pairs)
-            c = colours[r.method.label]
+        for _, label, over0, over2, planned in (p for p in points if p[0] == p0):
+            f0, f2, y = 100 * over0, 100 * over2, 100 * planned
+            c = colours[label]
             ax.plot([f2, f0], [y, y], "-", c=c, lw=1)
-            ax.plot(f0, y, "o", c=c, ms=7, label=r.method.label)
+            ax.plot(f0, y, "o", c=c, ms=7, label=label)
             ax.plot(f2, y, "o", mfc="none", mec=c, ms=7)
         ax.axvline(5, c="grey", ls=":", lw=1)
         ax.axvline(1, c="grey", ls=":", lw=1)

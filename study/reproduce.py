@@ -99,7 +99,12 @@ def run_study(cfg: StudyConfig) -> Path:
             adv,
         )
     figs["tradeoff"] = figures.save_safety_tradeoff(
-        cfg.out / "safety_tradeoff.png", tradeoff.rows
+        cfg.out / "safety_tradeoff.png",
+        [
+            (r.p0, r.method.label, r.frac_over[0], r.frac_over[1], r.planned_frac)
+            for r in tradeoff.rows
+            if r.planned  # a method that planned nothing has no safety to draw
+        ],
     ).name
 
     report = write_report(

@@ -21,6 +21,7 @@ FIGURES = (
     "fig5_path_p0_0.40.png",
     "fig5_path_p0_0.05.png",
     "fig5_path_p0_0.30.png",
+    "safety_tradeoff.png",
 )
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -162,6 +163,25 @@ def test_report_numbers_are_finite_and_in_range(quick_run: dict[str, Any]) -> No
         flight = num(r["mean flight time s"])
         assert flight is not None and flight > 0.0
     assert planned_total > 0, "no path was planned at all: the study measured nothing"
+
+    # The trade-off: per P0, no margin, the best fixed margin, the bound at each confidence.
+    trade = table_with(tabs, "Safety trade-off")
+    for p0 in ("0.2", "0.3", "0.4"):
+        rows = [r for r in trade if r["P0"] == p0]
+        labels = [r["method"] for r in rows]
+        assert labels[0] == "no margin (paper)" and labels[1].startswith("fixed margin"), labels
+        assert labels[2:] == ["bound c = 0.9", "bound c = 0.95", "bound c = 0.99"], labels
+        assert len({r["pairs"] for r in rows}) == 1  # every method on the same pairs
+        for r in rows:
+            pairs, planned = int(r["pairs"]), int(r["planned"])
+            assert 0 <= planned <= pairs, r
+            fr = [num(r[c]) for c in ("frac > P0", "frac > P0+0.02", "frac > P0+0.05")]
+            if planned == 0:
+                assert fr == [None, None, None], r
+                continue
+            assert 0.0 <= fr[2] <= fr[1] <= fr[0] <= 1.0, r  # type: ignore[operator]
+            assert num(r["median expected outage time s"]) >= 0.0  # type: ignore[operator]
+    assert re.search(r"bound at c = 0\.95: waypoints <= P0\+0\.02 >= 99%: (PASS|FAIL)", report)
 
 
 @pytest.mark.federation

@@ -139,7 +139,7 @@ def test_holdout_rule_and_emulated_calibration(tmp_path: Path) -> None:
     scn = load_scenario(None)
     flown = np.column_stack([np.linspace(100, 9000, 53), np.full(53, 4000.0)])
     xy, out = emulate.holdout_draws(scn, 2, 0, flown, every=5)
-    assert np.array_equal(xy, flown[::5]) and len(out) == 11
+    assert np.array_equal(xy, flown[4::5]) and len(out) == 10  # flight indices 4, 9, ...
     assert set(np.unique(out)) <= {0, 1}
     xy2, out2 = emulate.holdout_draws(scn, 2, 0, flown, every=5)
     assert np.array_equal(out, out2)  # its own seeded stream
