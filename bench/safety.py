@@ -122,7 +122,9 @@ def load_run(run: Path, model_path: Path | None) -> tuple:
 
     try:
         info = json.loads((run / "run.json").read_text())
-        rs = RunSettings.from_mapping(info["run_config"])
+        # Keys of a newer run config (e.g. a branch's) do not matter here: scenario and seed do.
+        known = set(RunSettings().to_run_config())
+        rs = RunSettings.from_mapping({k: v for k, v in info["run_config"].items() if k in known})
     except (OSError, ValueError, KeyError) as err:
         raise ConfigError(f"{run}: not a training output folder (run.json: {err})") from None
     scn = load_scenario(rs.scenario or None)
