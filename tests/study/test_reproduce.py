@@ -196,6 +196,8 @@ def test_no_process_left_behind(quick_run: dict[str, Any], leftover_processes: A
         (["--h-values", "1,x"], "--h-values"),
         (["--p0s", "0.3,1.5"], "--p0s"),
         (["--sweep-engine", "ray"], "--sweep-engine"),
+        (["--confidences", "0.95,1.2"], "--confidences"),
+        (["--margin-grid", "0.02,0.5"], "--margin-grid"),
     ],
 )
 def test_bad_flags_are_clear_errors(tmp_path: Path, flags: list[str], needle: str) -> None:
