@@ -179,12 +179,17 @@ def save_safety_tradeoff(
     p0s = sorted({p[0] for p in points})
     fig, axes = plt.subplots(1, max(1, len(p0s)), figsize=(5.2 * max(1, len(p0s)), 4.6), dpi=100)
     axes = np.atleast_1d(axes)
-    labels = list(dict.fromkeys(p[1] for p in points))
-    colours = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
+
+    # one colour per kind of method (the fixed margin's value differs between P0s)
+    def kind(label: str) -> str:
+        return "fixed margin" if label.startswith("fixed margin") else label
+
+    kinds = list(dict.fromkeys(kind(p[1]) for p in points))
+    colours = {k: plt.cm.tab10(i % 10) for i, k in enumerate(kinds)}
     for ax, p0 in zip(axes, p0s, strict=False):
         for _, label, over0, over2, planned in (p for p in points if p[0] == p0):
             f0, f2, y = 100 * over0, 100 * over2, 100 * planned
-            c = colours[label]
+            c = colours[kind(label)]
             ax.plot([f2, f0], [y, y], "-", c=c, lw=1)
             ax.plot(f0, y, "o", c=c, ms=7, label=label)
             ax.plot(f2, y, "o", mfc="none", mec=c, ms=7)
@@ -197,7 +202,7 @@ def save_safety_tradeoff(
         ax.set_xlim(left=-0.5)
         ax.set_title(f"P0 = {p0:g}")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Safety vs availability: no margin, fixed margin, calibrated bound")
     fig.tight_layout()
     fig.savefig(path)
