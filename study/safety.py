@@ -310,11 +310,15 @@ def slack_pairs(
 ) -> list[tuple[Point, Point]]:
     """n pairs feasible in truth with slack: two cells of one connected region of the TRUE map
     at p0 - slack (so both ends too are at true outage <= p0 - slack), >= min_dist apart, or,
-    in a region whose extent is below min_dist, at least half its extent apart.
+    in a region whose diameter (largest distance between two of its cells) is below min_dist,
+    at least half its diameter apart.
 
     A region is drawn with probability proportional to its size squared (the law of a uniformly
-    random connected pair of cells); within it, pairs are drawn at random among those far enough.
+    random connected pair of cells); then a start uniformly among its cells that have a cell far
+    enough, and a goal uniformly among the cells far enough from that start. O(cells x hull).
     """
+    from scipy.spatial import ConvexHull, QhullError
+
     lab, k = truth_components(truth, p0 - slack)
     if k == 0 or n <= 0:
         return []
@@ -326,27 +330,24 @@ def slack_pairs(
     xy = np.column_stack(
         [truth.xs[np.arange(flat.size) % nx], truth.ys[np.arange(flat.size) // nx]]
     )
-    need: dict[int, float] = {}
+    # per region: its cells' positions, each cell's farthest distance within it, the need
+    prep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
     out: list[tuple[Point, Point]] = []
     for c in rng.choice(k, size=n, p=prob):
         c = int(c)
-        pts = xy[cells[c]]
-        if c not in need:
-            extent = float(np.hypot(*(pts.max(axis=0) - pts.min(axis=0))))
-            need[c] = min(min_dist, 0.5 * extent) if extent < min_dist else min_dist
-        # Bounded: 64 candidate pairs a try, 16 tries; the farthest candidate if none is far
-        # enough (a region whose bounding box is long but whose cells are not).
-        best, best_d = (0, 0), -1.0
-        for _ in range(16):
-            i = rng.integers(0, len(pts), size=(64, 2))
-            d = np.hypot(*(pts[i[:, 0]] - pts[i[:, 1]]).T)
-            ok = np.flatnonzero(d >= need[c])
-            j = int(ok[0]) if ok.size else int(np.argmax(d))
-            if d[j] > best_d:
-                best, best_d = (int(i[j, 0]), int(i[j, 1])), float(d[j])
-            if ok.size:
-                break
-        a, b = pts[best[0]], pts[best[1]]
+        if c not in prep:
+            pts = xy[cells[c]]
+            try:  # the farthest cell from any point is a vertex of the convex hull
+                ext = pts[ConvexHull(pts).vertices] if len(pts) >= 3 else pts
+            except QhullError:  # collinear cells
+                ext = pts
+            far = np.max(np.hypot(*(pts[:, None, :] - ext[None, :, :]).transpose(2, 0, 1)), axis=1)
+            diameter = float(far.max())
+            prep[c] = (pts, far, min_dist if diameter >= min_dist else 0.5 * diameter)
+        pts, far, need = prep[c]
+        a = pts[rng.choice(np.flatnonzero(far >= need))]
+        d = np.hypot(*(pts - a).T)
+        b = pts[rng.choice(np.flatnonzero(d >= need))]
         out.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
     return out
 

@@ -76,11 +76,12 @@ def test_slack_pairs_are_feasible_in_truth_with_slack(world) -> None:  # type: i
             ib = (int(np.searchsorted(truth.ys, b[1])), int(np.searchsorted(truth.xs, b[0])))
             assert truth.outage[ia] <= p0 - SLACK and truth.outage[ib] <= p0 - SLACK
             assert lab[ia] == lab[ib] != 0, (a, b)
-            # >= 2 km apart where the region allows, else at least half the region's extent
+            # >= 2 km apart where the region allows, else at least half the region's diameter
             iy, ix = np.nonzero(lab == lab[ia])
-            extent = math.hypot(np.ptp(truth.xs[ix]), np.ptp(truth.ys[iy]))
+            pts = np.column_stack([truth.xs[ix], truth.ys[iy]])
+            diameter = max(float(np.max(np.hypot(*(pts - q).T))) for q in pts)
             d = math.dist(a, b)
-            assert d >= 2000.0 or (extent < 2000.0 and d >= 0.5 * extent), (p0, a, b, extent)
+            assert d >= 2000.0 or (diameter < 2000.0 and d >= 0.5 * diameter), (p0, a, b)
             far += d >= 2000.0
         assert far > 0, f"P0 = {p0}: no pair 2 km apart"
     # The same seed gives the same pairs; another seed others.
