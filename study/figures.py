@@ -257,5 +257,44 @@ def save_truth_vs_learned_with_path(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, bbox_inches="tight")
+
+
+def save_safety_tradeoff(
+    path: Path, points: Sequence[tuple[float, str, float, float, float]]
+) -> Path:
+    """The safety trade-off, one panel per P0: pairs planned (availability) against the share
+    of waypoints above P0 (filled) and above P0 + 0.02 (hollow) in truth, one colour per method;
+    the dotted lines are the issue's targets (5%, 1%, 95% planned). `points`: (P0, method,
+    fraction > P0, fraction > P0 + 0.02, fraction of pairs planned) per row."""
+    p0s = sorted({p[0] for p in points})
+    fig, axes = plt.subplots(1, max(1, len(p0s)), figsize=(5.2 * max(1, len(p0s)), 4.6), dpi=100)
+    axes = np.atleast_1d(axes)
+
+    # one colour per kind of method (the fixed margin's value differs between P0s)
+    def kind(label: str) -> str:
+        return "fixed margin" if label.startswith("fixed margin") else label
+
+    kinds = list(dict.fromkeys(kind(p[1]) for p in points))
+    colours = {k: plt.cm.tab10(i % 10) for i, k in enumerate(kinds)}
+    for ax, p0 in zip(axes, p0s, strict=False):
+        for _, label, over0, over2, planned in (p for p in points if p[0] == p0):
+            f0, f2, y = 100 * over0, 100 * over2, 100 * planned
+            c = colours[kind(label)]
+            ax.plot([f2, f0], [y, y], "-", c=c, lw=1)
+            ax.plot(f0, y, "o", c=c, ms=7, label=label)
+            ax.plot(f2, y, "o", mfc="none", mec=c, ms=7)
+        ax.axvline(5, c="grey", ls=":", lw=1)
+        ax.axvline(1, c="grey", ls=":", lw=1)
+        ax.axhline(95, c="grey", ls=":", lw=1)
+        ax.set_xlabel("waypoints above P0 (filled) / P0 + 0.02 (hollow) in truth, %")
+        ax.set_ylabel("pairs planned, %")
+        ax.set_ylim(-3, 103)
+        ax.set_xlim(left=-0.5)
+        ax.set_title(f"P0 = {p0:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("Safety vs availability: no margin, fixed margin, calibrated bound")
+    fig.tight_layout()
+    fig.savefig(path)
     plt.close(fig)
     return path
