@@ -8,6 +8,7 @@ it. A corrupt file, a model of another scenario, or an older round than the one 
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import threading
@@ -19,25 +20,37 @@ from typing import Any
 
 from uavfl.common.errors import ConfigError
 from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
+from uavfl.planner.bound import bound_fn, bound_map
+from uavfl.planner.confidence import BOUND_PLANNERS, DEFAULT_CONFIDENCE, PlannerSet
 from uavfl.planner.core import Planner, warm_up
-from uavfl.planner.outage_map import build_map, model_outage_fn
+from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 from uavfl.planner.rastercache import cached_map, file_sha256
+from uavfl.planner.rrt import MODES
 
 log = logging.getLogger("uavfl.planner")
 
 GLOBAL_MODEL = "global_model.safetensors"
+# Compiled before the first model goes live: the request default (schemas: mode "fast").
+FIRST_MODES = ("fast",)
 
 
 @dataclass(frozen=True, eq=False)
 class Served:
-    """Everything one request needs, immutable: model, metadata, raster planner."""
+    """Everything one request needs, immutable: model, metadata, raster planners."""
 
     model: Any
     meta: ModelMeta
-    planner: Planner
+    planner: Planner  # the mean map's (confidence None)
     path: Path
     signature: tuple[int, int, int]
     loaded_at: str
+    planners: PlannerSet | None = None  # per confidence; None: only `planner`
+
+    def __post_init__(self) -> None:
+        if self.planners is None:
+            object.__setattr__(
+                self, "planners", PlannerSet(self.planner, self.meta.calibration, self.meta.version)
+            )
 
     @property
     def ref(self) -> dict[str, object]:
@@ -92,8 +105,12 @@ class ModelStore:
         scenario_sha256: str | None = None,
         metrics: Any = None,
         cache_dir: Path | None = None,
+        bound_planners: int = BOUND_PLANNERS,
+        default_confidence: float | None = DEFAULT_CONFIDENCE,
     ) -> None:
         self.source = Path(source)
+        self.bound_planners = bound_planners
+        self.default_confidence = default_confidence
         self.cache_dir = cache_dir
         self.raster_m = float(raster_m)
         self.step_m = float(step_m)
@@ -101,6 +118,7 @@ class ModelStore:
         self.metrics = metrics
         self.last_error: str | None = None
         self.warming_up = False
+        self.compiling: tuple[str, ...] = ()  # kernels still compiling in the background
         self._current: Served | None = None
         self._failed_sig: tuple[int, int, int] | None = None
         self._lock = threading.Lock()
@@ -118,7 +136,10 @@ class ModelStore:
 
     def status_message(self) -> str:
         if self._current is not None:
-            return f"serving {self._current.meta.version} (round {self._current.meta.round})"
+            msg = f"serving {self._current.meta.version} (round {self._current.meta.round})"
+            if self.compiling:  # a first request of these waits for their compilation
+                msg += f"; compiling in the background: {', '.join(self.compiling)}"
+            return msg
         msg = f"no model loaded yet: waiting for a model at {self.target}"
         if self.warming_up:
             msg = f"no model loaded yet: compiling the planner, then loading {self.target}"
@@ -140,6 +161,7 @@ class ModelStore:
                 model, meta = load_model(p)
                 self._admit(meta, cur)
                 fn = model_outage_fn(model)
+                t_map = time.perf_counter()
                 omap, conn, hit = cached_map(
                     self.cache_dir,
                     file_sha256(p),
@@ -149,6 +171,8 @@ class ModelStore:
                     lambda: _build(fn, meta, self.raster_m, all_cores=cur is None),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
+                t_map = time.perf_counter() - t_map
+                planners = self._planners(planner, meta, file_sha256(p))
             except (ModelFileError, ValueError, OSError) as err:
                 self._failed_sig = sig
                 self.last_error = str(err)
@@ -169,19 +193,50 @@ class ModelStore:
                 path=p,
                 signature=sig,
                 loaded_at=datetime.now(UTC).isoformat(),
+                planners=planners,
             )
             self.last_error = None
             log.info(
-                "serving model %s (round %d) from %s (raster %s)",
+                "serving model %s (round %d) from %s (raster %s in %.1f s)",
                 meta.version,
                 meta.round,
                 p,
                 "from the cache" if hit else "computed",
+                t_map,
             )
             if self.metrics is not None:
                 self.metrics.model_swaps.inc()
                 self.metrics.model_round.set(meta.round)
             return True
+
+    def _planners(self, mean: Planner, meta: ModelMeta, sha256: str) -> PlannerSet:
+        """The model's PlannerSet, with the default confidence's planner built now (so the first
+        request does not wait for it); bound rasters go through the raster cache too."""
+        cal = meta.calibration
+
+        def bound_maps(c: float) -> tuple[OutageMap, Any]:
+            assert cal is not None
+            key = hashlib.sha256(f"{sha256}|bound|{c!r}".encode()).hexdigest()
+            omap, conn, _ = cached_map(
+                self.cache_dir,
+                key,
+                self.raster_m,
+                self.step_m,
+                bound_fn(mean.omap.fn, cal, c),
+                lambda: bound_map(mean.omap, cal, c),
+            )
+            return omap, conn
+
+        ps = PlannerSet(mean, cal, meta.version, self.bound_planners, bound_maps)
+        if cal is not None and self.default_confidence is not None:
+            t0 = time.perf_counter()
+            ps.get(self.default_confidence)
+            log.info(
+                "bound planner at confidence %g ready in %.2f s",
+                self.default_confidence,
+                time.perf_counter() - t0,
+            )
+        return ps
 
     def _admit(self, meta: ModelMeta, cur: Served | None) -> None:
         """ModelFileError unless this model may replace `cur`: same scenario, not older."""
@@ -199,27 +254,18 @@ class ModelStore:
 
     def start(self, poll_s: float, warm: bool = True) -> None:
         """Follow the target in a daemon thread (a poll every poll_s). The kernels' warm-up runs
-        alongside in its own thread: the first model's raster is built meanwhile, and it goes
-        live once the warm-up is done, so no request waits for a compilation."""
+        alongside in its own thread: first those of the default mode (FIRST_MODES), while the
+        first model's raster is built; the model goes live once they are ready, so no request
+        of that mode waits for a compilation. The other modes and the hop-graph fallback are
+        compiled after that in the background; a request that needs one of them first waits
+        for its compilation (numba compiles a kernel once, under its lock) and is answered."""
         if self._thread is not None:
             return
         self._stop.clear()
         if warm:
             self.warming_up = True
             self._warm.clear()
-
-            def warm_run() -> None:
-                t0 = time.perf_counter()
-                try:
-                    warm_up()
-                    log.info("planner kernels ready in %.1f s", time.perf_counter() - t0)
-                except Exception:  # a failed warm-up only costs the first request time
-                    log.exception("planner warm-up failed")
-                finally:
-                    self.warming_up = False
-                    self._warm.set()
-
-            threading.Thread(target=warm_run, name="uavfl-warm-up", daemon=True).start()
+            threading.Thread(target=self._warm_run, name="uavfl-warm-up", daemon=True).start()
 
         def run() -> None:
             while True:
@@ -232,6 +278,35 @@ class ModelStore:
 
         self._thread = threading.Thread(target=run, name="uavfl-model-watch", daemon=True)
         self._thread.start()
+
+    def _warm_run(self) -> None:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        rest = tuple(m for m in MODES if m not in FIRST_MODES)
+        self.compiling = (*(f"mode {m}" for m in rest), "the hop-graph fallback")
+        try:
+            warm_up(FIRST_MODES, hop_search=False)
+            log.info(
+                "planner kernels of mode %s ready in %.1f s (%.1f CPU s)",
+                "/".join(FIRST_MODES),
+                time.perf_counter() - t0,
+                time.thread_time() - c0,
+            )
+        except Exception:  # a failed warm-up only costs the first request time
+            log.exception("planner warm-up failed")
+        finally:
+            self.warming_up = False
+            self._warm.set()
+        try:
+            warm_up(rest, hop_search=True)
+            log.info(
+                "all planner kernels ready in %.1f s (%.1f CPU s)",
+                time.perf_counter() - t0,
+                time.thread_time() - c0,
+            )
+        except Exception:
+            log.exception("planner warm-up (%s) failed", ", ".join(self.compiling))
+        finally:
+            self.compiling = ()
 
     def stop(self) -> None:
         self._stop.set()

@@ -167,3 +167,134 @@ def save_path_vs_truth(
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _buildings_axes(ax: plt.Axes, buildings: np.ndarray, window: tuple[float, ...]) -> None:
+    """Footprints inside window (x0, y0, x1, y1 in m), grey by height (darker = taller)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    x0, y0, x1, y1 = window
+    b = np.asarray(buildings, dtype=np.float64).reshape(-1, 5)
+    b = b[(b[:, 2] > x0) & (b[:, 0] < x1) & (b[:, 3] > y0) & (b[:, 1] < y1)]
+    if not len(b):
+        return
+    rects = [Rectangle((r[0] / KM, r[1] / KM), (r[2] - r[0]) / KM, (r[3] - r[1]) / KM) for r in b]
+    top = max(float(b[:, 4].max()), 1.0)
+    shade = plt.get_cmap("Greys")(0.35 + 0.6 * b[:, 4] / top)
+    shade[:, 3] = 0.8
+    ax.add_collection(PatchCollection(rects, facecolor=shade, edgecolor="none", zorder=3))
+
+
+def save_truth_vs_learned_with_path(
+    path: Path,
+    scn: Scenario,
+    truth: np.ndarray,
+    learned: np.ndarray,
+    waypoints: np.ndarray,
+    true_outage: np.ndarray,
+    p0: float,
+    buildings: np.ndarray,
+    window: tuple[float, float, float, float],
+    window_truth: np.ndarray,
+    title: str = "",
+) -> Path:
+    """The true outage map beside the learned one (same colours), with the path planned on the
+    learned map at P0 and its waypoints whose TRUE outage exceeds P0; a third panel zooms into
+    `window` (x0, y0, x1, y1 in m, outlined on the maps) with the buildings over the fine true
+    outage there (window_truth, cell-centred over the window)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(1, 3, figsize=(16.5, 5.4), dpi=80)
+    w = np.asarray(waypoints, dtype=np.float64) / KM
+    bad = np.asarray(true_outage) > p0
+    kw = dict(origin="lower", vmin=0.0, vmax=1.0, cmap="viridis_r", interpolation="nearest")
+    x0, y0, x1, y1 = window
+    for ax, grid, name in ((axes[0], truth, "true outage (Monte Carlo)"), (axes[1], learned, "")):
+        im = ax.imshow(grid, extent=_extent(scn), **kw)
+        ax.add_patch(
+            Rectangle(
+                (x0 / KM, y0 / KM),
+                (x1 - x0) / KM,
+                (y1 - y0) / KM,
+                fill=False,
+                ec="white",
+                lw=1.4,
+                zorder=4,
+            )
+        )
+        _gbs(ax, scn)
+        ax.set_title(name or "learned outage (federated model)")
+        _finish(ax)
+    axes[2].imshow(window_truth, extent=(x0 / KM, x1 / KM, y0 / KM, y1 / KM), **kw)
+    _buildings_axes(axes[2], buildings, window)
+    axes[2].set_xlim(x0 / KM, x1 / KM)
+    axes[2].set_ylim(y0 / KM, y1 / KM)
+    axes[2].set_title("white box: buildings over the true outage")
+    _finish(axes[2])
+    for ax in axes:
+        ax.plot(w[:, 0], w[:, 1], "-", c="red", lw=1.6, zorder=6)
+        ax.plot(w[bad, 0], w[bad, 1], "o", c="orange", mec="black", mew=0.4, ms=3.5, zorder=7)
+        ax.plot(*w[0], "o", c="white", mec="red", ms=7, zorder=8)
+        ax.plot(*w[-1], "*", c="white", mec="red", ms=12, zorder=8)
+    handles = [
+        Line2D([], [], c="red", lw=1.6, label=f"path planned on the learned map, P0 = {p0:g}"),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            c="orange",
+            mec="black",
+            ms=5,
+            label="waypoint with true outage > P0",
+        ),
+        Line2D([], [], ls="", marker="s", c="0.45", ms=5, label="building (darker = taller)"),
+    ]
+    axes[2].legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85)
+    fig.colorbar(im, ax=axes, label="outage probability", shrink=0.85, pad=0.02)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, bbox_inches="tight")
+
+
+def save_safety_tradeoff(
+    path: Path, points: Sequence[tuple[float, str, float, float, float]]
+) -> Path:
+    """The safety trade-off, one panel per P0: pairs planned (availability) against the share
+    of waypoints above P0 (filled) and above P0 + 0.02 (hollow) in truth, one colour per method;
+    the dotted lines are the issue's targets (5%, 1%, 95% planned). `points`: (P0, method,
+    fraction > P0, fraction > P0 + 0.02, fraction of pairs planned) per row."""
+    p0s = sorted({p[0] for p in points})
+    fig, axes = plt.subplots(1, max(1, len(p0s)), figsize=(5.2 * max(1, len(p0s)), 4.6), dpi=100)
+    axes = np.atleast_1d(axes)
+
+    # one colour per kind of method (the fixed margin's value differs between P0s)
+    def kind(label: str) -> str:
+        return "fixed margin" if label.startswith("fixed margin") else label
+
+    kinds = list(dict.fromkeys(kind(p[1]) for p in points))
+    colours = {k: plt.cm.tab10(i % 10) for i, k in enumerate(kinds)}
+    for ax, p0 in zip(axes, p0s, strict=False):
+        for _, label, over0, over2, planned in (p for p in points if p[0] == p0):
+            f0, f2, y = 100 * over0, 100 * over2, 100 * planned
+            c = colours[kind(label)]
+            ax.plot([f2, f0], [y, y], "-", c=c, lw=1)
+            ax.plot(f0, y, "o", c=c, ms=7, label=label)
+            ax.plot(f2, y, "o", mfc="none", mec=c, ms=7)
+        ax.axvline(5, c="grey", ls=":", lw=1)
+        ax.axvline(1, c="grey", ls=":", lw=1)
+        ax.axhline(95, c="grey", ls=":", lw=1)
+        ax.set_xlabel("waypoints above P0 (filled) / P0 + 0.02 (hollow) in truth, %")
+        ax.set_ylabel("pairs planned, %")
+        ax.set_ylim(-3, 103)
+        ax.set_xlim(left=-0.5)
+        ax.set_title(f"P0 = {p0:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("Safety vs availability: no margin, fixed margin, calibrated bound")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

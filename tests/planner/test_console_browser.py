@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shutil
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -21,6 +17,8 @@ import pytest
 
 from tests.planner.browsertest_support import (
     Browser,
+    chromium_driver,
+    ensure_browser,
     feasible_pair,
     grid_arrays,
     infeasible_pair,
@@ -30,49 +28,16 @@ from tests.planner.browsertest_support import (
 )
 from tests.planner.plannertest_support import TrainedModels, run_server
 
-REPO = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
-INSTALL = REPO / "scripts" / "install-browser.sh"
-CHROME_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-]
-
+# Pairs are chosen on the 100 m grid of cell centres; the planner's raster bounds each cell by
+# its corners' maximum, so a pair chosen at P0 - SLACK is feasible at P0.
+SLACK = 0.05
 
 # ---------------------------------------------------------------- browser availability
 
 
-def _browser_ready() -> bool:
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        return False
-    return CHROMIUM.is_file() and CHROMEDRIVER.is_file()
-
-
 @pytest.fixture(scope="module")
 def browser_installed() -> None:
-    """Install chromium, chromedriver and selenium if missing; skip only if that fails."""
-    if _browser_ready():
-        return
-    try:
-        proc = subprocess.run(
-            ["bash", str(INSTALL), sys.executable],
-            capture_output=True,
-            text=True,
-            timeout=900,
-            check=False,
-        )
-        out = (proc.stdout + proc.stderr)[-1500:]
-    except (OSError, subprocess.TimeoutExpired) as err:
-        out = repr(err)
-    if not _browser_ready():
-        pytest.skip(f"chromium could not be installed by {INSTALL.name}: {out}")
+    ensure_browser()
 
 
 # ---------------------------------------------------------------- the real service
@@ -97,30 +62,18 @@ def service(trained: TrainedModels, tmp_path_factory: pytest.TempPathFactory) ->
 
 @pytest.fixture(scope="module")
 def grid(service: Service) -> dict[str, Any]:
-    """The same map the page draws, as numpy arrays."""
-    j = httpx.get(service.base + "map", params={"step_m": 100}, timeout=30).json()
-    return grid_arrays(j)
+    """The map the page plans on by default, as numpy arrays: the bound at confidence 0.95
+    (the page's default), so pairs chosen on it are the ones the page's requests can join."""
+    j = httpx.get(service.base + "map", params={"step_m": 100, "confidence": 0.95}, timeout=30)
+    d = j.json()
+    assert d["bound"] is not None and d["confidence"] == 0.95
+    return grid_arrays({**d, "outage": d["bound"]})
 
 
 @pytest.fixture(scope="module")
 def browser(browser_installed: None, service: Service) -> Iterator[Browser]:
-    os.environ["SE_OFFLINE"] = "true"  # Selenium Manager must never try to fetch a driver
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service as DriverService
-
-    profile = tempfile.mkdtemp(prefix="uavfl-chromium-")
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = str(CHROMIUM)
-    for flag in [*CHROME_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,800"]:
-        opts.add_argument(flag)
-    opts.set_capability("goog:loggingPrefs", {"performance": "ALL", "browser": "ALL"})
-    driver = webdriver.Chrome(options=opts, service=DriverService(str(CHROMEDRIVER)))
-    try:
-        driver.set_script_timeout(30)
+    with chromium_driver() as driver:
         yield Browser(driver, service.base)
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 @pytest.fixture
@@ -161,7 +114,7 @@ def test_click_start_goal_and_plan_draws_path(
     page: Browser, service: Service, grid: dict[str, Any]
 ) -> None:
     p0 = 0.3
-    start, goal = feasible_pair(grid, p0)
+    start, goal = feasible_pair(grid, p0 - SLACK)
     page.type_into("p0", f"{p0}")
     page.click_area(*start)
     page.click_area(*goal)
@@ -275,7 +228,7 @@ def test_paper_mode_with_a_tiny_budget(page: Browser, grid: dict[str, Any]) -> N
     """The mode and budget reach the service; a budget it cannot meet is explained in words."""
     from selenium.webdriver.support.ui import Select
 
-    start, goal = feasible_pair(grid, 0.5)
+    start, goal = feasible_pair(grid, 0.5 - SLACK)
     for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
         page.type_into(ident, km(val))
     page.type_into("p0", "0.5")
@@ -300,7 +253,7 @@ def test_keyboard_focus_order(page: Browser) -> None:
 
     page.by_id("start-x").click()
     order = ["start-x"]
-    for _ in range(9):
+    for _ in range(11):
         page.driver.switch_to.active_element.send_keys(Keys.TAB)
         order.append(page.js("return document.activeElement.id"))
     assert order == [
@@ -310,6 +263,8 @@ def test_keyboard_focus_order(page: Browser) -> None:
         "goal-y",
         "p0-range",
         "p0",
+        "confidence",
+        "show-bound",
         "mode",
         "budget",
         "plan-btn",
@@ -384,7 +339,7 @@ def test_page_requests_only_the_service(page: Browser, grid: dict[str, Any]) -> 
     page.driver.get_log("browser")  # only this test's entries from here on
     page.open()
     p0 = 0.3
-    start, goal = feasible_pair(grid, p0)
+    start, goal = feasible_pair(grid, p0 - SLACK)
     from selenium.webdriver.common.keys import Keys
 
     page.type_into("start-x", km(start[0]))
@@ -406,3 +361,63 @@ def test_page_requests_only_the_service(page: Browser, grid: dict[str, Any]) -> 
     assert [u for u in net if not u.startswith(page.base)] == []
     errors = [e for e in page.driver.get_log("browser") if e["level"] == "SEVERE"]
     assert [e for e in errors if e.get("source") != "network"] == [], errors
+
+
+def test_bound_contour_is_drawn_and_expected_outage_time_shown(
+    page: Browser, service: Service, grid: dict[str, Any]
+) -> None:
+    """The bound's P0 contour (dashed orange) beside the mean's, the confidence sent, the
+    expected outage time and the bound shown; confidence off removes the bound contour."""
+    from selenium.webdriver.support.ui import Select
+
+    def orange() -> int:  # pixels of the bound contour's colour (#ff9500) in the plot
+        return int(
+            page.js(
+                """
+                const c = document.getElementById('map');
+                const [px, py, pw, ph] = c.dataset.plot.split(',').map(Number);
+                const s = c.width / c.getBoundingClientRect().width;
+                const d = c.getContext('2d').getImageData(Math.ceil(px * s), Math.ceil(py * s),
+                  Math.floor(pw * s), Math.floor(ph * s)).data;
+                let n = 0;
+                for (let k = 0; k < d.length; k += 4)
+                  if (d[k] > 230 && Math.abs(d[k + 1] - 149) < 30 && d[k + 2] < 60) n++;
+                return n;
+                """
+            )
+        )
+
+    page.type_into("p0", "0.3")
+    canvas = page.by_id("map")
+    page.wait(lambda: int(canvas.get_attribute("data-bound-segments") or 0) > 0, "bound contour")
+    assert canvas.get_attribute("data-bound-confidence") == "0.95"
+    with_bound = orange()
+    assert with_bound > 200, with_bound
+    page.by_id("show-bound").click()  # the toggle hides it
+    assert canvas.get_attribute("data-bound-segments") == "0" and orange() < with_bound / 10
+    page.by_id("show-bound").click()
+    assert int(canvas.get_attribute("data-bound-segments")) > 0
+
+    start, goal = feasible_pair(grid, 0.3 - SLACK)
+    for ident, val in zip(("start-x", "start-y", "goal-x", "goal-y"), (*start, *goal), strict=True):
+        page.type_into(ident, km(val))
+    page.drain()
+    page.by_id("plan-btn").click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+    sent = plan_requests(page.drain())
+    body = json.loads(sent[0]["body"])
+    assert body["confidence"] == 0.95
+    ref = httpx.post(service.base + "plan", json=body, timeout=60).json()
+    assert page.by_id("r-expected").text == f"{ref['expected_outage_time_s']:.1f} s"
+    assert page.by_id("r-bound").text == f"{ref['max_bound']:.3f} (confidence 0.95)"
+
+    # Confidence off: the map is fetched without the bound, no bound contour, null is sent.
+    Select(page.by_id("confidence")).select_by_value("off")
+    page.wait(lambda: canvas.get_attribute("data-bound-segments") == "0", "no bound contour")
+    page.drain()
+    page.by_id("plan-btn").click()
+    assert wait_for_outcome(page) == "result", page.by_id("message").text
+    body = json.loads(plan_requests(page.drain())[0]["body"])
+    assert body["confidence"] is None
+    assert page.by_id("r-bound").text.startswith("– (confidence off)")
+    Select(page.by_id("confidence")).select_by_value("0.95")
