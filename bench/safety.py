@@ -146,10 +146,10 @@ def main() -> int:
     ap.add_argument("--margins", type=float, nargs="+", default=list(MARGIN_GRID))
     ap.add_argument(
         "--calibration",
-        choices=("auto", "model", "emulate"),
+        choices=("auto", "model", "logs"),
         default="auto",
-        help="model: the model file's; emulate: the federation's held-out rule on "
-        "the run's UAV logs (study/emulate.py); auto: model if it has one",
+        help="model: the model file's; logs: the UAVs' evaluate step recomputed on their "
+        "held-out logs in RUN; auto: model if it has one, else logs",
     )
     ap.add_argument("--raster", type=float, default=10.0, help="planner raster cell (m)")
     ap.add_argument("--draws", type=int, default=2000, help="Monte Carlo draws per waypoint")
@@ -178,14 +178,10 @@ def run(args: argparse.Namespace) -> int:
     cal, source = meta.calibration, "the model file's"
     if args.calibration == "model" and cal is None:
         raise ValueError(f"{args.run}: the model file carries no calibration")
-    if args.calibration == "emulate" or cal is None:
-        cal = emulate.calibrate(
-            scn, spec, weights, emulate.flown_positions(args.run, rs.num_uavs), rs.seed, meta.round
-        )
-        source = (
-            f"emulated: held-out draws at every {emulate.HOLDOUT_EVERY}th flown position of the "
-            "run's UAV logs, the federation's rule (study/emulate.py)"
-        )
+    if args.calibration == "logs" or cal is None:
+        dirs = emulate.uav_dirs(args.run, rs.num_uavs)
+        cal = emulate.calibrate(scn, rs, spec, weights, dirs, meta.round)
+        source = "recomputed from the UAVs' held-out logs (client/holdout.py evaluate step)"
     seed = rs.seed if args.seed is None else args.seed
     tuning = seed + 1 if args.tuning_seed is None else args.tuning_seed
     if tuning == seed:

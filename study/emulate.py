@@ -10,14 +10,7 @@ import numpy as np
 
 from uavfl.client.trainer import Trainer
 from uavfl.client.uav import UAV
-from uavfl.common.calibration import (
-    DEFAULT_BANDWIDTH_M,
-    AnchorGrid,
-    Calibration,
-    add_sums,
-    calibration_from_sums,
-    residual_sums,
-)
+from uavfl.common.calibration import AnchorGrid, Calibration, add_sums, calibration_from_sums
 from uavfl.common.model import ModelSpec, build_model, get_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import Scenario
@@ -69,7 +62,10 @@ def federated(
     losses: list[float] = []
     for r in range(1, rs.num_server_rounds + 1):
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
-        res = [u.train_round(rc.spec, w, rc.train, rc.measurements_per_round) for u in uavs]
+        res = [
+            u.train_round(rc.spec, w, rc.train, rc.measurements_per_round, r, rs.holdout_every)
+            for u in uavs
+        ]
         m = np.array([x.num_examples for x in res], dtype=np.float64)
         frac = m / m.sum()
         w = {
@@ -81,7 +77,10 @@ def federated(
         losses.append(float(np.dot(frac, [x.train_loss for x in res])))
         if on_round:
             on_round(r)
-    cal = calibrate(scn, rc.spec, w, [u.log.xy for u in uavs], rs.seed, rs.num_server_rounds)
+    cal = None
+    if rs.holdout_every > 0:
+        dirs = [u.log.folder for u in uavs]
+        cal = calibrate(scn, rs, rc.spec, w, dirs, rs.num_server_rounds, trainer)
     return Trained(rc.spec, w, losses, cal)
 
 
@@ -133,68 +132,45 @@ def local_only(
     return [Trained(rc.spec, w, ls) for w, ls in zip(ws, losses, strict=True)]
 
 
-# The federation's held-out rule (client/holdout.py on the `calib` branch, run config
-# `holdout-every`): at every k-th position of the flight (flight indices k-1, 2k-1, ...) the
-# UAV reports its link a second time, an independent fading draw from its own stream
-# (seed, uav_id, 0xCA1); those labels never enter training, and only the kernel sums of
-# (label - prediction) leave the UAV. Kept identical here until the UAV's held-out log lands.
-HOLDOUT_EVERY = 5
-HOLDOUT_STREAM = 0xCA1
-
-
-def holdout_draws(
-    scn: Scenario, uav_id: int, seed: int, flown: np.ndarray, every: int = HOLDOUT_EVERY
-) -> tuple[np.ndarray, np.ndarray]:
-    """One UAV's held-out measurements over its whole flight: (positions, outage 0/1).
-
-    `flown` is every position the UAV flew, in order (its data log). The draws come from their
-    own stream, in flight order, so they neither disturb nor depend on the training labels.
-    """
-    from uavfl.common.channel import sample_labels
-
-    if every < 1:
-        raise ValueError("the held-out rule needs every >= 1")
-    xy = np.asarray(flown, dtype=np.float64).reshape(-1, 2)[every - 1 :: every]
-    rng = np.random.default_rng([seed, uav_id, HOLDOUT_STREAM])
-    connected = sample_labels(scn, xy, rng) if len(xy) else np.empty(0, dtype=np.int64)
-    return xy, 1 - connected
-
-
 def calibrate(
     scn: Scenario,
+    rs: RunSettings,
     spec: ModelSpec,
     weights: Weights,
-    flown: list[np.ndarray],
-    seed: int,
+    data_dirs: list[Path],
     model_round: int,
-    every: int = HOLDOUT_EVERY,
-    grid: AnchorGrid | None = None,
-    bandwidth_m: float = DEFAULT_BANDWIDTH_M,
+    trainer: Trainer | None = None,
 ) -> Calibration:
-    """The global model's Calibration as the federation computes it: per UAV u (flown[u] its
-    positions) the kernel sums of its held-out residuals under this model, added over UAVs."""
-    from uavfl.common.model import predict_outage, set_weights
-
-    model = build_model(spec)
-    set_weights(model, weights)
-    grid = grid or AnchorGrid(scn.width_m, scn.length_m)
-    parts, count = [], 0
-    for uav_id, xy_flown in enumerate(flown):
-        xy, outage = holdout_draws(scn, uav_id, seed, xy_flown, every)
-        parts.append(residual_sums(xy, outage, predict_outage(model, xy), grid, bandwidth_m))
-        count += len(xy)
-    return calibration_from_sums(add_sums(parts), grid, bandwidth_m, count, model_round)
-
-
-def flown_positions(run_dir: Path, num_uavs: int) -> list[np.ndarray]:
-    """Every UAV's flown positions, read from its data log in a training folder (the Flower
-    runs' OUT/uavs/uav-XX, or this module's OUT/uav-XX)."""
-    import json
-
-    from uavfl.client.dataset import DataLog
+    """The global model's Calibration as the federation computes it: every UAV's evaluate step
+    (client/holdout.py, on its own held-out log up to `model_round`), the sums added over UAVs."""
+    from uavfl.client.holdout import evaluate_holdout
     from uavfl.common.errors import DataLogError
 
-    out: list[np.ndarray] = []
+    trainer = trainer or Trainer()
+    grid = AnchorGrid(scn.width_m, scn.length_m, rs.calibration_cell)
+    parts, count = [], 0
+    for d in data_dirs:
+        header, sums = evaluate_holdout(
+            trainer, spec, weights, d, model_round, grid, rs.calibration_bandwidth
+        )
+        parts.append(sums["calibration"])
+        count += int(header["count"])
+    if count == 0:
+        raise DataLogError(
+            f"no held-out measurements in {data_dirs[0].parent if data_dirs else 'the run'}: "
+            "train with the run-config holdout-every > 0"
+        )
+    return calibration_from_sums(
+        add_sums(parts), grid, rs.calibration_bandwidth, count, model_round
+    )
+
+
+def uav_dirs(run_dir: Path, num_uavs: int) -> list[Path]:
+    """Every UAV's data folder in a training folder (the Flower runs' OUT/uavs/uav-XX, or this
+    module's OUT/uav-XX)."""
+    from uavfl.common.errors import DataLogError
+
+    out: list[Path] = []
     for i in range(num_uavs):
         folder = next(
             (
@@ -206,9 +182,5 @@ def flown_positions(run_dir: Path, num_uavs: int) -> list[np.ndarray]:
         )
         if folder is None:
             raise DataLogError(f"{run_dir}: no data log of UAV {i} (uavs/uav-{i:02d})")
-        try:
-            identity = json.loads((folder / "state.json").read_text())["identity"]
-        except (OSError, ValueError, KeyError) as err:
-            raise DataLogError(f"{folder}/state.json: unreadable ({err})") from None
-        out.append(np.array(DataLog(folder, identity).xy, dtype=np.float64))
+        out.append(folder)
     return out

@@ -85,19 +85,17 @@ def train_curve(
                 curve.calibration = meta.calibration
                 curve.calibration_source = "the federation's (in the model file)"
             else:
-                # A model file without one (a federation that does not compute it): the same
-                # rule on the same UAVs' flown positions, here (study/emulate.py).
+                # A model file without one: the same evaluate step, here, on the UAVs' own
+                # held-out logs (an error if the run kept none).
                 curve.calibration = emulate.calibrate(
                     scn,
+                    rs,
                     meta.spec,
                     weights,
-                    emulate.flown_positions(Path(rs.out_dir), rs.num_uavs),
-                    rs.seed,
+                    emulate.uav_dirs(Path(rs.out_dir), rs.num_uavs),
                     meta.round,
                 )
-                curve.calibration_source = (
-                    "emulated on the UAVs' flown positions (the model file carries none)"
-                )
+                curve.calibration_source = "the UAVs' held-out logs (the model file carries none)"
             return curve, weights
         tr = emulate.federated(scn, rs, Path(rs.out_dir), on_round=lambda _r: adv(1))
         curve = Curve(label, tr.losses, engine)

@@ -136,18 +136,31 @@ def test_tradeoff_table_is_consistent_and_the_bound_is_safer(world, biased) -> N
     assert hurt >= 1
 
 
-def test_holdout_rule_and_emulated_calibration(tmp_path: Path) -> None:
+def test_emulated_calibration_is_the_uavs_evaluate_step(tmp_path: Path) -> None:
+    """In-process FL keeps the same held-out logs as the federation's UAVs and calibrates from
+    them; a run without held-out data is an error that names the run-config key."""
+    from dataclasses import replace
+
+    from uavfl.client.holdout import committed_holdout
+    from uavfl.common.errors import DataLogError
+    from uavfl.common.runconfig import RunSettings
+
     scn = load_scenario(None)
-    flown = np.column_stack([np.linspace(100, 9000, 53), np.full(53, 4000.0)])
-    xy, out = emulate.holdout_draws(scn, 2, 0, flown, every=5)
-    assert np.array_equal(xy, flown[4::5]) and len(out) == 10  # flight indices 4, 9, ...
-    assert set(np.unique(out)) <= {0, 1}
-    xy2, out2 = emulate.holdout_draws(scn, 2, 0, flown, every=5)
-    assert np.array_equal(out, out2)  # its own seeded stream
-    _, out3 = emulate.holdout_draws(scn, 3, 0, np.repeat(flown, 40, axis=0), every=1)
-    assert 0 < out3.mean() < 1
-    with pytest.raises(ValueError):
-        emulate.holdout_draws(scn, 0, 0, flown, every=0)
+    rs = RunSettings(num_uavs=2, num_server_rounds=2, local_steps=2, measurements_per_round=300)
+    tr = emulate.federated(scn, rs, tmp_path / "on")
+    dirs = emulate.uav_dirs(tmp_path / "on", 2)
+    held = [committed_holdout(d, None)[0] for d in dirs]
+    assert [len(h) for h in held] == [2 * 300 // rs.holdout_every] * 2
+    assert tr.calibration is not None and tr.calibration.count == sum(len(h) for h in held)
+    again = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, 2)
+    np.testing.assert_allclose(again.sums["weight"], tr.calibration.sums["weight"])
+    off = replace(rs, holdout_every=0)
+    tr_off = emulate.federated(scn, off, tmp_path / "off")
+    assert tr_off.calibration is None
+    with pytest.raises(DataLogError, match="holdout-every"):
+        emulate.calibrate(
+            scn, off, tr_off.spec, tr_off.weights, emulate.uav_dirs(tmp_path / "off", 2), 2
+        )
 
 
 def _tiny_run(root: Path) -> Path:
@@ -168,7 +181,7 @@ def _tiny_run(root: Path) -> Path:
     tr = emulate.federated(scn, rs, root)
     assert tr.calibration is not None
     # every 5th of the 2 x 3 x 400 flown positions is held out
-    assert tr.calibration.count == 2 * (3 * 400 // emulate.HOLDOUT_EVERY)
+    assert tr.calibration.count == 2 * (3 * 400 // rs.holdout_every)
     save_model(
         root / "global_model.safetensors",
         tr.weights,
@@ -214,7 +227,7 @@ def test_bench_prints_the_table_and_verdicts(tmp_path: Path) -> None:
     res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert res.returncode in (0, 1), res.stderr[-3000:]
     out = res.stdout
-    assert "calibration emulated" in out  # the file carries none: the federation's rule here
+    assert "calibration recomputed from the UAVs' held-out logs" in out  # the file has none
     for col in (
         "planned %",
         "% > P0",
