@@ -257,6 +257,8 @@ def save_truth_vs_learned_with_path(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
 
 
 def save_safety_tradeoff(
