@@ -30,6 +30,7 @@ from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.calibrate import combine, evaluate_messages
 from uavfl.server.evaluate import Evaluator
+from uavfl.server.flower_pull import bound_reply_pulls, reply_pull_limit_s
 from uavfl.server.output import OutputFolder
 from uavfl.server.reliability import write_reliability
 
@@ -160,6 +161,7 @@ def main(grid: Grid, context: Context) -> None:
     metrics row are written as soon as its evaluate replies are in.
     """
     rs = RunSettings.from_mapping(context.run_config)
+    bound_reply_pulls(reply_pull_limit_s(rs.round_timeout))  # a UAV killed mid-upload
     scn = load_scenario(rs.scenario or None)
     out = OutputFolder(rs.out_dir)
     first = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
