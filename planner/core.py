@@ -455,8 +455,8 @@ def path_valid(
 
 def warm_up(modes: tuple[str, ...] = MODES, hop_search: bool = True) -> None:
     """Compile (or load from numba's cache) the kernels the given modes run (RRT*, refinement,
-    connectivity) and, with hop_search, the hop-graph fallback, on a tiny raster: after it a
-    request of those modes compiles nothing."""
+    connectivity, the least-P0 certificate of their refusals) and, with hop_search, the
+    hop-graph fallback, on a tiny raster: after it a request of those modes compiles nothing."""
     vals = np.full((30, 30), 0.1)
     vals[:22, 12:16] = 0.9  # a wall to plan around
     cell = 10.0
@@ -479,6 +479,7 @@ def warm_up(modes: tuple[str, ...] = MODES, hop_search: bool = True) -> None:
     start, goal = (50.0, 50.0), (250.0, 50.0)
     for mode in modes:
         pl.plan(start, goal, 0.5, mode=mode, seed=1, budget_s=math.inf)
+    if modes:  # every mode's refusals report the least P0: the certificate's search
+        pl.min_feasible_p0(start, goal)
     if hop_search:
         hop_path(omap.free_mask(0.5), pl.cell, pl.conn.offsets, start, goal, 25.0)
-        pl.min_feasible_p0(start, goal)  # the least-P0 certificate's search

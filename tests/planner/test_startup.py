@@ -16,7 +16,8 @@ MAP = """
 import math
 import numpy as np
 import numba
-from uavfl.planner import buckets, connectivity, geometry, graph_search, rrt, tree
+from uavfl.common.errors import PlanFailure
+from uavfl.planner import buckets, certificate, connectivity, geometry, graph_search, rrt, tree
 from uavfl.planner.core import Planner
 from uavfl.planner.outage_map import build_map
 from uavfl.planner.rrt import RRTConfig
@@ -38,7 +39,7 @@ def check(res):
 
 def overloads():
     found = {}
-    for m in (buckets, connectivity, geometry, graph_search, rrt, tree):
+    for m in (buckets, certificate, connectivity, geometry, graph_search, rrt, tree):
         for name, d in vars(m).items():
             if isinstance(d, numba.core.registry.CPUDispatcher):
                 found[f"{m.__name__}.{name}"] = len(d.overloads)
@@ -64,7 +65,7 @@ def _run(code: str, cache: Path) -> str:
 
 def test_default_mode_warm_up_leaves_nothing_for_its_requests(tmp_path: Path) -> None:
     # What the service compiles before it says ready: after it, a fast plan that searches and
-    # refines compiles no kernel (and no new specialisation of one).
+    # refines, and a refusal with its least P0, compile no kernel (nor a new specialisation).
     code = """
 from uavfl.planner.core import warm_up
 from uavfl.planner.model_store import FIRST_MODES
@@ -74,6 +75,12 @@ before = overloads()
 pl = Planner(OMAP, 25.0)
 for seed in (0, 1):
     check(pl.plan(START, GOAL, 0.5, mode="fast", seed=seed, budget_s=600.0))
+try:  # below every cell's outage: refused, with the least P0 (the certificate's search)
+    pl.plan(START, GOAL, 0.05, mode="fast")
+    raise AssertionError("planned below every outage")
+except PlanFailure as err:
+    assert err.reason == "start_in_outage" and err.min_feasible_p0 is not None, err
+    assert 0.1 <= err.min_feasible_p0 < 0.9, err.min_feasible_p0  # around the obstacle
 after = overloads()
 assert after == before, {k: (before.get(k), n) for k, n in after.items() if before.get(k) != n}
 assert not rrt._GROW["paper"].signatures, "paper mode belongs to the background stage"
