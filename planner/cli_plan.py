@@ -24,7 +24,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     p.add_argument("--p0", type=float, required=True, help="outage threshold P0 in (0, 1)")
     p.add_argument(
         "--confidence",
-        type=_confidence,
+        type=confidence_arg,
         default=0.95,
         metavar="C|off",
         help="plan on the calibrated upper bound at confidence C in (0.5, 1); 'off': on the "
@@ -53,7 +53,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     p.set_defaults(func=run)
 
 
-def _confidence(raw: str) -> float | None:
+def confidence_arg(raw: str) -> float | None:
     """--confidence: a number in (0.5, 1), or off/none/null."""
     if raw.strip().lower() in ("off", "none", "null"):
         return None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import subprocess
 import sys
 import time
@@ -13,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.common.runconfig import RunSettings, add_training_options, settings_from_args
+from uavfl.planner.cli_plan import confidence_arg
+from uavfl.planner.confidence import DEFAULT_CONFIDENCE
 
 # A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along
 # the southern chain of cells to GBS 14 (7.0, 1.0 km), ~7 km apart.
@@ -70,6 +73,16 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         type=float,
         default=DEFAULT_P0,
         help=f"outage threshold P0 of the path (default: {DEFAULT_P0})",
+    )
+    p.add_argument(
+        "--confidence",
+        type=confidence_arg,
+        default=DEFAULT_CONFIDENCE,
+        metavar="C|off",
+        help="plan on the calibrated upper bound of the outage at confidence C in (0.5, 1) "
+        f"(default {DEFAULT_CONFIDENCE}); 'off': on the predicted outage alone (the paper). "
+        "When the pair fails only on the bound (a short run has too few held-out measurements "
+        "to be sure), the demo says so and also plans with 'off'",
     )
     p.set_defaults(func=run)
 
@@ -159,9 +172,15 @@ def run(args: argparse.Namespace) -> int:
             f"trained: MAE vs ground truth {last['mae']:.4f} after "
             f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
         )
-        body = {"start": list(args.start), "goal": list(args.goal), "p0": args.p0}
+        body = {
+            "start": list(args.start),
+            "goal": list(args.goal),
+            "p0": args.p0,
+            "confidence": args.confidence,
+        }
         plan: dict[str, Any] | None = None
         refusal: PlanFailure | None = None
+        unsure: PlanFailure | None = None  # refused on the bound only, planned without it
         try:
             with planning_service(out, out / "logs" / "planner.log") as url:
                 progress.event(f"planning API up at {url} (docs: {url}/docs)")
@@ -169,6 +188,12 @@ def run(args: argparse.Namespace) -> int:
                     plan = request_plan(url, body)
                 except PlanFailure as err:
                     refusal = err
+                    if err.reason.endswith("_at_confidence") or err.reason == "uncalibrated":
+                        try:
+                            plan = request_plan(url, {**body, "confidence": None})
+                            unsure, refusal = err, None
+                        except PlanFailure as again:
+                            refusal = again
         except (RuntimeError, httpx.HTTPError) as err:
             raise UavflError(f"the planning service failed: {err}") from None
         progress.event("planning API stopped")
@@ -192,9 +217,23 @@ def run(args: argparse.Namespace) -> int:
             f"learned coverage (round {meta.round}) and path at P0 = {args.p0}",
         )
         console.print(f"map with the path: {png}")
+        if unsure is not None:
+            console.print(
+                f"[yellow]note:[/] at confidence {args.confidence:g} the service refused "
+                f"({unsure.reason}): the model is not yet sure enough there (too few held-out "
+                "measurements for this many rounds); the path above is planned on the predicted "
+                "outage alone (--confidence off, the paper's planner) and carries no "
+                "confidence. Train longer (--rounds) for a path at the bound."
+            )
         return 0
     save_map_with_path(png, scn, coverage, None, args.p0, f"learned coverage (round {meta.round})")
     console.print(f"map: {png}")
     assert refusal is not None
     hint = f": try --p0 {refusal.min_feasible_p0}" if refusal.min_feasible_p0 else ""
+    if not hint:  # nothing below 1 on the bound (a short run knows little): the mean's least P0
+        try:
+            mean = json.loads(getattr(refusal, "detail", "{}"))["detail"]["min_feasible_p0_mean"]
+        except (ValueError, KeyError, TypeError):
+            mean = None
+        hint = f": try --p0 {mean} --confidence off" if mean else ""
     raise PlanFailure(refusal.reason, f"no path: {refusal}{hint}", refusal.min_feasible_p0)
