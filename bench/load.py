@@ -122,6 +122,9 @@ def pick_queries(base: str, seed: int = 0) -> dict[str, Any]:
     low = np.column_stack([xs[gx], ys[gy]])
     w, length = float(xs[-1] + 50), float(ys[-1] + 50)
     c = httpx.Client(base_url=base, timeout=60)
+    # A model without calibration refuses every confidence (409 uncalibrated): its queries plan
+    # on the predicted outage alone (confidence null).
+    mean: dict[str, Any] = {} if c.get("/model").json().get("calibration") else {"confidence": None}
     short: list[dict[str, Any]] = []
     for _ in range(2000):
         if len(short) >= 40:
@@ -131,7 +134,7 @@ def pick_queries(base: str, seed: int = 0) -> dict[str, Any]:
         b = a + 600.0 * np.array([math.cos(th), math.sin(th)])
         if not (0 <= b[0] <= w and 0 <= b[1] <= length):
             continue
-        q = {"start": a.tolist(), "goal": b.round(1).tolist(), "p0": 0.5}
+        q = {"start": a.tolist(), "goal": b.round(1).tolist(), "p0": 0.5, **mean}
         r = c.post("/plan", json=q)
         if r.status_code == 200 and r.json()["iterations"] == 0:
             short.append(q)
@@ -143,7 +146,7 @@ def pick_queries(base: str, seed: int = 0) -> dict[str, Any]:
         a, b = low[rng.integers(len(low))], low[rng.integers(len(low))]
         if math.dist(a, b) < 7000:
             continue
-        q = {"start": a.tolist(), "goal": b.tolist(), "p0": 0.3}
+        q = {"start": a.tolist(), "goal": b.tolist(), "p0": 0.3, **mean}
         r = c.post("/plan", json=q)
         if r.status_code == 409:
             d = r.json()["detail"]
@@ -168,6 +171,7 @@ def pick_queries(base: str, seed: int = 0) -> dict[str, Any]:
         "long": long,
         "infeasible": infeasible,
         "outage": outage,
+        "outage_extra": mean,  # added to every /outage body
         "weights": WEIGHTS,
     }
 

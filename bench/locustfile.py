@@ -56,7 +56,8 @@ class Caller(FastHttpUser):
     def outage(self) -> None:
         pts = self.rng.choice(Q["outage"])
         with self.client.post(
-            "/outage", json={"points": pts}, name="outage 100 pts", headers=HEADERS,
+            "/outage", json={"points": pts, **Q.get("outage_extra", {})}, name="outage 100 pts",
+            headers=HEADERS,
             catch_response=True,
         ) as r:  # fmt: skip
             if r.status_code != 200:
