@@ -13,6 +13,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -65,15 +66,27 @@ def resolve_target(source: str | Path) -> Path:
     return p
 
 
-def _build(fn: Any, meta: ModelMeta, raster_m: float, all_cores: bool) -> Any:
-    """The raster; before the first model nothing else runs, so it may use every core."""
+def _build(
+    fn: Any,
+    meta: ModelMeta,
+    raster_m: float,
+    all_cores: bool,
+    compiling: Callable[[], bool] = lambda: False,
+) -> Any:
+    """The raster; before the first model no request runs, so it may use every core, except
+    while the kernels compile alongside: torch's extra threads (spinning between blocks) would
+    take the core the compiler needs, so those blocks use the service's threads."""
     import torch
 
     before = torch.get_num_threads()
-    if all_cores:
-        torch.set_num_threads(max(before, os.cpu_count() or 1))
+    many = max(before, os.cpu_count() or 1)
+
+    def block(xy: Any) -> Any:
+        torch.set_num_threads(many if all_cores and not compiling() else before)
+        return fn(xy)
+
     try:
-        return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
+        return build_map(block, meta.spec.width_m, meta.spec.length_m, raster_m)
     finally:
         torch.set_num_threads(before)
 
@@ -168,7 +181,9 @@ class ModelStore:
                     self.raster_m,
                     self.step_m,
                     fn,
-                    lambda: _build(fn, meta, self.raster_m, all_cores=cur is None),
+                    lambda: _build(
+                        fn, meta, self.raster_m, cur is None, lambda: bool(self.compiling)
+                    ),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
                 t_map = time.perf_counter() - t_map
@@ -265,7 +280,11 @@ class ModelStore:
         if warm:
             self.warming_up = True
             self._warm.clear()
-            threading.Thread(target=self._warm_run, name="uavfl-warm-up", daemon=True).start()
+            rest = tuple(m for m in MODES if m not in FIRST_MODES)
+            self.compiling = (*(f"mode {m}" for m in rest), "the hop-graph fallback")
+            threading.Thread(
+                target=self._warm_run, args=(rest,), name="uavfl-warm-up", daemon=True
+            ).start()
 
         def run() -> None:
             while True:
@@ -279,10 +298,8 @@ class ModelStore:
         self._thread = threading.Thread(target=run, name="uavfl-model-watch", daemon=True)
         self._thread.start()
 
-    def _warm_run(self) -> None:
+    def _warm_run(self, rest: tuple[str, ...]) -> None:
         t0, c0 = time.perf_counter(), time.thread_time()
-        rest = tuple(m for m in MODES if m not in FIRST_MODES)
-        self.compiling = (*(f"mode {m}" for m in rest), "the hop-graph fallback")
         try:
             warm_up(FIRST_MODES, hop_search=False)
             log.info(
