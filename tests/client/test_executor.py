@@ -253,7 +253,8 @@ def test_only_flower_internals_imports_non_public_flower_modules() -> None:
     folders = ["uavfl", "common", "client", "server", "planner", "study"]
     offenders = []
     for path in sorted(p for f in folders for p in (ROOT / f).rglob("*.py")):
-        if path == ROOT / "client" / "flower_internals.py":
+        # the two modules that borrow Flower 1.42.0 internals, each behind a version check
+        if path in (ROOT / "client" / "flower_internals.py", ROOT / "server" / "flower_pull.py"):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             names = []
