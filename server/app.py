@@ -11,9 +11,11 @@ calibrated bound (server/calibrate.py).
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -26,6 +28,7 @@ from uavfl.common.errors import ModelFileError, RoundFailed
 from uavfl.common.model import build_model, get_weights
 from uavfl.common.modelfile import ModelMeta
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
+from uavfl.common.processes import die_with_parent
 from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.calibrate import combine, evaluate_messages
@@ -162,6 +165,10 @@ def main(grid: Grid, context: Context) -> None:
     """
     rs = RunSettings.from_mapping(context.run_config)
     bound_reply_pulls(reply_pull_limit_s(rs.round_timeout))  # a UAV killed mid-upload
+    if Path(sys.argv[0]).name == "flwr-serverapp":
+        # Its own process, started by the SuperExec: stop with it. Without this it outlived a
+        # SIGKILLed launcher by ~5 s, retrying calls to the SuperLink that went down with it.
+        die_with_parent()
     scn = load_scenario(rs.scenario or None)
     out = OutputFolder(rs.out_dir)
     first = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
