@@ -34,6 +34,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from uavfl.planner.remote import wait_healthy
+
 REPO = Path(__file__).resolve().parents[1]
 LOCUSTFILE = Path(__file__).with_name("locustfile.py")
 STEP = 25.0
@@ -75,21 +77,8 @@ def serve(
             cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, env={**os.environ, **(env or {})}
         )
     try:
-        ready = math.nan
-        for _ in range(int(ready_s / 0.05)):
-            if proc.poll() is not None:
-                raise RuntimeError(
-                    f"uavfl serve exited {proc.returncode}: {log.read_text()[-2000:]}"
-                )
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(base + "/healthz", timeout=2).status_code == 200:
-                    ready = time.perf_counter() - t0
-                    break
-            if time.perf_counter() - t0 > ready_s:
-                break
-            time.sleep(0.05)
-        if math.isnan(ready):
-            raise RuntimeError(f"no /healthz 200 within {ready_s:g} s: {log.read_text()[-2000:]}")
+        wait_healthy(base, proc, ready_s, log, tail_chars=2000)
+        ready = time.perf_counter() - t0  # from launch
         # With --workers N the first 200 is one worker's: wait (bounded) until 40 answers in a
         # row, each on a new connection, are 200, so every worker serves the model.
         row = 0

@@ -16,7 +16,6 @@ The phases come from the server's own log: default-mode kernels ready, all kerne
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import os
 import re
@@ -27,9 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
-
 from bench.load import REPO, bench_model, free_port
+from uavfl.planner.remote import wait_healthy
 
 PHASES = {
     "default-mode kernels": re.compile(r"kernels of mode \S+ ready in ([\d.]+) s"),
@@ -67,7 +65,6 @@ def start_once(model: Path, log: Path, env: dict[str, str], ready_s: float) -> d
     port = free_port()
     cmd = [sys.executable, "-m", "uavfl", "serve", "--model", str(model), "--host", "127.0.0.1"]
     cmd += ["--port", str(port), "--log-level", "info"]
-    url = f"http://127.0.0.1:{port}/healthz"
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     with log.open("wb") as fh:
@@ -75,18 +72,9 @@ def start_once(model: Path, log: Path, env: dict[str, str], ready_s: float) -> d
             cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, env={**os.environ, **env}
         )
     try:
-        while True:
-            if proc.poll() is not None:
-                tail = log.read_text()[-2000:]
-                raise RuntimeError(f"uavfl serve exited {proc.returncode}: {tail}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(url, timeout=2).status_code == 200:
-                    ready = time.perf_counter() - t0
-                    cpu = cpu_seconds(proc.pid)
-                    break
-            if time.perf_counter() - t0 > ready_s:
-                raise RuntimeError(f"no /healthz 200 in {ready_s:g} s: {log.read_text()[-2000:]}")
-            time.sleep(0.05)
+        wait_healthy(f"http://127.0.0.1:{port}", proc, ready_s, log, tail_chars=2000)
+        ready = time.perf_counter() - t0  # from launch
+        cpu = cpu_seconds(proc.pid)
         settled = settle(proc.pid)
     finally:
         proc.terminate()

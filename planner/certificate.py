@@ -1,105 +1,173 @@
-"""A quick path over free cells that certifies the least P0: weighted A* on the hop graph.
+"""The exact least P0 of a pair: the straight segment, or a bottleneck path checked exactly.
 
 The least P0 a planner reports must be the P0 from which it answers with a path. The raster
 bottleneck is a corner maximum and the model can rise slightly above it inside a cell, so the
-bottleneck alone is not it: a path found at the bottleneck level, checked exactly, is. Any path
-will do (its exact maximum is what it proves), so the search is greedy: f = g + WEIGHT * h
-expands a few thousand cells where plain A* over a 10 km region expands hundreds of thousands.
+bottleneck alone is not it: a path at the bottleneck level, checked exactly, is. Any such path
+will do (its exact maximum is what it proves); the connectivity's spanning tree holds one for
+every pair (planner/connectivity.py), read in time proportional to its length - no search, so a
+refusal costs a lookup and one model call on the path's waypoints.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
 
 import numpy as np
 
-from uavfl.common.jit import njit
+from uavfl.common.errors import PlanFailure
+from uavfl.planner.connectivity import Connectivity
+from uavfl.planner.geometry import resample
+from uavfl.planner.outage_map import OutageMap
 
-WEIGHT = 4.0
+# Within this much above the raster bottleneck, `Planner.plan` computes the certificate first:
+# there the model's rise inside a cell could decide between a path and a refusal.
+NEAR = 1e-3
 
-
-@njit
-def _weighted_astar(free, cx, cy, offs, s_cells, g_cells, gx, gy, weight):  # type: ignore[no-untyped-def]
-    ny, nx = free.shape
-    n = ny * nx
-    gcost = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
-    is_goal = np.zeros(n, dtype=np.bool_)
-    for k in range(g_cells.shape[0]):
-        is_goal[g_cells[k]] = True
-    heap = [(0.0, np.int64(-1))]
-    heapq.heappop(heap)
-    for k in range(s_cells.shape[0]):
-        c = s_cells[k]
-        cyy = c // nx
-        if free[cyy, c - cyy * nx]:
-            gcost[c] = 0.0
-            parent[c] = -2
-            x = (c - cyy * nx + 0.5) * cx
-            y = (cyy + 0.5) * cy
-            heapq.heappush(heap, (weight * math.hypot(gx - x, gy - y), c))
-    found = -1
-    while len(heap) > 0:
-        f, u = heapq.heappop(heap)
-        if closed[u]:
-            continue
-        closed[u] = True
-        if is_goal[u]:
-            found = u
-            break
-        uy = u // nx
-        ux = u - uy * nx
-        for o in range(offs.shape[0]):
-            vy = uy + offs[o, 0]
-            vx = ux + offs[o, 1]
-            if vx < 0 or vx >= nx or vy < 0 or vy >= ny or not free[vy, vx]:
-                continue
-            v = vy * nx + vx
-            if closed[v]:
-                continue
-            c = gcost[u] + math.hypot(offs[o, 1] * cx, offs[o, 0] * cy)
-            if c < gcost[v]:
-                gcost[v] = c
-                parent[v] = u
-                x = (vx + 0.5) * cx
-                y = (vy + 0.5) * cy
-                heapq.heappush(heap, (c + weight * math.hypot(gx - x, gy - y), v))
-    if found < 0:
-        return np.empty(0, dtype=np.int64)
-    count = 1
-    cur = found
-    while parent[cur] >= 0:
-        cur = parent[cur]
-        count += 1
-    out = np.empty(count, dtype=np.int64)
-    cur = found
-    for i in range(count - 1, -1, -1):
-        out[i] = cur
-        cur = parent[cur]
-    return out
+# Certificates kept per planner: the latest (start, goal) pairs asked, so a refusal followed by
+# the request at its reported P0 reuses the same path.
+CERT_CACHE_SIZE = 64
 
 
-def cell_path(
-    free: np.ndarray,
-    cell: tuple[float, float],
-    offsets: np.ndarray,
-    start_cells: np.ndarray,
-    goal_cells: np.ndarray,
-    goal: tuple[float, float],
-) -> np.ndarray:
-    """Flat indices of free cells from one of start_cells to one of goal_cells (empty: none)."""
-    return np.asarray(
-        _weighted_astar(
-            np.ascontiguousarray(free, dtype=np.bool_),
-            float(cell[0]),
-            float(cell[1]),
-            np.ascontiguousarray(offsets, dtype=np.int64),
-            np.ascontiguousarray(start_cells, dtype=np.int64),
-            np.ascontiguousarray(goal_cells, dtype=np.int64),
-            float(goal[0]),
-            float(goal[1]),
-            WEIGHT,
+@dataclass(frozen=True, eq=False)
+class Certificate:
+    """A path found at the raster bottleneck, every waypoint checked exactly; valid at P0 >= p0."""
+
+    waypoints: np.ndarray
+    outage: np.ndarray
+    p0: float
+
+
+class LeastP0:
+    """The least P0 of pairs on one map (immutable inputs, a locked cache: thread-safe)."""
+
+    def __init__(self, omap: OutageMap, conn: Connectivity, step_m: float) -> None:
+        self.omap = omap
+        self.conn = conn
+        self.step_m = float(step_m)
+        self._cache: OrderedDict[tuple[tuple[float, float], ...], Certificate] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def ends(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray:
+        return self.omap.exact(np.array([start, goal], dtype=np.float64))
+
+    def bottleneck(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> float:
+        """max(exact endpoint outages, raster bottleneck): no path below it (inf: none)."""
+        if ex is None:
+            ex = self.ends(start, goal)
+        return max(float(ex[0]), float(ex[1]), self.conn.bottleneck(start, goal))
+
+    def least(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> Certificate | None:
+        """The certificate with the least P0 (straight segment or `certificate`), None: no path
+        below P0 = 1 (or an end outside the area)."""
+        pts = np.array([start, goal], dtype=np.float64)
+        if not bool(np.all(self.omap.contains(pts))):
+            return None
+        wp = resample(pts, self.step_m)
+        out = self.omap.exact(wp)
+        best = Certificate(wp, out, float(out.max()))
+        if best.p0 <= self.bottleneck(start, goal, ex):  # no certificate can beat it: skip
+            return best if best.p0 < 1.0 else None
+        cert = self.certificate(start, goal, ex)
+        if cert is not None and cert.p0 < best.p0:
+            best = cert
+        return best if math.isfinite(best.p0) and best.p0 < 1.0 else None
+
+    def certificate(
+        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+    ) -> Certificate | None:
+        """A path at the raster bottleneck level and the least P0 it proves (None: no path).
+
+        The spanning-tree path between the entry cells that give the bottleneck (hops <= one
+        step plus the edge neighbours, every cell's upper <= the bottleneck); its cell centres,
+        cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck, endpoint and
+        waypoint outages). Cached per pair."""
+        key = (start, goal)
+        with self._lock:
+            hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        if ex is None:
+            ex = self.ends(start, goal)
+        raster, cells = self.conn.bottleneck_path(start, goal)
+        raw = max(float(ex[0]), float(ex[1]), raster)
+        if not (math.isfinite(raw) and raw < 1.0) or cells.size == 0:
+            return None
+        cx, cy = self.omap.cell_x, self.omap.cell_y
+        iy, ix = np.divmod(cells, self.omap.shape[1])
+        mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
+        wp = resample(np.vstack([np.asarray([start]), mid, np.asarray([goal])]), self.step_m)
+        out = self.omap.exact(wp)
+        cert = Certificate(wp, out, max(raw, float(out.max())))
+        with self._lock:
+            self._cache[key] = cert
+            while len(self._cache) > CERT_CACHE_SIZE:
+                self._cache.popitem(last=False)
+        return cert
+
+    def check(
+        self, start: tuple[float, float], goal: tuple[float, float], p0: float
+    ) -> Certificate | None:
+        """Raise PlanFailure for the instantly decidable failures (the straight segment aside).
+
+        Returns the certificate when it was computed (p0 within NEAR of the bottleneck, where
+        it decides), else None: then the raster says connected and a certificate exists at
+        every P0 >= the bottleneck + NEAR in practice (the model's rise inside a cell is ~1e-5).
+        """
+        for name, pt in (("start", start), ("goal", goal)):
+            if not bool(self.omap.contains(np.array(pt))):
+                raise PlanFailure(
+                    "out_of_area",
+                    f"{name} ({pt[0]:g}, {pt[1]:g}) is outside the area "
+                    f"[0, {self.omap.width_m:g}] x [0, {self.omap.length_m:g}] m",
+                )
+        ex = self.ends(start, goal)
+        raw = self.bottleneck(start, goal, ex)
+        cert = None
+        if raw <= p0 < raw + NEAR:
+            cert = self.certificate(start, goal, ex)
+            if cert is not None and cert.p0 <= p0:
+                return cert
+        if ex[0] <= p0 and ex[1] <= p0 and raw <= p0 and cert is None:
+            return None
+        self.refuse(start, goal, p0, ex)
+        raise AssertionError("unreachable")  # refuse raises
+
+    def refuse(
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        p0: float,
+        ex: np.ndarray | None = None,
+    ) -> None:
+        """Raise the PlanFailure of a pair that has no path at p0, with the exact least P0."""
+        if ex is None:
+            ex = self.ends(start, goal)
+        best = self.least(start, goal, ex)
+        mfp = None if best is None else best.p0
+        hint = (
+            f"; the pair becomes feasible from p0 = {mfp!r}"
+            if mfp is not None
+            else "; no p0 below 1 joins them on this map"
         )
-    )
+        if ex[0] > p0:
+            raise PlanFailure(
+                "start_in_outage",
+                f"start is in outage: predicted outage {ex[0]:.4f} > p0 = {p0:g}{hint}",
+                mfp,
+            )
+        if ex[1] > p0:
+            raise PlanFailure(
+                "goal_in_outage",
+                f"goal is in outage: predicted outage {ex[1]:.4f} > p0 = {p0:g}{hint}",
+                mfp,
+            )
+        raise PlanFailure(
+            "infeasible", f"start and goal are not connected at p0 = {p0:g}{hint}", mfp
+        )

@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from uavfl.common.errors import PlanFailure
-from uavfl.planner.certificate import cell_path
+from uavfl.planner.certificate import Certificate, LeastP0
 from uavfl.planner.connectivity import Connectivity
 from uavfl.planner.geometry import max_step, path_length, point_free, resample, segment_free
 from uavfl.planner.graph_search import hop_path
@@ -21,24 +21,6 @@ from uavfl.planner.rrt import MODES, RRTConfig, refine, run_rrt
 
 # The `reason` of a PlanFailure (uavfl.common.errors) this planner raises.
 REASONS = ("start_in_outage", "goal_in_outage", "out_of_area", "infeasible", "budget_exhausted")
-
-
-@dataclass(frozen=True, eq=False)
-class Certificate:
-    """A path found at the raster bottleneck, every waypoint checked exactly; valid at P0 >= p0."""
-
-    waypoints: np.ndarray
-    outage: np.ndarray
-    p0: float
-
-
-# Within this much above the raster bottleneck, `plan` computes the certificate first: there the
-# model's rise inside a cell could decide between a path and a refusal.
-NEAR = 1e-3
-
-# Certificates kept per planner: the latest (start, goal) pairs asked, so a refusal followed by
-# the request at its reported P0 reuses the same path.
-CERT_CACHE_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -87,7 +69,7 @@ class Planner:
         self._free_cache: OrderedDict[float, np.ndarray] = OrderedDict()
         self._free_lock = threading.Lock()
         self.free_cache_misses = 0
-        self._cert_cache: OrderedDict[tuple[tuple[float, float], ...], Certificate] = OrderedDict()
+        self.least_p0 = LeastP0(omap, self.conn, self.step_m)
 
     def free_mask(self, p0: float) -> np.ndarray:
         """The shared free mask at p0 (cached, LRU-bounded): callers must copy before writing."""
@@ -127,124 +109,17 @@ class Planner:
 
         The least of: the straight segment's largest exact outage, and the certificate's value
         max(exact endpoint outage, raster bottleneck, certificate path's largest exact outage)."""
-        best = self.least(start, goal, ex)
+        best = self.least_p0.least(start, goal, ex)
         return None if best is None else best.p0
 
-    def least(
-        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
-    ) -> Certificate | None:
-        """The certificate with the least P0 (straight segment or `certificate`), None: no path
-        below P0 = 1 (or an end outside the area)."""
-        pts = np.array([start, goal], dtype=np.float64)
-        if not bool(np.all(self.omap.contains(pts))):
-            return None
-        wp = resample(pts, self.step_m)
-        out = self.omap.exact(wp)
-        best = Certificate(wp, out, float(out.max()))
-        if best.p0 <= self._bottleneck(start, goal, ex):  # no certificate can beat it: skip
-            return best if best.p0 < 1.0 else None
-        cert = self.certificate(start, goal, ex)
-        if cert is not None and cert.p0 < best.p0:
-            best = cert
-        return best if math.isfinite(best.p0) and best.p0 < 1.0 else None
-
     def certificate(
-        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+        self, start: tuple[float, float], goal: tuple[float, float]
     ) -> Certificate | None:
-        """A path at the raster bottleneck level and the least P0 it proves (None: no path).
+        """The bottleneck path and the least P0 it proves (planner/certificate.py)."""
+        return self.least_p0.certificate(start, goal)
 
-        A weighted A* (planner/certificate.py) over the cell graph the connectivity was built on
-        (hops <= one step plus the edge neighbours) in the free mask at the bottleneck; its cell
-        centres, cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck,
-        endpoint and waypoint outages). Cached per pair."""
-        raw = self._bottleneck(start, goal, ex)
-        if not (math.isfinite(raw) and raw < 1.0):
-            return None
-        key = (start, goal)
-        with self._free_lock:
-            hit = self._cert_cache.get(key)
-        if hit is not None:
-            return hit
-        free = np.ascontiguousarray(self.omap.free_mask(raw))
-        conn = self.conn
-        sc, gc = conn.entry_cells(start), conn.entry_cells(goal)
-        cx, cy = self.cell
-        nx = self.omap.shape[1]
-        cells = cell_path(free, self.cell, conn.offsets, sc, gc, goal)
-        if cells.size == 0:
-            return None
-        iy, ix = np.divmod(cells, nx)
-        mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
-        wp = resample(np.vstack([np.asarray([start]), mid, np.asarray([goal])]), self.step_m)
-        out = self.omap.exact(wp)
-        cert = Certificate(wp, out, max(raw, float(out.max())))
-        with self._free_lock:
-            self._cert_cache[key] = cert
-            while len(self._cert_cache) > CERT_CACHE_SIZE:
-                self._cert_cache.popitem(last=False)
-        return cert
-
-    def _bottleneck(
-        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
-    ) -> float:
-        if ex is None:
-            ex = self.omap.exact(np.array([start, goal]))
-        return max(float(ex[0]), float(ex[1]), self.conn.bottleneck(start, goal))
-
-    def check(
-        self, start: tuple[float, float], goal: tuple[float, float], p0: float
-    ) -> Certificate | None:
-        """Raise PlanFailure for the instantly decidable failures (the straight segment aside).
-
-        Returns the certificate when it was computed (p0 within NEAR of the bottleneck, where
-        it decides), else None: then the raster says connected and a certificate exists at
-        every P0 >= the bottleneck + NEAR in practice (the model's rise inside a cell is ~1e-5).
-        """
-        for name, pt in (("start", start), ("goal", goal)):
-            if not bool(self.omap.contains(np.array(pt))):
-                raise PlanFailure(
-                    "out_of_area",
-                    f"{name} ({pt[0]:g}, {pt[1]:g}) is outside the area "
-                    f"[0, {self.omap.width_m:g}] x [0, {self.omap.length_m:g}] m",
-                )
-        ex = self.omap.exact(np.array([start, goal]))
-        raw = self._bottleneck(start, goal, ex)
-        cert = None
-        if raw <= p0 < raw + NEAR:
-            cert = self.certificate(start, goal, ex)
-            if cert is not None and cert.p0 <= p0:
-                return cert
-        if ex[0] <= p0 and ex[1] <= p0 and raw <= p0 and cert is None:
-            return None
-        self._refuse(start, goal, p0, ex)
-        raise AssertionError("unreachable")  # _refuse raises
-
-    def _refuse(
-        self, start: tuple[float, float], goal: tuple[float, float], p0: float, ex: np.ndarray
-    ) -> None:
-        """Raise the PlanFailure of a pair that has no path at p0, with the exact least P0."""
-        best = self.least(start, goal, ex)
-        mfp = None if best is None else best.p0
-        hint = (
-            f"; the pair becomes feasible from p0 = {mfp!r}"
-            if mfp is not None
-            else "; no p0 below 1 joins them on this map"
-        )
-        if ex[0] > p0:
-            raise PlanFailure(
-                "start_in_outage",
-                f"start is in outage: predicted outage {ex[0]:.4f} > p0 = {p0:g}{hint}",
-                mfp,
-            )
-        if ex[1] > p0:
-            raise PlanFailure(
-                "goal_in_outage",
-                f"goal is in outage: predicted outage {ex[1]:.4f} > p0 = {p0:g}{hint}",
-                mfp,
-            )
-        raise PlanFailure(
-            "infeasible", f"start and goal are not connected at p0 = {p0:g}{hint}", mfp
-        )
+    def _bottleneck(self, start: tuple[float, float], goal: tuple[float, float]) -> float:
+        return self.least_p0.bottleneck(start, goal)
 
     def _free(
         self, p0: float, start: tuple[float, float], goal: tuple[float, float]
@@ -306,7 +181,7 @@ class Planner:
                     planning_ms=(time.perf_counter() - t0) * 1e3,
                     notes=["straight segment connected"],
                 )
-        cert = self.check(start, goal, p0)
+        cert = self.least_p0.check(start, goal, p0)
         notes: list[str] = []
         iterations = 0
         timed_out = False
@@ -387,7 +262,7 @@ class Planner:
         if cert is None:
             cert = self.certificate(start, goal)
         if cert is None or cert.p0 > p0:
-            self._refuse(start, goal, p0, self.omap.exact(np.array([start, goal])))
+            self.least_p0.refuse(start, goal, p0)
         assert cert is not None
         return PlanResult(
             waypoints=cert.waypoints,

@@ -24,7 +24,7 @@ from uavfl.planner.outage_map import OutageFn, OutageMap
 
 log = logging.getLogger("uavfl.planner")
 
-FORMAT = 1  # bump when the raster or connectivity construction changes
+FORMAT = 2  # bump when the raster or connectivity construction changes
 KEEP = 4
 
 
@@ -86,7 +86,8 @@ def cached_map(
                     omap = OutageMap(
                         float(z["width_m"]), float(z["length_m"]), z["values"], z["upper"], fn
                     )
-                    conn = Connectivity(omap, step_m, forest=(z["parent"], z["level"]))
+                    forest = tuple(z[k] for k in ("parent", "level", "tree", "depth"))
+                    conn = Connectivity(omap, step_m, forest=forest)
                 os.utime(entry)
                 return omap, conn, True
             except (OSError, ValueError, KeyError) as err:
@@ -101,8 +102,7 @@ def cached_map(
                 length_m=omap.length_m,
                 values=omap.values,
                 upper=omap.upper,
-                parent=conn.parent,
-                level=conn.level,
+                **dict(zip(("parent", "level", "tree", "depth"), conn.forest, strict=True)),
             )
             os.replace(tmp, entry)
         except OSError as err:

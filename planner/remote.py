@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import time
+from pathlib import Path
 from typing import Any
 
 from uavfl.common.errors import ConfigError, ModelUnavailable, PlanFailure, UavflError
@@ -27,6 +30,42 @@ def explain_refusal(detail: Any) -> str:
             if isinstance(d, dict)
         )
     return str(detail)
+
+
+def wait_healthy(
+    base_url: str,
+    proc: subprocess.Popen[bytes] | None = None,
+    timeout_s: float = 180.0,
+    log: Path | None = None,
+    poll_s: float = 0.05,
+    tail_chars: int = 0,
+) -> float:
+    """Poll GET base_url/healthz until it answers 200: the seconds that took.
+
+    UavflError naming `log` (and, with tail_chars, quoting its end) when `proc` (the service
+    launched) exits first or no 200 comes within timeout_s; the polls are bounded in count too."""
+    import httpx
+
+    def fail(why: str) -> UavflError:
+        if log is None:
+            return UavflError(why)
+        tail = log.read_text(errors="replace")[-tail_chars:] if tail_chars and log.exists() else ""
+        return UavflError(f"{why} (log: {log})" + (f"\n{tail}" if tail else ""))
+
+    url = base_url.rstrip("/") + "/healthz"
+    t0 = time.perf_counter()
+    for _ in range(int(timeout_s / poll_s) + 1):
+        if proc is not None and proc.poll() is not None:
+            raise fail(f"the planning service exited with code {proc.returncode}")
+        try:
+            if httpx.get(url, timeout=2.0).status_code == 200:
+                return time.perf_counter() - t0
+        except httpx.HTTPError:
+            pass  # not listening yet
+        if time.perf_counter() - t0 > timeout_s:
+            break
+        time.sleep(poll_s)
+    raise fail(f"no /healthz 200 from {base_url} within {timeout_s:g} s")
 
 
 def request_plan(

@@ -90,8 +90,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 @contextlib.contextmanager
 def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) -> Iterator[str]:
     """Run `uavfl serve` for a training folder on a free 127.0.0.1 port; stop it by PID."""
-    import httpx
 
+    from uavfl.planner.remote import wait_healthy
     from uavfl.server.launcher import free_port
 
     port = free_port()
@@ -114,21 +114,7 @@ def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) ->
             stderr=subprocess.STDOUT,
         )
         try:
-            deadline = time.monotonic() + timeout
-            while True:
-                if proc.poll() is not None:
-                    raise RuntimeError(
-                        f"the planning service exited with code {proc.returncode} (log: {log_path})"
-                    )
-                with contextlib.suppress(httpx.HTTPError):
-                    if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
-                        break
-                if time.monotonic() > deadline:
-                    raise RuntimeError(
-                        f"the planning service was not healthy within "
-                        f"{timeout:.0f} s (log: {log_path})"
-                    )
-                time.sleep(0.2)
+            wait_healthy(url, proc, timeout, Path(log_path), poll_s=0.2)
             yield url
         finally:
             proc.terminate()

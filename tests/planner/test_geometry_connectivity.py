@@ -113,3 +113,42 @@ def test_disconnected_regions_have_the_outage_between_as_bottleneck() -> None:
     conn = Connectivity(omap, 25.0)
     assert conn.bottleneck((200, 200), (230, 210)) == pytest.approx(0.1)
     assert conn.bottleneck((200, 200), (700, 200)) == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bottleneck_path_is_a_hop_path_at_the_bottleneck(seed: int) -> None:
+    # The spanning-tree path the least-P0 certificate uses: it starts and ends in the entry
+    # cells of the two points, every step is a hop of the graph, and its largest outage is the
+    # brute-force bottleneck (so every cell on it is free at that P0).
+    rng = np.random.default_rng(seed)
+    vals = np.round(rng.random((12, 15)), 2)
+    vals[4:8, 5:9] = 0.99  # a high block in the middle to go around
+    omap = OutageMap(150.0, 120.0, vals, vals, lambda xy: np.zeros(len(xy)))
+    conn = Connectivity(omap, 25.0)
+    ny, nx = vals.shape
+    hops = {(int(dy), int(dx)) for dy, dx in conn.offsets}
+    for _ in range(20):
+        a, b = (tuple(p) for p in rng.uniform([0, 0], [150.0, 120.0], (2, 2)))
+        raw, cells = conn.bottleneck_path(a, b)
+        assert raw == conn.bottleneck(a, b) and cells.size >= 1
+        assert cells[0] in conn.entry_cells(a) and cells[-1] in conn.entry_cells(b)
+        iy, ix = np.divmod(cells, nx)
+        assert {(int(y), int(x)) for y, x in zip(np.diff(iy), np.diff(ix), strict=True)} <= hops
+        assert float(vals.ravel()[cells].max()) == raw
+        ay, ax = divmod(int(cells[0]), nx)
+        by, bx = divmod(int(cells[-1]), nx)
+        assert raw == max(
+            vals[ay, ax], vals[by, bx], _brute_bottleneck(vals, conn.offsets, (ay, ax), (by, bx))
+        )
+
+
+def test_bottleneck_path_is_empty_between_regions_never_joined() -> None:
+    # A wall of cells at outage inf (never linked): no path, bottleneck inf.
+    vals = np.full((6, 12), 0.2)
+    vals[:, 5:7] = np.inf
+    omap = OutageMap(120.0, 60.0, vals, vals, lambda xy: np.zeros(len(xy)))
+    conn = Connectivity(omap, 25.0)
+    raw, cells = conn.bottleneck_path((10.0, 30.0), (110.0, 30.0))
+    assert raw == math.inf and cells.size == 0
+    raw, cells = conn.bottleneck_path((10.0, 30.0), (40.0, 10.0))
+    assert raw == pytest.approx(0.2) and cells.size >= 1
