@@ -24,20 +24,19 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from fastapi import Depends, FastAPI, Query, Request
-from fastapi.exception_handlers import http_exception_handler
+from fastapi import Depends, FastAPI, Query
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPBearer
 from fastapi.staticfiles import StaticFiles
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from uavfl.common.errors import ModelUnavailable
 from uavfl.common.scenario import load_scenario
 from uavfl.planner.confidence import uncalibrated
 from uavfl.planner.core import PlanFailure
 from uavfl.planner.guard import Guard
+from uavfl.planner.http_errors import add_error_handlers
 from uavfl.planner.metrics import CONTENT_TYPE_LATEST, CountRequests, Metrics
 from uavfl.planner.model_store import ModelStore, Served
 from uavfl.planner.rastercache import default_cache_dir
@@ -63,32 +62,7 @@ STATIC_DIR = Path(__file__).parent / "static"
 # Routes anyone may call with a key set: the health probe (no data in it). The console pages
 # and the API's own documentation are public too; everything else needs the key.
 PUBLIC_API = frozenset({"/healthz"})
-
-
-def _field_error(field: str, msg: str, kind: str = "value_error") -> RequestValidationError:
-    return RequestValidationError([{"type": kind, "loc": ("body", field), "msg": msg}])
-
-
-def _clean_errors(errors: Any) -> list[dict[str, Any]]:
-    # The default handler echoes the input back, which breaks on NaN/inf (not JSON): name the
-    # field and say why, nothing else.
-    out = []
-    for e in errors:
-        loc = [x if isinstance(x, int | str) else str(x) for x in e.get("loc", ())]
-        field = (
-            ".".join(str(x) for x in loc[1:])
-            if loc and loc[0] in ("body", "query")
-            else ".".join(map(str, loc))
-        )
-        out.append(
-            {
-                "loc": loc,
-                "field": field,
-                "msg": str(e.get("msg", "")),
-                "type": str(e.get("type", "")),
-            }
-        )
-    return out
+DOCS = ("/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc")
 
 
 def create_app(settings: Settings | None = None, store: ModelStore | None = None) -> FastAPI:
@@ -158,26 +132,7 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
             raise ModelUnavailable(store.status_message())
         return cur
 
-    @app.exception_handler(ModelUnavailable)
-    async def _no_model(_: Request, exc: ModelUnavailable) -> JSONResponse:
-        return JSONResponse(
-            status_code=503, content={"detail": {"reason": "no_model", "message": str(exc)}}
-        )
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": _clean_errors(exc.errors())})
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
-        if exc.status_code == 400:  # a body FastAPI could not even decode: invalid like the rest
-            issue = {"loc": ["body"], "field": "", "msg": str(exc.detail), "type": "json_invalid"}
-            return JSONResponse(status_code=422, content={"detail": [issue]})
-        return await http_exception_handler(request, exc)
-
-    @app.exception_handler(PlanFailure)
-    async def _failure(_: Request, exc: PlanFailure) -> JSONResponse:
-        return JSONResponse(status_code=409, content={"detail": exc.to_dict()})
+    add_error_handlers(app)
 
     refusal: dict[int | str, dict[str, Any]] = {
         409: {"model": Failure, "description": "a refusal that is an answer"}
@@ -406,15 +361,10 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     for r in app.routes:
         if isinstance(r, APIRoute):
             methods.setdefault(r.path, set()).update(r.methods or ())
-    for extra in ("/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"):
+    for extra in DOCS:
         methods.setdefault(extra, set()).add("GET")
     allow = {p: ", ".join(sorted(m)) for p, m in methods.items()}
-    protected = frozenset(p for p in methods if p not in PUBLIC_API and p.startswith("/")) - {
-        "/openapi.json",
-        "/docs",
-        "/docs/oauth2-redirect",
-        "/redoc",
-    }
+    protected = frozenset(p for p in methods if p not in PUBLIC_API and p not in DOCS)
 
     # The console helper's pages; mounted last so every API route above wins.
     if STATIC_DIR.is_dir():
