@@ -40,6 +40,26 @@ class Certificate:
     p0: float
 
 
+# How far along the tree path `thin` looks for the next waypoint: the path winds (~2 cells per
+# 10 m of progress on the trained map), so a one-step hop often skips 5-10 of its cells.
+THIN_WINDOW = 16
+
+
+def thin(pts: np.ndarray, bound: float) -> np.ndarray:
+    """A subsequence of pts (ends kept): from each kept point, the farthest of the next
+    THIN_WINDOW within `bound` of it (else the next). Only waypoints are constrained, so a path
+    of free cell centres stays one after thinning; its exact check costs ~5x fewer model calls."""
+    n = len(pts)
+    far = np.minimum(np.arange(n) + 1, n - 1)
+    for s in range(2, min(THIN_WINDOW, n - 1) + 1):
+        near = np.hypot(*(pts[s:] - pts[:-s]).T) <= bound
+        far[: n - s][near] = np.arange(s, n)[near]
+    keep = [0]
+    while keep[-1] < n - 1:
+        keep.append(int(far[keep[-1]]))
+    return pts[keep]
+
+
 class LeastP0:
     """The least P0 of pairs on one map (immutable inputs, a locked cache: thread-safe)."""
 
@@ -86,8 +106,8 @@ class LeastP0:
 
         The spanning-tree path between the entry cells that give the bottleneck (hops <= one
         step plus the edge neighbours, every cell's upper <= the bottleneck); its cell centres,
-        cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck, endpoint and
-        waypoint outages). Cached per pair."""
+        thinned and cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck,
+        endpoint and waypoint outages). Cached per pair."""
         key = (start, goal)
         with self._lock:
             hit = self._cache.get(key)
@@ -102,7 +122,8 @@ class LeastP0:
         cx, cy = self.omap.cell_x, self.omap.cell_y
         iy, ix = np.divmod(cells, self.omap.shape[1])
         mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
-        wp = resample(np.vstack([np.asarray([start]), mid, np.asarray([goal])]), self.step_m)
+        pts = np.vstack([np.asarray([start]), mid, np.asarray([goal])])
+        wp = resample(thin(pts, self.step_m * (1.0 - 1e-9)), self.step_m)
         out = self.omap.exact(wp)
         cert = Certificate(wp, out, max(raw, float(out.max())))
         with self._lock:

@@ -244,9 +244,13 @@ def cut_corners(
 def resample(pts: np.ndarray, step_m: float) -> np.ndarray:
     """Cut every edge into equal pieces no longer than step_m (vertices are kept)."""
     pts = np.asarray(pts, dtype=np.float64)
+    d_all = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.empty(0)
     out = [pts[:1]]
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
-        d = float(np.hypot(*(b - a)))
+    prev = 0  # edges before `prev` are in `out`; an edge <= step_m stays as it is
+    for i in np.flatnonzero(d_all > step_m):
+        out.append(pts[prev + 1 : i + 1])
+        a, b = pts[i], pts[i + 1]
+        d = float(d_all[i])
         k = max(1, math.ceil(d / step_m - 1e-12))
         for _ in range(4):  # float rounding may leave a piece a hair above the bound
             t = (np.arange(1, k + 1) / k)[:, None]
@@ -256,6 +260,8 @@ def resample(pts: np.ndarray, step_m: float) -> np.ndarray:
                 break
             k += 1
         out.append(seg[1:])
+        prev = i + 1
+    out.append(pts[prev + 1 :])
     return np.vstack(out)
 
 

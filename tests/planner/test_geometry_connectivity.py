@@ -152,3 +152,25 @@ def test_bottleneck_path_is_empty_between_regions_never_joined() -> None:
     assert raw == math.inf and cells.size == 0
     raw, cells = conn.bottleneck_path((10.0, 30.0), (40.0, 10.0))
     assert raw == pytest.approx(0.2) and cells.size >= 1
+
+
+def test_resample_keeps_short_edges_and_cuts_long_ones() -> None:
+    # Edges <= one step stay as they are (no new points); a longer one is cut into equal
+    # pieces <= one step, its end vertices kept.
+    pts = np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 25.0], [120.0, 25.0], [121.0, 25.0]])
+    out = resample(pts, 25.0)
+    assert np.array_equal(out[:3], pts[:3]) and np.array_equal(out[-2:], pts[-2:])
+    assert len(out) == 8 and max_step(out) <= 25.0
+    np.testing.assert_allclose(out[3:6, 0], [45.0, 70.0, 95.0])
+
+
+def test_thin_keeps_the_ends_and_one_step_hops() -> None:
+    from uavfl.planner.certificate import thin
+
+    rng = np.random.default_rng(0)
+    pts = np.cumsum(rng.uniform(-6.0, 6.0, (400, 2)), axis=0)  # a winding walk, steps < 9 m
+    out = thin(pts, 25.0)
+    assert np.array_equal(out[0], pts[0]) and np.array_equal(out[-1], pts[-1])
+    assert max_step(out) <= 25.0 and len(out) < len(pts) / 2
+    rows = {tuple(p) for p in pts}
+    assert all(tuple(p) in rows for p in out)  # a subsequence: only path points
