@@ -247,7 +247,7 @@ def resample(pts: np.ndarray, step_m: float) -> np.ndarray:
     d_all = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.empty(0)
     out = [pts[:1]]
     prev = 0  # edges before `prev` are in `out`; an edge <= step_m stays as it is
-    for i in np.flatnonzero(d_all > step_m):
+    for i in map(int, np.flatnonzero(d_all > step_m)):
         out.append(pts[prev + 1 : i + 1])
         a, b = pts[i], pts[i + 1]
         d = float(d_all[i])

@@ -96,13 +96,17 @@ def cached_map(
         conn = Connectivity(omap, step_m)
         tmp = d / f".{key}.{os.getpid()}.tmp.npz"
         try:
+            parent, level, tree, depth = conn.forest
             np.savez(
                 tmp,
                 width_m=omap.width_m,
                 length_m=omap.length_m,
                 values=omap.values,
                 upper=omap.upper,
-                **dict(zip(("parent", "level", "tree", "depth"), conn.forest, strict=True)),
+                parent=parent,
+                level=level,
+                tree=tree,
+                depth=depth,
             )
             os.replace(tmp, entry)
         except OSError as err:
