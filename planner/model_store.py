@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -66,29 +64,11 @@ def resolve_target(source: str | Path) -> Path:
     return p
 
 
-def _build(
-    fn: Any,
-    meta: ModelMeta,
-    raster_m: float,
-    all_cores: bool,
-    compiling: Callable[[], bool] = lambda: False,
-) -> Any:
-    """The raster; before the first model no request runs, so it may use every core, except
-    while the kernels compile alongside: torch's extra threads (spinning between blocks) would
-    take the core the compiler needs, so those blocks use the service's threads."""
-    import torch
-
-    before = torch.get_num_threads()
-    many = max(before, os.cpu_count() or 1)
-
-    def block(xy: Any) -> Any:
-        torch.set_num_threads(many if all_cores and not compiling() else before)
-        return fn(xy)
-
-    try:
-        return build_map(block, meta.spec.width_m, meta.spec.length_m, raster_m)
-    finally:
-        torch.set_num_threads(before)
+def _build(fn: Any, meta: ModelMeta, raster_m: float) -> Any:
+    """The raster, on the service's torch threads (one by default): in 4,096-point blocks an
+    extra thread saves little wall time on an idle machine, and on a busy one its spinning at
+    every layer's barrier cost 3x the CPU (a 10 m raster: 33 CPU s to ready instead of ~10)."""
+    return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
 
 
 def check_source(source: str | Path) -> str | None:
@@ -181,9 +161,7 @@ class ModelStore:
                     self.raster_m,
                     self.step_m,
                     fn,
-                    lambda: _build(
-                        fn, meta, self.raster_m, cur is None, lambda: bool(self.compiling)
-                    ),
+                    lambda: _build(fn, meta, self.raster_m),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
                 t_map = time.perf_counter() - t_map
