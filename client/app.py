@@ -30,22 +30,29 @@ _WARM: dict[str, Any] = {}  # simulation runtime: per-actor warm objects
 UAV_CACHE = 64
 
 
-def _train_in_process(
-    context: Context, cfg: dict[str, Any], weights: dict[str, np.ndarray]
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    from uavfl.client.uav import UAV
-    from uavfl.common.runconfig import RoundConfig, RunSettings
-    from uavfl.common.scenario import load_scenario
+def _actor_uav(context: Context) -> tuple[Any, int, Path]:
+    """This message's run settings, UAV id and data folder; makes the actor's warm trainer once."""
+    from uavfl.common.runconfig import RunSettings
 
     rs = RunSettings.from_mapping(context.run_config)
     uav_id = int(context.node_config["partition-id"])
-    num = int(context.node_config["num-partitions"])
-    data_dir = Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
     if "trainer" not in _WARM:
         from uavfl.client.trainer import Trainer
 
         _WARM["trainer"] = Trainer()
         _WARM["uavs"] = OrderedDict()
+    return rs, uav_id, Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
+
+
+def _train_in_process(
+    context: Context, cfg: dict[str, Any], weights: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    from uavfl.client.uav import UAV
+    from uavfl.common.runconfig import RoundConfig
+    from uavfl.common.scenario import load_scenario
+
+    rs, uav_id, data_dir = _actor_uav(context)
+    num = int(context.node_config["num-partitions"])
     uav = _cached_uav(
         data_dir,
         lambda: UAV(
@@ -81,16 +88,8 @@ def _evaluate_in_process(
     another actor at the same time, and the rows of the evaluated round are committed already.
     """
     from uavfl.client.holdout import evaluate_request
-    from uavfl.common.runconfig import RunSettings
 
-    rs = RunSettings.from_mapping(context.run_config)
-    uav_id = int(context.node_config["partition-id"])
-    data_dir = Path(rs.out_dir) / "uavs" / f"uav-{uav_id:02d}"
-    if "trainer" not in _WARM:
-        from uavfl.client.trainer import Trainer
-
-        _WARM["trainer"] = Trainer()
-        _WARM["uavs"] = OrderedDict()
+    _rs, uav_id, data_dir = _actor_uav(context)
     header, sums = evaluate_request(_WARM["trainer"], data_dir, cfg, weights)
     return {"uav_id": uav_id, **header}, sums
 
