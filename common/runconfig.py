@@ -18,6 +18,14 @@ LR_SCHEDULES = ("constant", "cosine")
 OPTIMIZERS = ("sgd", "momentum", "adam")
 
 
+def ray_address_ok(address: str) -> bool:
+    """'' (a Ray instance of the run's own), 'auto' (Ray's own lookup) or HOST:PORT."""
+    if address in ("", "auto"):
+        return True
+    host, sep, port = address.rpartition(":")
+    return bool(sep and host and "/" not in host and port.isdigit() and 0 < int(port) < 65536)
+
+
 def app_config_defaults() -> dict[str, Any]:
     """The one table of run-config defaults: `[tool.flwr.app.config]` of uavfl's pyproject.toml.
 
@@ -83,6 +91,7 @@ class RunSettings:
     holdout_every: int = _D["holdout-every"]
     calibration_cell: float = _D["calibration-cell"]
     calibration_bandwidth: float = _D["calibration-bandwidth"]
+    ray_address: str = _D["ray-address"]
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -112,6 +121,11 @@ class RunSettings:
         need(
             math.isfinite(self.calibration_bandwidth) and self.calibration_bandwidth > 0,
             "calibration-bandwidth must be > 0",
+        )
+        need(
+            ray_address_ok(self.ray_address),
+            f"ray-address must be '', 'auto' or HOST:PORT (a Ray head's GCS address), "
+            f"got {self.ray_address!r}",
         )
 
     @classmethod
@@ -253,6 +267,15 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
         "--calibration-bandwidth",
         "kernel bandwidth of the calibration sums (m)",
         "M",
+    ),
+    Option(
+        "ray-address",
+        "--ray-address",
+        "--engine simulation only: run the UAVs' ClientApps on an existing Ray cluster, its "
+        "head's GCS address HOST:PORT (`ray start --head --port PORT`) or 'auto' (the cluster "
+        "`ray start` last started on this machine, or RAY_ADDRESS); '' = a Ray instance of "
+        "the run's own",
+        "ADDR",
     ),
 )
 APP_CONFIG_TABLE = ("tool", "flwr", "app", "config")

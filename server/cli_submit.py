@@ -77,6 +77,13 @@ def run(args: argparse.Namespace) -> int:
     if args.register_key and args.num_server_rounds is None:
         return 0
     rs = settings_from_args(args)
+    if rs.ray_address:
+        from uavfl.common.errors import ConfigError
+
+        raise ConfigError(
+            "--ray-address is for `uavfl train --engine simulation`; a SuperLink started with "
+            "--simulation joins a Ray cluster named by RAY_ADDRESS in its own environment"
+        )
     app_dir = write_app_dir(home_dir / "app", rs)
     rc_path = home_dir / "run-config.toml"
     rc_path.write_text(tomli_w.dumps(rs.to_run_config()))

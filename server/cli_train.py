@@ -49,7 +49,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         default=None,
         help="continue the run in folder OUT after its last completed round, with the run "
         "config it was started with (its model, learning-rate schedule, and every UAV's "
-        "flight and data log); run-config flags are not allowed with it",
+        "flight and data log); run-config flags are not allowed with it, except where it "
+        "runs: --engine, --executor, --superlink-port, --ray-address",
     )
     p.add_argument(
         "--keep-updates",
@@ -109,7 +110,13 @@ def _resume_settings(args: argparse.Namespace) -> RunSettings:
     from uavfl.common.runconfig import TRAIN_OPTIONS
     from uavfl.server.output import read_run_config
 
-    given = [o.flag for o in TRAIN_OPTIONS if getattr(args, o.field, None) is not None]
+    # Where the run computes is given again, like --engine; what it computes comes from OUT.
+    placement = "ray_address"
+    given = [
+        o.flag
+        for o in TRAIN_OPTIONS
+        if o.field != placement and getattr(args, o.field, None) is not None
+    ]
     if getattr(args, "config", None) or given:
         raise ConfigError(
             f"--resume continues a run with its own settings; drop {', '.join(given) or '--config'}"
@@ -119,4 +126,5 @@ def _resume_settings(args: argparse.Namespace) -> RunSettings:
         raise ConfigError(f"--resume {out}: no training run there (no run.json)")
     saved = read_run_config(out)
     saved["out-dir"] = str(out)
+    saved["ray-address"] = getattr(args, placement, None) or ""
     return RunSettings.from_mapping(saved)

@@ -29,6 +29,7 @@ from uavfl.common.processes import (
 from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
 from uavfl.server.output import read_metrics
+from uavfl.server.ray_cluster import ray_address_env
 from uavfl.server.watch import follow_run
 
 ENGINES = ("deployment", "simulation")
@@ -118,7 +119,9 @@ class LocalFederation:
             OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"),
         )
 
-    def start_superlink(self, port: int = 0, simulation: bool = False) -> str:
+    def start_superlink(
+        self, port: int = 0, simulation: bool = False, env: dict[str, str] | None = None
+    ) -> str:
         if port and not port_is_free(port):
             raise LaunchError(
                 f"port {port} on 127.0.0.1 is taken; pick another --superlink-port "
@@ -136,7 +139,7 @@ class LocalFederation:
         ]
         if simulation:
             cmd.append("--simulation")
-        self.superlink = self._spawn("superlink", cmd, self._env("superlink"))
+        self.superlink = self._spawn("superlink", cmd, {**self._env("superlink"), **(env or {})})
         self.address = f"127.0.0.1:{port}"
         self._wait_port(port, self.superlink, 60.0)
         self.on_event(f"SuperLink up on {self.address}")
@@ -288,6 +291,11 @@ def train_local(
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
     if executor not in EXECUTORS:
         raise LaunchError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if settings.ray_address and engine != "simulation":
+        raise LaunchError(
+            f"--ray-address {settings.ray_address}: a Ray cluster runs the simulation engine "
+            "only; add --engine simulation (the deployment engine spans hosts with uavfl node)"
+        )
     out_dir = Path(settings.out_dir).resolve()
     settings = replace(settings, out_dir=str(out_dir))
     done = len(read_metrics(out_dir))
@@ -299,12 +307,16 @@ def train_local(
             f"{out_dir} already holds a training run; choose a new --out folder "
             f"(or continue it: uavfl train --resume {out_dir})"
         )
+    # Checked before any process starts; the simulation runtime's Ray joins this cluster.
+    ray_env = ray_address_env(settings.ray_address) if engine == "simulation" else {}
     out_dir.mkdir(parents=True, exist_ok=True)
     emit = on_event or (lambda _m: None)
     fed = LocalFederation(out_dir, emit)
     t0 = time.monotonic()
     try:
-        fed.start_superlink(superlink_port, simulation=engine == "simulation")
+        fed.start_superlink(superlink_port, simulation=engine == "simulation", env=ray_env)
+        if settings.ray_address:
+            emit(f"simulation engine on the Ray cluster at {ray_env['RAY_ADDRESS']}")
         home = FlwrHome(
             fed.flwr_root / "cli",
             fed.address,
