@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from uavfl.common.errors import FlowerCommandError
-    from uavfl.server.flwrctl import FlwrHome, write_app_dir
+    from uavfl.server.flwrctl import FlwrHome, flwr_said, write_app_dir
     from uavfl.server.watch import follow_run
 
     console = Console(stderr=True)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"SuperNode key {key} was already registered")
             continue
         if res.returncode != 0:
-            last = said.splitlines()[-1] if said else f"exit {res.returncode}"
+            last = flwr_said(said) or f"exit {res.returncode}"
             raise FlowerCommandError(
                 f"could not register {key} at {args.superlink} ({last[:200]}); check the "
                 "SuperLink runs with TLS and --enable-supernode-auth",

@@ -67,6 +67,17 @@ def write_app_dir(folder: Path, settings: RunSettings) -> Path:
     return folder
 
 
+def flwr_said(text: str) -> str:
+    """The gist of what the `flwr` CLI printed: the message in its last error box, or its
+    last line (rich draws errors in a box whose last line is only its border)."""
+    lines = [ln.strip().strip("│").strip() for ln in text.splitlines()]
+    lines = [ln for ln in lines if any(c.isalnum() for c in ln)]
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith("╭─ Error"):
+            return " ".join(lines[i + 1 :])
+    return lines[-1] if lines else ""
+
+
 @dataclass
 class FlwrHome:
     """A private FLWR_HOME with one connection to our SuperLink."""
@@ -83,7 +94,8 @@ class FlwrHome:
         if self.insecure:
             conn["insecure"] = True
         if self.root_certificates:
-            conn["root-certificates"] = str(self.root_certificates)
+            # flwr accepts only an absolute path here; a relative one is the caller's folder.
+            conn["root-certificates"] = str(Path(self.root_certificates).resolve())
         if self.num_supernodes is not None:
             # One CPU per ClientApp: Ray runs as many actors as there are cores (2 here) instead
             # of Flower's default of 2 CPUs per ClientApp, which serialises all UAVs on 2 cores.
@@ -127,8 +139,7 @@ class FlwrHome:
             data = {}
         if res.returncode != 0 or "run-id" not in data:
             said = str(data.get("error-message") or (res.stdout + res.stderr)).strip()
-            lines = [ln.strip() for ln in said.splitlines() if ln.strip()]
-            last = lines[-1] if lines else f"exit {res.returncode}"
+            last = flwr_said(said) or f"exit {res.returncode}"
             raise FlowerCommandError(
                 f"could not submit the run to the SuperLink at {self.address}: {last[:200]} "
                 "(check that it is up and the address, TLS and certificates are right)",
