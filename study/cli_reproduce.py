@@ -23,6 +23,13 @@ STUDY_OPTIONS: tuple[Option, ...] = (
     Option("learning-rate", "--lr", "learning rate", "LR"),
     Option("fl-engine", "--fl-engine", "main federation: simulation (Flower) | inprocess"),
     Option("sweep-engine", "--sweep-engine", "Fig. 3/4 sweeps: simulation | inprocess"),
+    Option(
+        "ray-address",
+        "--ray-address",
+        "the simulation engine's Ray cluster: HOST:PORT of an existing head or 'auto' "
+        "('' = each run's own Ray; see uavfl train --help)",
+        "ADDR",
+    ),
     Option("sweep-rounds", "--sweep-rounds", "rounds of each sweep run", "R"),
     Option("h-values", "--h-values", "comma-separated H values of Fig. 3", "H,H,..."),
     Option("u-values", "--u-values", "comma-separated U values of Fig. 4", "U,U,..."),

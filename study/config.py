@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from uavfl.common.runconfig import OPTIMIZERS, RunSettings
+from uavfl.common.runconfig import OPTIMIZERS, RunSettings, ray_address_ok
 
 ENGINES = ("simulation", "inprocess")
 
@@ -30,6 +30,7 @@ class StudyConfig:
     fl_check: bool = True
     fl_engine: str = "simulation"
     sweep_engine: str = "simulation"
+    ray_address: str = ""  # the simulation engine's Ray cluster ('' = each run's own Ray)
     sweep_rounds: int = 20
     h_values: tuple[int, ...] = (1, 5, 10, 20)
     u_values: tuple[int, ...] = (2, 5, 10, 20)
@@ -58,6 +59,14 @@ class StudyConfig:
 
         need(self.fl_engine in ENGINES, f"--fl-engine must be one of {ENGINES}")
         need(self.sweep_engine in ENGINES, f"--sweep-engine must be one of {ENGINES}")
+        need(
+            ray_address_ok(self.ray_address),
+            f"--ray-address must be '', 'auto' or HOST:PORT, got {self.ray_address!r}",
+        )
+        need(
+            not self.ray_address or "simulation" in (self.fl_engine, self.sweep_engine),
+            "--ray-address is for the simulation engine: --fl-engine or --sweep-engine simulation",
+        )
         need(self.num_uavs >= 1, "--uavs must be >= 1")
         need(self.rounds >= 1 and self.sweep_rounds >= 1, "--rounds/--sweep-rounds must be >= 1")
         need(self.local_steps >= 1 and self.measurements >= 1, "--local-steps/--measurements >= 1")
@@ -109,8 +118,10 @@ class StudyConfig:
 
 
 def run_settings(cfg: StudyConfig, uavs: int, steps: int, rounds: int, out: Path) -> RunSettings:
-    """The RunSettings of one training run of the study: U UAVs, H local steps, R rounds."""
+    """The RunSettings of one training run of the study: U UAVs, H local steps, R rounds
+    (the Ray address is used by the simulation engine's runs only)."""
     return RunSettings(
+        ray_address=cfg.ray_address,
         num_uavs=uavs,
         num_server_rounds=rounds,
         local_steps=steps,

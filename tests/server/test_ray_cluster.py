@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -202,20 +203,35 @@ def test_simulation_engine_runs_on_an_existing_ray_cluster(
     assert leftover_processes(str(out)) == []
 
 
-def test_ray_address_where_nothing_listens_is_one_clear_error(tmp_path: Path) -> None:
+@dataclass
+class Ran:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def test_ray_address_where_nothing_listens_is_one_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Checked before any process starts; 'auto' is resolved by Ray's lookup first."""
+    from uavfl.cli import main
+
     dead = f"127.0.0.1:{free_port()}"
-    env = {**flower_env(), "RAY_ADDRESS": dead}  # what Ray's 'auto' reads first
+    monkeypatch.setenv("RAY_ADDRESS", dead)  # what Ray's 'auto' reads first
+    monkeypatch.chdir(tmp_path)
+
+    def uavfl(*args: str) -> Ran:
+        """`uavfl ARGS` in this process (argparse exits included)."""
+        capsys.readouterr()
+        try:
+            code = main(list(args))
+        except SystemExit as stop:
+            code = int(stop.code or 0)
+        out, err = capsys.readouterr()
+        return Ran(code, out, err)
 
     def train(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "uavfl", "train", *args, "--out", str(tmp_path / "out")],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            env=env,
-            stdin=subprocess.DEVNULL,
-        )
+        return uavfl("train", *args, "--out", str(tmp_path / "out"))
 
     assert_one_line_error(
         train("--engine", "simulation", "--ray-address", dead),
@@ -234,3 +250,18 @@ def test_ray_address_where_nothing_listens_is_one_clear_error(tmp_path: Path) ->
         train("--ray-address", dead), "a Ray cluster runs the simulation engine only"
     )
     assert not (tmp_path / "out").exists()  # nothing was started
+    assert_one_line_error(
+        uavfl("submit", "--superlink", "127.0.0.1:1", "--ray-address", dead, "--rounds", "1"),
+        "--ray-address is for `uavfl train --engine simulation`",
+    )
+    # --resume takes where to run again (as --engine): the address given now is the one used.
+    run = tmp_path / "crashed"
+    run.mkdir()
+    saved = {"run_config": {"num-uavs": 2, "num-server-rounds": 3, "ray-address": "auto"}}
+    (run / "run.json").write_text(json.dumps(saved))
+    assert_one_line_error(
+        uavfl("train", "--resume", str(run), "--engine", "simulation", "--ray-address", dead),
+        f"--ray-address {dead}: no Ray cluster answers there",
+    )
+    assert_one_line_error(uavfl("train", "--resume", str(run), "--uavs", "3"), "drop --uavs")
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # nothing was started
