@@ -39,6 +39,9 @@ def app_config_defaults() -> dict[str, Any]:
 
 _D = app_config_defaults()
 
+# Keys that say where a run writes or computes, not what it computes: `--resume` may change them.
+PLACEMENT_KEYS = ("out-dir", "ray-address")
+
 
 @dataclass(frozen=True)
 class TrainConfig:

@@ -111,11 +111,10 @@ def _resume_settings(args: argparse.Namespace) -> RunSettings:
     from uavfl.server.output import read_run_config
 
     # Where the run computes is given again, like --engine; what it computes comes from OUT.
-    placement = "ray_address"
     given = [
         o.flag
         for o in TRAIN_OPTIONS
-        if o.field != placement and getattr(args, o.field, None) is not None
+        if o.key != "ray-address" and getattr(args, o.field, None) is not None
     ]
     if getattr(args, "config", None) or given:
         raise ConfigError(
@@ -126,5 +125,5 @@ def _resume_settings(args: argparse.Namespace) -> RunSettings:
         raise ConfigError(f"--resume {out}: no training run there (no run.json)")
     saved = read_run_config(out)
     saved["out-dir"] = str(out)
-    saved["ray-address"] = getattr(args, placement, None) or ""
+    saved["ray-address"] = getattr(args, "ray_address", None) or ""
     return RunSettings.from_mapping(saved)

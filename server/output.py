@@ -12,6 +12,7 @@ import numpy as np
 from uavfl.common.errors import FederationError
 from uavfl.common.files import atomic_write_bytes
 from uavfl.common.modelfile import ModelMeta, decode_model, encode_model
+from uavfl.common.runconfig import PLACEMENT_KEYS
 
 LATEST = "global_model.safetensors"
 METRICS = "metrics.jsonl"
@@ -57,7 +58,7 @@ class OutputFolder:
 
         A round is complete once its metrics row is written (after its model file). A torn
         last row (a crash mid-write) is cut off. The folder's run config must be `run_config`
-        (but for the output folder's path), else resuming would change the run.
+        (but for where it runs: PLACEMENT_KEYS), else resuming would change the run.
         """
         rows = read_metrics(self.root)
         if not rows:
@@ -68,7 +69,7 @@ class OutputFolder:
             changed = sorted(
                 k
                 for k in set(saved) | set(run_config)
-                if k != "out-dir" and saved.get(k) != run_config.get(k)
+                if k not in PLACEMENT_KEYS and saved.get(k) != run_config.get(k)
             )
             if changed:
                 raise FederationError(

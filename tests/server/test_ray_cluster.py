@@ -265,3 +265,25 @@ def test_ray_address_where_nothing_listens_is_one_clear_error(
     )
     assert_one_line_error(uavfl("train", "--resume", str(run), "--uavs", "3"), "drop --uavs")
     assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # nothing was started
+
+
+def test_resume_may_change_the_ray_address_and_nothing_else(tmp_path: Path) -> None:
+    """Where a run computes is no part of what it computes: a resumed run may name another
+    cluster (or none), and a run.json from before the key existed resumes too."""
+    from uavfl.common.errors import FederationError
+    from uavfl.common.model import ModelSpec, build_model, get_weights
+    from uavfl.common.modelfile import ModelMeta
+    from uavfl.common.runconfig import RunSettings
+    from uavfl.server.output import OutputFolder
+
+    out = OutputFolder(tmp_path)
+    cfg = RunSettings(out_dir=str(tmp_path), ray_address="10.0.0.1:6379").to_run_config()
+    out.write_run_info({"run_config": {k: v for k, v in cfg.items() if k != "ray-address"}})
+    spec = ModelSpec(width_m=1000.0, length_m=1000.0)
+    meta = ModelMeta(round=1, scenario_name="s", scenario_sha256="x", spec=spec, metrics={})
+    out.save_round(get_weights(build_model(spec, init_seed=1)), meta, keep_round_file=True)
+    out.append_metrics({"round": 1})
+    for address in ("10.0.0.1:6379", "auto", ""):
+        assert out.resume_point({**cfg, "ray-address": address})[0] == 1
+    with pytest.raises(FederationError, match=r"other settings \(seed\)"):
+        out.resume_point({**cfg, "seed": 5})
