@@ -32,7 +32,7 @@ class StudyConfig:
     sweep_engine: str = "simulation"
     sweep_rounds: int = 20
     h_values: tuple[int, ...] = (1, 5, 10, 20)
-    u_values: tuple[int, ...] = (2, 5, 10, 20)
+    u_values: tuple[int, ...] = (2, 5, 10, 20, 50, 100)
     truth_n: int = 100
     truth_draws: int = 2000
     eval_grid: int = 40
@@ -94,6 +94,7 @@ class StudyConfig:
             fl_engine="simulation",
             sweep_engine="inprocess",
             sweep_rounds=3,
+            u_values=(2, 5, 10),  # the same code path as the full sweep to 100, shorter
             truth_n=40,
             truth_draws=400,
             eval_grid=10,

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +21,14 @@ Weights = dict[str, np.ndarray]
 
 @dataclass
 class Trained:
-    """Final weights and the per-round (example-weighted) training loss."""
+    """Final weights, the per-round (example-weighted) training loss and wall time."""
 
     spec: ModelSpec
     weights: Weights
     losses: list[float]
     calibration: Calibration | None = None
+    round_s: list[float] = field(default_factory=list)  # measured wall time of each round
+    steps: int = 0  # gradient steps (of batch `batch_size`) on one model, in all
 
 
 def _uavs(scn: Scenario, rs: RunSettings, root: Path, trainer: Trainer) -> list[UAV]:
@@ -54,13 +57,17 @@ def federated(
     rs: RunSettings,
     root: Path,
     on_round: Callable[[int], None] | None = None,
+    on_weights: Callable[[int, ModelSpec, Weights], None] | None = None,
 ) -> Trained:
-    """FedAvg exactly as the ServerApp does it (m_u / M weights), without Flower."""
+    """FedAvg exactly as the ServerApp does it (m_u / M weights), without Flower; `on_weights`
+    sees each round's global model (outside the timed round)."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
     rc, w = initial_model(scn, rs)
     losses: list[float] = []
+    round_s: list[float] = []
     for r in range(1, rs.num_server_rounds + 1):
+        t0 = time.monotonic()
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         res = [
             u.train_round(rc.spec, w, rc.train, rc.measurements_per_round, r, rs.holdout_every)
@@ -75,13 +82,17 @@ def federated(
             for k in w
         }
         losses.append(float(np.dot(frac, [x.train_loss for x in res])))
+        round_s.append(time.monotonic() - t0)
+        if on_weights:
+            on_weights(r, rc.spec, w)
         if on_round:
             on_round(r)
     cal = None
     if rs.holdout_every > 0:
         dirs = [u.log.folder for u in uavs]
         cal = calibrate(scn, rs, rc.spec, w, dirs, rs.num_server_rounds, trainer)
-    return Trained(rc.spec, w, losses, cal)
+    steps = rs.num_uavs * rs.num_server_rounds * rs.local_steps
+    return Trained(rc.spec, w, losses, cal, round_s, steps)
 
 
 def centralised(
@@ -89,24 +100,43 @@ def centralised(
     rs: RunSettings,
     root: Path,
     on_round: Callable[[int], None] | None = None,
+    steps_per_round: int | None = None,
+    seconds_per_round: Sequence[float] | None = None,
 ) -> Trained:
-    """All UAVs' data pooled at one place, H steps per round on the pool (R x H steps in all)."""
+    """All UAVs' data pooled at one place, on the same arrival schedule as the federation.
+
+    Per round: H steps on the pool (default), `steps_per_round` steps, or as many steps as fit
+    in `seconds_per_round[r - 1]` of wall time (measuring included), the step count estimated
+    from the rate measured so far, so the optimizer runs one call per round as the UAVs' does.
+    """
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
     rc, w = initial_model(scn, rs)
     rng = np.random.default_rng([rs.seed, 0xCE17])
     losses: list[float] = []
+    round_s: list[float] = []
+    total = 0
+    step_s: float | None = None  # measured seconds per step on the pool
     for r in range(1, rs.num_server_rounds + 1):
+        t0 = time.monotonic()
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         for u in uavs:
             u.measure(rc.measurements_per_round)
         xy = np.concatenate([u.log.xy for u in uavs])
         labels = np.concatenate([u.log.labels for u in uavs])
-        w, loss = trainer.train(rc.spec, w, xy, labels, rc.train, rng)
+        n = steps_per_round or rs.local_steps
+        if seconds_per_round is not None:
+            left = seconds_per_round[r - 1] - (time.monotonic() - t0)
+            n = max(1, int(left / step_s)) if step_s else rs.local_steps
+        t1 = time.monotonic()
+        w, loss = trainer.train(rc.spec, w, xy, labels, replace(rc.train, local_steps=n), rng)
+        step_s = (time.monotonic() - t1) / n
+        total += n
         losses.append(loss)
+        round_s.append(time.monotonic() - t0)
         if on_round:
             on_round(r)
-    return Trained(rc.spec, w, losses)
+    return Trained(rc.spec, w, losses, round_s=round_s, steps=total)
 
 
 def local_only(
@@ -115,7 +145,9 @@ def local_only(
     root: Path,
     on_round: Callable[[int], None] | None = None,
 ) -> list[Trained]:
-    """Each UAV alone on its own data, the same R x H steps, no averaging; one model per UAV."""
+    """Each UAV alone on its own data, the same R x H steps, no averaging; one model per UAV.
+    The UAVs keep their held-out logs (holdout-every) so a best UAV can be picked without the
+    truth (`holdout_log_loss`)."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
     rc, w0 = initial_model(scn, rs)
@@ -124,12 +156,31 @@ def local_only(
     for r in range(1, rs.num_server_rounds + 1):
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         for i, u in enumerate(uavs):
-            res = u.train_round(rc.spec, ws[i], rc.train, rc.measurements_per_round)
+            res = u.train_round(
+                rc.spec, ws[i], rc.train, rc.measurements_per_round, r, rs.holdout_every
+            )
             ws[i] = res.weights
             losses[i].append(res.train_loss)
         if on_round:
             on_round(r)
-    return [Trained(rc.spec, w, ls) for w, ls in zip(ws, losses, strict=True)]
+    steps = rs.num_server_rounds * rs.local_steps
+    return [Trained(rc.spec, w, ls, steps=steps) for w, ls in zip(ws, losses, strict=True)]
+
+
+def holdout_log_loss(spec: ModelSpec, weights: Weights, data_dir: Path) -> float:
+    """A model's log loss on one UAV's own held-out measurements (its own area only): what the
+    UAV can know about its model without the truth; NaN with no held-out rows."""
+    from uavfl.client.holdout import committed_holdout
+    from uavfl.common.model import predict_outage, set_weights
+
+    xy, labels = committed_holdout(data_dir, None)
+    if not len(xy):
+        return float("nan")
+    model = build_model(spec)
+    set_weights(model, weights)
+    p = np.clip(predict_outage(model, xy), 1e-7, 1 - 1e-7)
+    o = 1.0 - labels.astype(np.float64)  # label 1 = connected
+    return float(np.mean(-(o * np.log(p) + (1 - o) * np.log(1 - p))))
 
 
 def calibrate(

@@ -110,15 +110,30 @@ def save_learned_vs_truth(
     return path
 
 
-def save_curves(path: Path, curves: dict[str, Sequence[float]], title: str, ylabel: str) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for label, ys in curves.items():
-        ax.plot(np.arange(1, len(ys) + 1), ys, label=label)
-    ax.set_xlabel("round")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
+def save_yardstick_curves(
+    path: Path,
+    curves: dict[str, tuple[Sequence[float], Sequence[float], Sequence[float]]],
+    title: str,
+    floor: float,
+) -> Path:
+    """Figs. 3/4: per run (label -> cross-entropy vs truth, MAE vs truth, training loss, each
+    per round) the common yardstick in the first two panels, the training loss in the third."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), dpi=110)
+    panels = (
+        "cross-entropy vs true outage (held-out grid)",
+        "MAE vs truth (held-out grid)",
+        "training loss (each run's own data)",
+    )
+    for k, (ax, ylabel) in enumerate(zip(axes, panels, strict=True)):
+        for label, ys in curves.items():
+            ax.plot(np.arange(1, len(ys[k]) + 1), ys[k], label=label)
+        if k == 0:
+            ax.axhline(floor, ls="--", c="grey", lw=0.8, label="floor (entropy of truth)")
+        ax.set_xlabel("round")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

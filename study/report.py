@@ -56,6 +56,8 @@ class StudyResults:
     n_areas: int
     tradeoff: Tradeoff | None = None
     calibration_source: str = ""
+    yardstick_floor: float = float("nan")  # the truth's own cross-entropy
+    load: str = ""  # load average when the run ended (the wall times depend on it)
 
 
 def fmt(x: float | None, nd: int = 4) -> str:
@@ -119,28 +121,77 @@ def fig2_section(res: StudyResults) -> list[str]:
     return L
 
 
+def claim_verdict(vals: Sequence[float], keys: Sequence[int], key: str, what: str) -> str:
+    """One plain sentence: does `what` fall as `key` grows, from these per-value finals?"""
+    chain = " -> ".join(f"{fmt(v)} ({key} = {k})" for k, v in zip(keys, vals, strict=True))
+    mono = all(b <= a for a, b in zip(vals, vals[1:], strict=False))
+    if mono:
+        verdict = "yes, at every step"
+    elif vals[-1] < vals[0]:
+        verdict = "only overall, not at every step"
+    else:
+        verdict = "no"
+    return f"{what} falls as {key} grows: {verdict}: {chain}."
+
+
 def loss_section(res: StudyResults) -> list[str]:
-    """Fig. 3/4, the final-loss table of the sweeps and their trends."""
+    """Fig. 3/4 on the common yardstick (and the training loss), the table and the verdicts."""
     cfg, sweeps = res.cfg, res.sweeps
-    L = ["## Fig. 3 and Fig. 4: training loss", "", f"![Fig. 3]({res.figs['fig3']})", ""]
-    L += [f"![Fig. 4]({res.figs['fig4']})", ""]
+    L = ["## Fig. 3 and Fig. 4: a common yardstick, and the training loss", ""]
+    L += [f"![Fig. 3]({res.figs['fig3']})", "", f"![Fig. 4]({res.figs['fig4']})", ""]
     k = min(3, cfg.sweep_rounds)
-    L += [f"Final training loss (mean of the last {k} rounds):", ""]
+    floor = res.yardstick_floor
+    L.append(
+        "Every run's global model is scored after every round on the same held-out set: the "
+        f"{cfg.truth_n} x {cfg.truth_n} ground-truth grid (not measurements, so no run trained "
+        "on it), cross-entropy of the predicted outage against the TRUE outage probability "
+        f"(floor: the truth's own entropy, {fmt(floor)}) and MAE against the truth. The "
+        "training loss is each run's mean loss on its own mini-batches, so runs with "
+        "other U or H see other data (other areas per UAV, other label noise) and their "
+        "training losses are not comparable. Finals are the mean of the last "
+        f"{k} rounds of R = {cfg.sweep_rounds}; every UAV flies its own mission area "
+        "(the map split in U parts)."
+    )
+    L.append("")
     rows = []
     for key in ("H", "U"):
         for v, c in sweeps[key].items():
-            rows.append([key, str(v), c.label, c.engine, fmt(final_loss(c.losses, k))])
-    L.append(md_table(["sweep", "value", "run", "engine", "final loss"], rows))
-    L.append("")
-    for key, trend in (("H", "falls as H grows"), ("U", "falls as U grows")):
-        vals = [final_loss(c.losses, k) for _, c in sorted(sweeps[key].items())]
-        if len(vals) >= 2:
-            mono = all(b <= a for a, b in zip(vals, vals[1:], strict=False))
-            L.append(
-                f"- Loss {trend}: {'yes' if mono else 'not monotonically'} "
-                f"(from {fmt(vals[0])} at {key} = {min(sweeps[key])} to {fmt(vals[-1])} at "
-                f"{key} = {max(sweeps[key])})."
+            rows.append(
+                [
+                    key,
+                    str(v),
+                    c.label,
+                    c.engine,
+                    fmt(final_loss(c.score.ce, k)),
+                    fmt(final_loss(c.score.mae, k)),
+                    fmt(final_loss(c.losses, k)),
+                    fmt(c.wall_s, 1),
+                ]
             )
+    hdr = [
+        "sweep",
+        "value",
+        "run",
+        "engine",
+        "cross-entropy vs truth",
+        "MAE vs truth",
+        "final loss",
+        "wall s",
+    ]
+    L += [md_table(hdr, rows), ""]
+    L.append("The paper's two claims, on the yardstick:")
+    L.append("")
+    for key in ("H", "U"):
+        keys = sorted(sweeps[key])
+        if len(keys) < 2:
+            continue
+        for what, get in (
+            ("Cross-entropy vs truth", lambda c: c.score.ce),
+            ("MAE vs truth", lambda c: c.score.mae),
+            ("Training loss (not comparable across runs)", lambda c: c.losses),
+        ):
+            vals = [final_loss(get(sweeps[key][v]), k) for v in keys]
+            L.append(f"- {claim_verdict(vals, keys, key, what)}")
     inproc = res.comparison.fl_inprocess_losses
     if inproc is not None and res.main_curve.losses:
         a = np.asarray(res.main_curve.losses)
@@ -154,15 +205,23 @@ def loss_section(res: StudyResults) -> list[str]:
 
 
 def comparison_section(res: StudyResults) -> list[str]:
-    """Federated vs centralised vs local-only, against the ground truth."""
-    cfg = res.cfg
+    """Federated vs centralised vs local-only, against the ground truth, at stated compute."""
+    cfg, cmp = res.cfg, res.comparison
+    U, R, H = cfg.num_uavs, cfg.rounds, cfg.local_steps
     L = ["## Federated vs centralised vs local-only (against the ground truth)", ""]
     L.append(
-        f"Same data streams and seeds; every model gets R x H = {cfg.rounds * cfg.local_steps} "
-        f"{cfg.optimizer} steps of batch 500 (the federation: per UAV, then averaged). "
-        f"'Outside own area' is the mean over the {res.n_areas} UAVs of the "
+        f"Same data streams and seeds; steps are {cfg.optimizer} steps of batch 500 on one "
+        f"model. The federation takes U x R x H = {U * R * H} steps in all ({R * H} per UAV, "
+        "then averaged). Centralised pools all UAVs' data as it arrives and trains one "
+        f"model: R x H = {R * H} steps (the federation's time if its {U} UAVs train in "
+        f"parallel, one device each), U x R x H = {U * R * H} steps (equal gradient steps), "
+        f"and for the federation's measured wall time ({cmp.budget_source}; its steps as "
+        "many as fit, measured). Wall times are measured on this shared machine (load "
+        f"{res.load}). 'Outside own area' is the mean over the {res.n_areas} UAVs of the "
         "error over the part of the map that UAV never visited (its mission area removed); for "
-        "a local-only model that is exactly where it has no data."
+        "a local-only model that is exactly where it has no data. The best local-only UAV is "
+        "picked by its own held-out log loss (what it can know), and, as an oracle, by its "
+        "MAE against the truth."
     )
     L.append("")
     hdr = [
@@ -173,11 +232,18 @@ def comparison_section(res: StudyResults) -> list[str]:
         "MAE outside own area",
         "max error outside",
         "Brier outside",
+        "gradient steps",
+        "wall s",
     ]
-    rows = [
-        [r.name] + [fmt(r.whole[k]) for k in ERR_KEYS] + [fmt(r.outside[k]) for k in ERR_KEYS]
-        for r in res.comparison.rows
-    ]
+    rows = []
+    for r in cmp.rows:
+        steps, wall = cmp.cost.get(r.name, (0, float("nan")))
+        rows.append(
+            [r.name]
+            + [fmt(r.whole[k]) for k in ERR_KEYS]
+            + [fmt(r.outside[k]) for k in ERR_KEYS]
+            + [str(steps), fmt(wall, 1)]
+        )
     L += [md_table(hdr, rows), ""]
     L.append(
         "Brier is the expected Brier score of a one-draw connectivity label, "
@@ -185,6 +251,19 @@ def comparison_section(res: StudyResults) -> list[str]:
         "noise, not by 0."
     )
     L.append("")
+    fed = cmp.rows[0]
+    central = [r for r in cmp.rows if r.name.startswith("Centralised")]
+    if central:
+        L.append(
+            f"- {fed.name}: MAE {fmt(fed.whole['mae'])}; "
+            + "; ".join(
+                f"{r.name}: {fmt(r.whole['mae'])} "
+                f"({'better' if r.whole['mae'] < fed.whole['mae'] else 'worse'} than federated)"
+                for r in central
+            )
+            + "."
+        )
+        L.append("")
     return L
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -30,6 +31,7 @@ def run_study(cfg: StudyConfig) -> Path:
         safety_tradeoff,
     )
     from uavfl.study.training import compare_training, predict, run_sweeps, train_curve
+    from uavfl.study.yardstick import Yardstick
 
     rep = StageProgress()
     t_start = time.monotonic()
@@ -39,13 +41,14 @@ def run_study(cfg: StudyConfig) -> Path:
     with rep.task(f"ground truth {cfg.truth_n}x{cfg.truth_n}, {cfg.truth_draws} draws", 1) as adv:
         truth = truth_grid(scn, n=cfg.truth_n, draws=cfg.truth_draws)
         adv(1)
+    yardstick = Yardstick.from_truth(truth)  # one held-out grid and truth for every run
     figs: dict[str, str] = {}
     figs["fig2a"] = figures.save_layout(cfg.out / "fig2a_layout.png", scn).name
 
     # --- the main federation (Fig. 2b, the comparison table, the planner's model)
     rs_main = run_settings(cfg, cfg.num_uavs, cfg.local_steps, cfg.rounds, cfg.work / "fl-main")
     main_curve, fl_w = train_curve(
-        scn, rs_main, cfg.fl_engine, "main federation", rep, calibrate=True
+        scn, rs_main, cfg.fl_engine, "main federation", rep, yardstick, calibrate=True
     )
     spec = model_spec(scn, rs_main)
     learned = predict(spec, fl_w, truth.points).reshape(truth.outage.shape)
@@ -54,22 +57,20 @@ def run_study(cfg: StudyConfig) -> Path:
     ).name
 
     # --- sweeps (Fig. 3: H, Fig. 4: U)
-    sweeps = run_sweeps(scn, cfg, main_curve, rep)
-    figs["fig3"] = figures.save_curves(
-        cfg.out / "fig3_loss_vs_H.png",
-        {f"H = {h}": c.losses for h, c in sweeps["H"].items()},
-        f"Fig. 3: training loss vs round, U = {cfg.num_uavs}",
-        "training loss (cross-entropy)",
-    ).name
-    figs["fig4"] = figures.save_curves(
-        cfg.out / "fig4_loss_vs_U.png",
-        {f"U = {u}": c.losses for u, c in sweeps["U"].items()},
-        f"Fig. 4: training loss vs round, H = {cfg.local_steps}",
-        "training loss (cross-entropy)",
-    ).name
+    sweeps = run_sweeps(scn, cfg, main_curve, rep, yardstick)
+    for fig, key, name, title in (
+        ("fig3", "H", "fig3_loss_vs_H.png", f"Fig. 3: vs round, U = {cfg.num_uavs}"),
+        ("fig4", "U", "fig4_loss_vs_U.png", f"Fig. 4: vs round, H = {cfg.local_steps}"),
+    ):
+        figs[fig] = figures.save_yardstick_curves(
+            cfg.out / name,
+            {f"{key} = {v}": (c.score.ce, c.score.mae, c.losses) for v, c in sweeps[key].items()},
+            title,
+            yardstick.entropy,
+        ).name
 
     # --- FL vs centralised vs local-only
-    comparison = compare_training(scn, cfg, rs_main, truth, fl_w, cfg.fl_engine, rep)
+    comparison = compare_training(scn, cfg, rs_main, truth, fl_w, main_curve, rep)
 
     # --- planner on the learned model; Fig. 5, then path safety (one rng, in that order)
     with rep.task(f"planner raster {cfg.raster_m:g} m on the learned model", 1) as adv:
@@ -121,6 +122,8 @@ def run_study(cfg: StudyConfig) -> Path:
             figs=figs,
             elapsed_s=time.monotonic() - t_start,
             n_areas=len(mission_areas(scn, cfg.num_uavs)),
+            yardstick_floor=yardstick.entropy,
+            load=", ".join(f"{x:.1f}" for x in os.getloadavg()),
         )
     )
     rep.say(f"report written: {report}")

@@ -113,20 +113,40 @@ def test_report_numbers_are_finite_and_in_range(quick_run: dict[str, Any]) -> No
     losses = table_with(tabs, "Fig. 3")
     assert {r["sweep"] for r in losses} == {"H", "U"}
     assert {r["value"] for r in losses if r["sweep"] == "H"} == {"1", "5", "10", "20"}
-    assert {r["value"] for r in losses if r["sweep"] == "U"} == {"2", "5", "10", "20"}
+    assert {r["value"] for r in losses if r["sweep"] == "U"} == {"2", "5", "10"}
+    m = re.search(r"floor: the truth's own entropy, (\d+\.\d+)", report)
+    assert m, "the yardstick's floor is not stated"
+    floor = float(m.group(1))
+    assert 0.0 < floor < math.log(2) + 1e-9
     for r in losses:
         v = num(r["final loss"])
         assert v is not None and 0.0 < v < 2.0, r
+        # Gibbs: no model's cross-entropy against the truth is below the truth's own entropy
+        ce, mae = num(r["cross-entropy vs truth"]), num(r["MAE vs truth"])
+        assert ce is not None and floor - 1e-4 <= ce < 2.0, r
+        assert mae is not None and 0.0 < mae < 1.0, r
+    for key in ("H", "U"):
+        assert re.search(rf"- Cross-entropy vs truth falls as {key} grows: (yes|only|no)", report)
+        assert re.search(rf"- MAE vs truth falls as {key} grows: (yes|only|no)", report)
 
     cmp_rows = table_with(tabs, "centralised")
     names = [r["model"] for r in cmp_rows]
     assert any(n.startswith("Federated") for n in names)
     assert any(n.startswith("Centralised") for n in names)
-    assert any(n.startswith("Local-only, best") for n in names)
+    assert any(n.startswith("Local-only, best UAV by its own held-out") for n in names)
+    assert any(n.startswith("Local-only, best UAV by the truth (oracle") for n in names)
     assert any(n.startswith("Local-only, mean") for n in names)
+    # quick: U = 4, R = 5, H = 10; the fair baselines at the steps they claim
+    steps = {r["model"]: int(r["gradient steps"]) for r in cmp_rows}
+    assert steps["Centralised, R x H steps"] == 5 * 10
+    assert steps["Centralised, U x R x H steps: equal gradient steps"] == 4 * 5 * 10
+    assert all(v == 4 * 5 * 10 for n, v in steps.items() if n.startswith("Federated"))
+    timed = [r for r in cmp_rows if r["model"].startswith("Centralised, equal wall time")]
+    assert len(timed) == 1 and int(timed[0]["gradient steps"]) >= 5
     for r in cmp_rows:
+        assert num(r["wall s"]) > 0.0  # type: ignore[operator]
         for col, cell in r.items():
-            if col == "model":
+            if col in ("model", "gradient steps", "wall s"):
                 continue
             v = num(cell)
             assert v is not None and 0.0 <= v <= 1.0, (r["model"], col, cell)
