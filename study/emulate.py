@@ -106,7 +106,7 @@ def centralised(
     """All UAVs' data pooled at one place, on the same arrival schedule as the federation.
 
     Per round: H steps on the pool (default), `steps_per_round` steps, or as many steps as fit
-    in `seconds_per_round[r - 1]` of wall time (measuring included), the step count estimated
+    in the wall-time budget `seconds_per_round` (measuring included), the step count estimated
     from the rate measured so far, so the optimizer runs one call per round as the UAVs' does.
     """
     trainer = Trainer()
@@ -126,7 +126,9 @@ def centralised(
         labels = np.concatenate([u.log.labels for u in uavs])
         n = steps_per_round or rs.local_steps
         if seconds_per_round is not None:
-            left = seconds_per_round[r - 1] - (time.monotonic() - t0)
+            # the budget is cumulative: time a round did not use (round 1 has no rate yet)
+            # carries over, so the run's total wall time matches the budget's
+            left = sum(seconds_per_round[:r]) - sum(round_s) - (time.monotonic() - t0)
             n = max(1, int(left / step_s)) if step_s else rs.local_steps
         t1 = time.monotonic()
         w, loss = trainer.train(rc.spec, w, xy, labels, replace(rc.train, local_steps=n), rng)

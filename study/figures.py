@@ -118,6 +118,8 @@ def save_yardstick_curves(
 ) -> Path:
     """Figs. 3/4: per run (label -> cross-entropy vs truth, MAE vs truth, training loss, each
     per round) the common yardstick in the first two panels, the training loss in the third."""
+    from matplotlib.ticker import MaxNLocator
+
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), dpi=110)
     panels = (
         "cross-entropy vs true outage (held-out grid)",
@@ -131,6 +133,7 @@ def save_yardstick_curves(
             ax.axhline(floor, ls="--", c="grey", lw=0.8, label="floor (entropy of truth)")
         ax.set_xlabel("round")
         ax.set_ylabel(ylabel)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title)

@@ -95,6 +95,19 @@ def header_section(res: StudyResults) -> list[str]:
         f"point. Planner raster {cfg.raster_m:g} m; waypoints checked with "
         f"{cfg.waypoint_draws} draws each."
     )
+    L.append("")
+    L.append(
+        f"Fig. 3 sweeps H over {', '.join(map(str, cfg.h_values))} (U = {cfg.num_uavs}); "
+        f"Fig. 4 sweeps U over {', '.join(map(str, cfg.u_values))} (H = {cfg.local_steps})."
+        + (
+            f" The sweeps run R = {cfg.sweep_rounds} rounds, fewer than the main federation's "
+            f"{cfg.rounds}: the U sweep to {max(cfg.u_values)} is {sum(cfg.u_values)} UAVs "
+            "trained one after another in this process, and the run had to fit the time it "
+            "was given on this shared machine."
+            if cfg.sweep_rounds < cfg.rounds
+            else ""
+        )
+    )
     if cfg.quick:
         L.append("")
         L.append(
