@@ -23,16 +23,10 @@ import time
 from pathlib import Path
 
 from uavfl.common.errors import UavflError
-from uavfl.study.safety import (
-    CONFIDENCES,
-    DEFAULT_CONFIDENCE,
-    MARGIN_GRID,
-    SLACK,
-    SLACK_PAIR_M,
-    Tradeoff,
-    TradeoffRow,
-    verdicts,
-)
+from uavfl.study.methods import CONFIDENCES, DEFAULT_CONFIDENCE, MARGIN_GRID
+from uavfl.study.pairs import SLACK, SLACK_PAIR_M
+from uavfl.study.safety import Tradeoff
+from uavfl.study.verdicts import TradeoffRow, tradeoff_cells, verdicts
 
 
 def pct(x: float) -> str:
@@ -61,22 +55,7 @@ HEADER = (
 
 
 def row_cells(r: TradeoffRow) -> list[str]:
-    fails = ", ".join(f"{k}: {v}" for k, v in sorted(r.failures.items())) or "-"
-    return [
-        r.method.label,
-        str(r.pairs),
-        pct(r.planned_frac),
-        str(r.waypoints),
-        pct(r.frac_over[0]),
-        pct(r.frac_over[1]),
-        pct(r.frac_over[2]),
-        pct(r.paths_over_002),
-        num(r.length_ratio),
-        num(r.expected_outage_s, 1),
-        num(r.true_outage_s, 1),
-        num(r.planning_ms, 0),
-        fails,
-    ]
+    return tradeoff_cells(r, pct, num, planned_share=True, planning_ms=True)
 
 
 def table(rows: list[list[str]]) -> str:
@@ -168,7 +147,8 @@ def main() -> int:
 def run(args: argparse.Namespace) -> int:
     from uavfl.common.truth import truth_grid
     from uavfl.study import emulate
-    from uavfl.study.safety import build_planner_set, safety_tradeoff
+    from uavfl.study.methods import build_planner_set
+    from uavfl.study.safety import safety_tradeoff
 
     if args.pairs < 1 or not all(0.05 < p < 1 for p in args.p0):
         raise ValueError("--pairs >= 1 and every --p0 in (0.05, 1)")

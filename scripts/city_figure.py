@@ -78,7 +78,7 @@ def main() -> int:
     from uavfl.common.truth import truth_grid
     from uavfl.planner.model_store import resolve_target
     from uavfl.study.figures import save_truth_vs_learned_with_path
-    from uavfl.study.safety import build_planner
+    from uavfl.study.methods import build_planner
 
     if args.train is not None:
         cmd = [sys.executable, "-m", "uavfl", "train", *TRAIN, "--out", str(args.train)]

@@ -13,17 +13,11 @@ import numpy as np
 
 from uavfl.common.scenario import Scenario
 from uavfl.study.config import StudyConfig
-from uavfl.study.safety import (
-    DEFAULT_CONFIDENCE,
-    SLACK,
-    SLACK_PAIR_M,
-    Fig5Path,
-    SafetyRow,
-    SafetyStudy,
-    Tradeoff,
-    verdicts,
-)
+from uavfl.study.methods import DEFAULT_CONFIDENCE
+from uavfl.study.pairs import SLACK, SLACK_PAIR_M
+from uavfl.study.safety import Fig5Path, SafetyRow, SafetyStudy, Tradeoff
 from uavfl.study.training import ERR_KEYS, Comparison, Curve
+from uavfl.study.verdicts import tradeoff_cells, verdicts
 
 SAFETY_HEADER = [
     "P0",
@@ -440,26 +434,10 @@ def tradeoff_section(res: StudyResults) -> list[str]:
         "both ways."
     )
     L.append("")
-    rows = []
-    for r in t.rows:
-        fails = ", ".join(f"{k}: {v}" for k, v in sorted(r.failures.items())) or "-"
-        rows.append(
-            [
-                f"{r.p0:g}",
-                r.method.label,
-                str(r.pairs),
-                str(r.planned),
-                str(r.waypoints),
-                fmt(r.frac_over[0]),
-                fmt(r.frac_over[1]),
-                fmt(r.frac_over[2]),
-                fmt(r.paths_over_002),
-                fmt(r.length_ratio, 3),
-                fmt(r.expected_outage_s, 1),
-                fmt(r.true_outage_s, 1),
-                fails,
-            ]
-        )
+    rows = [
+        [f"{r.p0:g}", *tradeoff_cells(r, fmt, fmt, planned_share=False, planning_ms=False)]
+        for r in t.rows
+    ]
     L += [md_table(TRADEOFF_HEADER, rows), ""]
     if "tradeoff" in res.figs:
         L += [f"![Safety trade-off]({res.figs['tradeoff']})", ""]

@@ -1,23 +1,31 @@
-"""Path safety: truth-feasible pairs, plan on the learned map, check every waypoint in truth."""
+"""Path safety: plan truth-feasible pairs on the learned map, check every waypoint in truth;
+the safety study (margins) and the trade-off (no margin, best fixed margin, calibrated bound)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from uavfl.common.calibration import Calibration
-from uavfl.common.model import ModelSpec
 from uavfl.common.scenario import Scenario
 from uavfl.common.truth import TruthGrid
 from uavfl.planner.core import Planner
 from uavfl.study.config import StudyConfig
+from uavfl.study.methods import (
+    CONFIDENCES,
+    MARGIN_GRID,
+    Method,
+    PlannerSet,
+    bound_method,
+    fixed_margin,
+    no_margin,
+)
+from uavfl.study.pairs import Point, slack_pairs, truth_pairs
 from uavfl.study.progress import StageProgress
+from uavfl.study.verdicts import Check, TradeoffRow, meets_safety, tradeoff_row
 
-Point = tuple[float, float]
-Weights = dict[str, np.ndarray]
 FIG5_P0S = (0.4, 0.05, 0.30)
 
 
@@ -73,54 +81,6 @@ class SafetyStudy:
     safety: list[SafetyRow]
     margin_rows: list[SafetyRow]
     pair_counts: dict[float, int]
-
-
-def truth_components(truth: TruthGrid, p0: float) -> tuple[np.ndarray, int]:
-    """Connected regions of the TRUE map at p0 (4-neighbour cells of the truth grid)."""
-    from scipy import ndimage
-
-    lab, k = ndimage.label(truth.outage <= p0)
-    return lab, int(k)
-
-
-def truth_pairs(
-    truth: TruthGrid, p0: float, n: int, rng: np.random.Generator, min_dist: float
-) -> list[tuple[Point, Point]]:
-    """n random start/goal pairs feasible in truth: two cells of one connected region.
-
-    A region is chosen with probability proportional to its size squared (the law of a
-    uniformly random pair of connected cells); pairs closer than min_dist are redrawn.
-    """
-    lab, k = truth_components(truth, p0)
-    if k == 0:
-        return []
-    flat = lab.ravel()
-    sizes = np.bincount(flat, minlength=k + 1)[1:].astype(np.float64)
-    cells = [np.flatnonzero(flat == c + 1) for c in range(k)]
-    prob = sizes**2 / np.sum(sizes**2)
-    nx = truth.xs.size
-    out: list[tuple[Point, Point]] = []
-    for _ in range(200 * n):  # bounded: small regions may never give a far enough pair
-        if len(out) >= n:
-            break
-        c = int(rng.choice(k, p=prob))
-        a, b = rng.choice(cells[c], size=2)
-        pa = (float(truth.xs[a % nx]), float(truth.ys[a // nx]))
-        pb = (float(truth.xs[b % nx]), float(truth.ys[b // nx]))
-        if math.dist(pa, pb) >= min_dist:
-            out.append((pa, pb))
-    return out
-
-
-def build_planner(spec: ModelSpec, weights: Weights, scn: Scenario, raster_m: float) -> Planner:
-    """A planner over the learned model's outage map, rastered at raster_m."""
-    from uavfl.common.model import build_model, set_weights
-    from uavfl.planner.outage_map import build_map, model_outage_fn
-
-    model = build_model(spec)
-    set_weights(model, weights)
-    omap = build_map(model_outage_fn(model), scn.width_m, scn.length_m, raster_m)
-    return Planner(omap, scn.step_m)
 
 
 def plan_and_check(
@@ -287,69 +247,7 @@ def safety_study(
 
 # --- the safety trade-off (issue 12): pairs feasible in truth with slack, several methods ----
 
-SLACK = 0.05  # pairs: both ends and a connecting region at true outage <= P0 - SLACK
-SLACK_PAIR_M = 2000.0  # least start-goal distance, where the region allows it
-CONFIDENCES = (0.9, 0.95, 0.99)
-DEFAULT_CONFIDENCE = 0.95
-MARGIN_GRID = (0.01, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15)
-# The issue's targets, judged at DEFAULT_CONFIDENCE.
-TARGET_WITHIN_002 = 0.99  # waypoints with true outage <= P0 + 0.02
-TARGET_WITHIN_P0 = 0.95  # waypoints with true outage <= P0
-TARGET_PLANNED = 0.95  # pairs planned
-TARGET_LENGTH = 1.03  # median length / margin-free path on the same model
 REFINE_FACTOR = 8  # a waypoint near a threshold is re-drawn with this many times the draws
-
-
-def slack_pairs(
-    truth: TruthGrid,
-    p0: float,
-    n: int,
-    rng: np.random.Generator,
-    slack: float = SLACK,
-    min_dist: float = SLACK_PAIR_M,
-) -> list[tuple[Point, Point]]:
-    """n pairs feasible in truth with slack: two cells of one connected region of the TRUE map
-    at p0 - slack (so both ends too are at true outage <= p0 - slack), >= min_dist apart, or,
-    in a region whose diameter (largest distance between two of its cells) is below min_dist,
-    at least half its diameter apart.
-
-    A region is drawn with probability proportional to its size squared (the law of a uniformly
-    random connected pair of cells); then a start uniformly among its cells that have a cell far
-    enough, and a goal uniformly among the cells far enough from that start. O(cells x hull).
-    """
-    from scipy.spatial import ConvexHull, QhullError
-
-    lab, k = truth_components(truth, p0 - slack)
-    if k == 0 or n <= 0:
-        return []
-    flat = lab.ravel()
-    nx = truth.xs.size
-    sizes = np.bincount(flat, minlength=k + 1)[1:].astype(np.float64)
-    prob = sizes**2 / np.sum(sizes**2)
-    cells = [np.flatnonzero(flat == c + 1) for c in range(k)]
-    xy = np.column_stack(
-        [truth.xs[np.arange(flat.size) % nx], truth.ys[np.arange(flat.size) // nx]]
-    )
-    # per region: its cells' positions, each cell's farthest distance within it, the need
-    prep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
-    out: list[tuple[Point, Point]] = []
-    for c in rng.choice(k, size=n, p=prob):
-        c = int(c)
-        if c not in prep:
-            pts = xy[cells[c]]
-            try:  # the farthest cell from any point is a vertex of the convex hull
-                ext = pts[ConvexHull(pts).vertices] if len(pts) >= 3 else pts
-            except QhullError:  # collinear cells
-                ext = pts
-            far = np.max(np.hypot(*(pts[:, None, :] - ext[None, :, :]).transpose(2, 0, 1)), axis=1)
-            diameter = float(far.max())
-            prep[c] = (pts, far, min_dist if diameter >= min_dist else 0.5 * diameter)
-        pts, far, need = prep[c]
-        a = pts[rng.choice(np.flatnonzero(far >= need))]
-        d = np.hypot(*(pts - a).T)
-        b = pts[rng.choice(np.flatnonzero(d >= need))]
-        out.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
-    return out
 
 
 def true_outage(
@@ -371,74 +269,6 @@ def true_outage(
         est = est.copy()
         est[near] = (est[near] * draws + est2 * more) / (draws + more)
     return est
-
-
-@dataclass(frozen=True)
-class Method:
-    """How a path is planned: on the mean at P0 - margin, or on the bound at a confidence."""
-
-    label: str
-    margin: float = 0.0
-    confidence: float | None = None  # None: the mean map (the paper's planner)
-
-
-def no_margin() -> Method:
-    return Method("no margin (paper)")
-
-
-def fixed_margin(m: float, how: str = "") -> Method:
-    return Method(f"fixed margin {m:g}{how}", margin=m)
-
-
-def bound_method(c: float) -> Method:
-    return Method(f"bound c = {c:g}", confidence=c)
-
-
-@dataclass
-class PlannerSet:
-    """The mean-map planner and, built on first use, one planner per confidence on its bound."""
-
-    mean: Planner
-    calibration: Calibration | None
-    step_m: float
-    _bounds: dict[float, Planner] = field(default_factory=dict)
-
-    def for_method(self, m: Method) -> Planner:
-        if m.confidence is None:
-            return self.mean
-        if self.calibration is None:
-            raise ValueError("a bound method needs a calibration")
-        from uavfl.planner.bound import bound_map
-
-        hit = self._bounds.get(m.confidence)
-        if hit is None:
-            hit = Planner(bound_map(self.mean.omap, self.calibration, m.confidence), self.step_m)
-            self._bounds[m.confidence] = hit
-        return hit
-
-
-def build_planner_set(
-    spec: ModelSpec, weights: Weights, scn: Scenario, raster_m: float, cal: Calibration | None
-) -> PlannerSet:
-    """The planners of one model: mean map rastered at raster_m, bounds from `cal`."""
-    return PlannerSet(build_planner(spec, weights, scn, raster_m), cal, scn.step_m)
-
-
-@dataclass
-class Check:
-    """One pair planned by one method, judged in truth: TRUE and predicted outage per waypoint."""
-
-    start: Point
-    goal: Point
-    failure: str
-    length_m: float = math.nan
-    true: np.ndarray | None = None
-    pred: np.ndarray | None = None
-    planning_ms: float = math.nan
-
-    @property
-    def planned(self) -> bool:
-        return self.true is not None
 
 
 def check_pair(
@@ -464,104 +294,6 @@ def check_pair(
     true = true_outage(scn, res.waypoints, p0, draws, np.random.default_rng([seed, 0x7E57]))
     pred = np.asarray(ps.mean.omap.exact(res.waypoints))
     return Check(a, b, "", res.length_m, true, pred, res.planning_ms)
-
-
-@dataclass
-class TradeoffRow:
-    """One method at one P0, over the same pairs as every other method of that P0."""
-
-    p0: float
-    method: Method
-    pairs: int
-    planned: int
-    failures: dict[str, int]
-    waypoints: int
-    frac_over: tuple[float, float, float]  # waypoints with TRUE outage > P0, P0 + .02, P0 + .05
-    paths_over_002: float  # planned paths with a waypoint > P0 + 0.02
-    length_ratio: float  # median over pairs planned by both: length / no-margin length
-    common: int  # pairs planned by both this method and no margin
-    expected_outage_s: float  # median per path: sum of predicted outage x delta
-    true_outage_s: float  # the same with the TRUE outage
-    planning_ms: float  # median
-
-    @property
-    def planned_frac(self) -> float:
-        return self.planned / self.pairs if self.pairs else math.nan
-
-
-def tradeoff_row(
-    p0: float, method: Method, checks: list[Check], base: list[Check], delta_s: float
-) -> TradeoffRow:
-    """Summarise one method's checks; `base` is the no-margin checks of the same pairs."""
-    ok = [c for c in checks if c.planned]
-    fails: dict[str, int] = {}
-    for c in checks:
-        if c.failure:
-            fails[c.failure] = fails.get(c.failure, 0) + 1
-    nan3 = (math.nan, math.nan, math.nan)
-    if ok:
-        allw = np.concatenate([c.true for c in ok])  # type: ignore[misc]
-        frac = tuple(float(np.mean(allw > p0 + d)) for d in (0.0, 0.02, 0.05))
-        over = float(np.mean([np.any(c.true > p0 + 0.02) for c in ok]))  # type: ignore[operator]
-        exp_s = float(np.median([np.sum(c.pred) * delta_s for c in ok]))  # type: ignore[arg-type]
-        true_s = float(np.median([np.sum(c.true) * delta_s for c in ok]))  # type: ignore[arg-type]
-        ms = float(np.median([c.planning_ms for c in ok]))
-    else:
-        allw, frac, over, exp_s, true_s, ms = (
-            np.empty(0),
-            nan3,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-        )
-    both = [(c, b) for c, b in zip(checks, base, strict=True) if c.planned and b.planned]
-    ratio = float(np.median([c.length_m / b.length_m for c, b in both])) if both else math.nan
-    return TradeoffRow(
-        p0,
-        method,
-        len(checks),
-        len(ok),
-        fails,
-        int(allw.size),
-        frac,  # type: ignore[arg-type]
-        over,
-        ratio,
-        len(both),
-        exp_s,
-        true_s,
-        ms,
-    )
-
-
-def meets_safety(row: TradeoffRow) -> bool:
-    """The issue's two waypoint targets (on what was planned)."""
-    f0, f2, _ = row.frac_over
-    return row.planned > 0 and (1 - f2) >= TARGET_WITHIN_002 and (1 - f0) >= TARGET_WITHIN_P0
-
-
-def verdicts(row: TradeoffRow) -> dict[str, tuple[bool, str]]:
-    """PASS/FAIL per target of the issue for one row, with the measured value."""
-    f0, f2, _ = row.frac_over
-    w2, w0 = 1 - f2, 1 - f0
-    return {
-        f"waypoints <= P0+0.02 >= {TARGET_WITHIN_002:.0%}": (
-            math.isfinite(w2) and w2 >= TARGET_WITHIN_002,
-            f"{w2:.2%}" if math.isfinite(w2) else "n/a",
-        ),
-        f"waypoints <= P0 >= {TARGET_WITHIN_P0:.0%}": (
-            math.isfinite(w0) and w0 >= TARGET_WITHIN_P0,
-            f"{w0:.2%}" if math.isfinite(w0) else "n/a",
-        ),
-        f"pairs planned >= {TARGET_PLANNED:.0%}": (
-            row.planned_frac >= TARGET_PLANNED,
-            f"{row.planned}/{row.pairs} = {row.planned_frac:.0%}",
-        ),
-        f"median length <= {TARGET_LENGTH:g} x margin-free": (
-            math.isfinite(row.length_ratio) and row.length_ratio <= TARGET_LENGTH,
-            f"{row.length_ratio:.3f}" if math.isfinite(row.length_ratio) else "n/a",
-        ),
-    }
 
 
 @dataclass

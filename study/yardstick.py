@@ -33,10 +33,12 @@ class Yardstick:
 
     def score(self, spec: ModelSpec, weights: Weights) -> tuple[float, float]:
         """(cross-entropy against the true outage probability, MAE vs the truth)."""
+        from uavfl.common.model import build_model, predict_outage, set_weights
         from uavfl.common.truth import map_errors
-        from uavfl.study.training import predict
 
-        e = map_errors(predict(spec, weights, self.points), self.outage)
+        model = build_model(spec)
+        set_weights(model, weights)
+        e = map_errors(predict_outage(model, self.points), self.outage)
         return e["cross_entropy"], e["mae"]
 
 

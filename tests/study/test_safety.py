@@ -19,14 +19,9 @@ from uavfl.common.truth import truth_grid
 from uavfl.planner.core import Planner
 from uavfl.planner.outage_map import build_map
 from uavfl.study import emulate
-from uavfl.study.safety import (
-    CONFIDENCES,
-    SLACK,
-    PlannerSet,
-    safety_tradeoff,
-    slack_pairs,
-    truth_components,
-)
+from uavfl.study.methods import CONFIDENCES, PlannerSet
+from uavfl.study.pairs import SLACK, slack_pairs, truth_components
+from uavfl.study.safety import safety_tradeoff
 
 REPO = Path(__file__).resolve().parents[2]
 BIAS = 0.1  # the test model is this much too optimistic everywhere (more than the slack)
