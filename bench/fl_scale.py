@@ -61,6 +61,26 @@ def sample(
     return now
 
 
+def round_one(row: dict, t0_unix: float) -> None:
+    """Where round 1's seconds go: the ServerApp's push, each UAV's ClientApp call, the replies."""
+    pushed = row["pushed_at"] - t0_unix
+    tl = row.get("clientapp_timeline_s") or []
+    arrivals = row.get("reply_arrivals_s") or []
+
+    def span(i: int) -> str:
+        xs = [t[i] for t in tl]
+        return f"{min(xs):6.1f} .. {max(xs):6.1f} s" if xs else "-"
+
+    print(f"\nround 1 breakdown (seconds after the start; the ServerApp pushed at {pushed:.1f} s):")
+    print(f"  pushed -> ClientApp imported (first task):  {span(0)}")
+    print(f"  pushed -> train called in the ClientApp:    {span(1)}")
+    print(f"  pushed -> train done (UAV worker replied):  {span(2)}")
+    if arrivals:
+        print(f"  pushed -> replies at the ServerApp:         {min(arrivals):6.1f} .. "
+              f"{max(arrivals):6.1f} s")  # fmt: skip
+    print(f"  round 1 total (prepare + clients + aggregate + evaluate): {row['round_s']:.1f} s")
+
+
 def main() -> None:
     from uavfl.common.processes import descendants
     from uavfl.common.runconfig import RunSettings
@@ -72,6 +92,7 @@ def main() -> None:
     ap.add_argument("--engine", default="deployment", choices=("deployment", "simulation"))
     ap.add_argument("--fraction-train", type=float, default=1.0)
     ap.add_argument("--local-steps", type=int, default=10)
+    ap.add_argument("--keep", type=Path, default=None, help="run in this folder and keep it")
     args = ap.parse_args()
     cpu: dict[int, float] = {}
     pss: dict[int, int] = {}
@@ -86,8 +107,10 @@ def main() -> None:
             peak[0] = max(peak[0], sample(descendants(os.getpid()), cpu, pss, kinds))
 
     t0 = time.monotonic()
+    t0_unix = time.time()
     threading.Thread(target=sampler, daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp:
+        run_dir = args.keep or Path(tmp) / "run"
         rs = RunSettings(
             num_uavs=args.uavs,
             num_server_rounds=args.rounds,
@@ -96,7 +119,7 @@ def main() -> None:
             local_steps=args.local_steps,
             node_wait_timeout=600.0,
             round_timeout=600.0,
-            out_dir=str(Path(tmp) / "run"),
+            out_dir=str(run_dir),
         )
         res = train_local(
             rs,
@@ -126,6 +149,7 @@ def main() -> None:
             f"| {k:<28} | {len(ps):4d} | {sum(cpu.get(p, 0) for p in ps):7.1f} | "
             f"{sum(pss.get(p, 0) for p in ps) / 1024:18.0f} |"
         )
+    round_one(res.rows[0], t0_unix)
     per_round = [r["round_s"] for r in res.rows]
     print(
         f"seconds per round: median {statistics.median(per_round):.2f} (each: "

@@ -16,6 +16,9 @@ from uavfl.common.options import Option, add_config_flag, add_options, build, co
 
 LR_SCHEDULES = ("constant", "cosine")
 OPTIMIZERS = ("sgd", "momentum", "adam")
+# The ServerApp's aggregation: Flower's FedAvg, or its server-side optimisers on FedAvg's
+# m_u-weighted mean (flwr.serverapp.strategy.FedAdam / FedYogi, server learning rate server-lr).
+STRATEGIES = ("fedavg", "fedadam", "fedyogi")
 
 
 def app_config_defaults() -> dict[str, Any]:
@@ -68,6 +71,8 @@ class RunSettings:
     lr_final: float = _D["lr-final"]
     optimizer: str = _D["optimizer"]
     momentum: float = _D["momentum"]
+    strategy: str = _D["strategy"]
+    server_lr: float = _D["server-lr"]
     encoding: str = _D["encoding"]
     fourier_features: int = _D["fourier-features"]
     fourier_scale: float = _D["fourier-scale"]
@@ -99,6 +104,8 @@ class RunSettings:
         need(self.lr_schedule in LR_SCHEDULES, f"lr-schedule must be one of {LR_SCHEDULES}")
         need(self.lr_final > 0, "lr-final must be > 0")
         need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}")
+        need(self.strategy in STRATEGIES, f"strategy must be one of {STRATEGIES}")
+        need(math.isfinite(self.server_lr) and self.server_lr > 0, "server-lr must be > 0")
         need(self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}")
         need(self.measurements_per_round >= 1, "measurements-per-round must be >= 1")
         need(self.save_every >= 1, "save-every must be >= 1")
@@ -223,6 +230,14 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("lr-final", "--lr-final", "last-round learning rate of the cosine schedule", "LR"),
     Option("optimizer", "--optimizer", "sgd (the paper's) | momentum | adam", "NAME"),
     Option("momentum", "--momentum", "momentum of the momentum optimizer", "BETA"),
+    Option(
+        "strategy",
+        "--strategy",
+        "server aggregation: fedavg (the paper's) | fedadam | fedyogi (Flower's, on FedAvg's "
+        "m_u-weighted mean)",
+        "NAME",
+    ),
+    Option("server-lr", "--server-lr", "server learning rate of fedadam / fedyogi", "ETA"),
     Option("encoding", "--encoding", "input encoding: none (the paper's) | fourier", "NAME"),
     Option("fourier-features", "--fourier-features", "number of Fourier frequencies", "N"),
     Option("fourier-scale", "--fourier-scale", "std of the Fourier frequencies (per area/2)", "S"),

@@ -1,11 +1,11 @@
-"""The GBS side as a Flower ServerApp: FedAvg weighted by m_u / M, one model file per round.
+"""The GBS side as a Flower ServerApp: FedAvg (m_u / M) or FedAdam/FedYogi, a model file a round.
 
 The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled
 every 50-500 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s
 between pulls; aggregation is Flower's own FedAvg.aggregate_train (weighted by the
-"num-examples" metric). Weights travel as one flat vector (common/packing.py). After each
-aggregation an evaluate step on the UAVs' held-out measurements gives the round's model its
-calibrated bound (server/calibrate.py).
+"num-examples" metric; FedAdam / FedYogi step from that mean, see `make_strategy`). Weights
+travel as one flat vector (common/packing.py). After each aggregation an evaluate step on the
+UAVs' held-out measurements gives the round's model its calibrated bound (server/calibrate.py).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any, cast
 import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType
 from flwr.serverapp import Grid, ServerApp
-from flwr.serverapp.strategy import FedAvg
+from flwr.serverapp.strategy import FedAdam, FedAvg, FedYogi
 
 from uavfl.common.calibration import AnchorGrid
 from uavfl.common.errors import ModelFileError, RoundFailed
@@ -61,6 +61,27 @@ def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> lis
                 f"need at least {minimum}"
             )
         time.sleep(0.2)
+
+
+def make_strategy(rs: RunSettings) -> FedAvg:
+    """Flower's FedAvg, or its FedAdam / FedYogi (run-config `strategy`, `server-lr`).
+
+    Each samples the round's UAVs (fraction-train of the connected nodes, at least min-uavs)
+    and takes the mean of their updates weighted by m_u over the sampled UAVs; FedAdam and
+    FedYogi then step from the round's global model along that mean's difference with Adam /
+    Yogi moments (Reddi et al. 2021, Flower's defaults for beta_1, beta_2 and tau). Their
+    moments live in this process: a resumed run starts them afresh.
+    """
+    sampling = {
+        "fraction_train": rs.fraction_train,
+        "min_train_nodes": rs.min_uavs,
+        "min_available_nodes": rs.min_uavs,
+    }
+    if rs.strategy == "fedadam":
+        return FedAdam(**sampling, eta=rs.server_lr, eta_l=rs.learning_rate)
+    if rs.strategy == "fedyogi":
+        return FedYogi(**sampling, eta=rs.server_lr, eta_l=rs.learning_rate)
+    return FedAvg(**sampling)
 
 
 @dataclass
@@ -191,13 +212,7 @@ def main(grid: Grid, context: Context) -> None:
             return  # nothing left to do: the folder holds the whole run
     evaluator = Evaluator(scn, rs.eval_grid, rs.eval_draws)
     anchors = AnchorGrid(scn.width_m, scn.length_m, rs.calibration_cell)
-    # Flower's own FedAvg: it samples the round's UAVs (fraction-train of the connected nodes,
-    # at least min-uavs) and aggregates their updates weighted by m_u over the sampled UAVs.
-    strategy = FedAvg(
-        fraction_train=rs.fraction_train,
-        min_train_nodes=rs.min_uavs,
-        min_available_nodes=rs.min_uavs,
-    )
+    strategy = make_strategy(rs)
     known: dict[int, int] = {}  # node id -> uav id, learnt from replies
     suspects: set[int] = set()  # nodes that did not answer the last round
     t_start = time.monotonic()

@@ -8,7 +8,7 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -88,8 +88,18 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 
 
 @contextlib.contextmanager
-def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) -> Iterator[str]:
-    """Run `uavfl serve` for a training folder on a free 127.0.0.1 port; stop it by PID."""
+def planning_service(
+    model_dir: Path,
+    log_path: Path,
+    timeout: float = 120.0,
+    meanwhile: Callable[[], None] | None = None,
+) -> Iterator[str]:
+    """Run `uavfl serve` for a model path on a free 127.0.0.1 port; stop it by PID.
+
+    `meanwhile` runs once the service process is started and before it must be healthy (the
+    timeout counts from its end): the service compiles its kernels while it waits for a model
+    at `model_dir`, so `meanwhile` can be the training that writes it.
+    """
     import httpx
 
     from uavfl.server.launcher import free_port
@@ -114,6 +124,8 @@ def planning_service(model_dir: Path, log_path: Path, timeout: float = 120.0) ->
             stderr=subprocess.STDOUT,
         )
         try:
+            if meanwhile is not None:
+                meanwhile()
             deadline = time.monotonic() + timeout
             while True:
                 if proc.poll() is not None:
@@ -144,12 +156,13 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from uavfl.common.errors import ConfigError, PlanFailure, UavflError
+    from uavfl.common.files import atomic_write_bytes
     from uavfl.common.model import predict_outage
     from uavfl.common.modelfile import load_model
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
     from uavfl.planner.remote import plan_table, request_plan
-    from uavfl.server.launcher import train_local
+    from uavfl.server.launcher import TrainResult, train_local
     from uavfl.server.progress import RoundProgress
     from uavfl.study.figures import save_map_with_path
 
@@ -166,12 +179,24 @@ def run(args: argparse.Namespace) -> int:
             f"demo: {rs.num_uavs} UAVs, {rs.num_server_rounds} rounds, "
             f"H = {rs.local_steps}, output {out}"
         )
-        res = train_local(rs, engine=args.engine, on_round=progress.round, on_event=progress.event)
-        last = res.rows[-1]
-        progress.event(
-            f"trained: MAE vs ground truth {last['mae']:.4f} after "
-            f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
-        )
+        # The service waits for a file that appears only once training is over (one model,
+        # one raster), and meanwhile compiles its kernels alongside the training.
+        served = out / "demo_model.safetensors"
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        trained: list[TrainResult] = []
+
+        def train() -> None:
+            res = train_local(
+                rs, engine=args.engine, on_round=progress.round, on_event=progress.event
+            )
+            last = res.rows[-1]
+            progress.event(
+                f"trained: MAE vs ground truth {last['mae']:.4f} after "
+                f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
+            )
+            atomic_write_bytes(served, (out / "global_model.safetensors").read_bytes())
+            trained.append(res)
+
         body = {
             "start": list(args.start),
             "goal": list(args.goal),
@@ -182,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
         refusal: PlanFailure | None = None
         unsure: PlanFailure | None = None  # refused on the bound only, planned without it
         try:
-            with planning_service(out, out / "logs" / "planner.log") as url:
+            with planning_service(served, out / "logs" / "planner.log", meanwhile=train) as url:
                 progress.event(f"planning API up at {url} (docs: {url}/docs)")
                 try:
                     plan = request_plan(url, body)
@@ -195,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
                         except PlanFailure as again:
                             refusal = again
         except (RuntimeError, httpx.HTTPError) as err:
+            if not trained:  # the training failed (its own error), not the service
+                raise
             raise UavflError(f"the planning service failed: {err}") from None
         progress.event("planning API stopped")
     console = progress.console
