@@ -23,12 +23,26 @@ DEFAULT_START = (1000.0, 3400.0)
 DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
 
-# Rounds that give a usable map (MAE vs truth ~0.03) in a few minutes here.
+# Few rounds, each worth more: a round's wall time is mostly Flower's waits, so H = 50 local
+# steps and 2,000 new measurements per UAV cost little more than H = 10 and 500; Flower's
+# FedAdam (server lr 0.05) on FedAvg's m_u-weighted mean. In-process, same seeds (MAE vs the
+# 40 x 40 truth after 12 rounds): FedAvg 0.0485, FedAdam 0.0393 (0.003: 0.127), FedYogi 0.01
+# 0.0648; FedAvg at client lr 0.01: 0.0661. The former default (FedAvg, H = 10, 500, R = 40):
+# 0.0799 after 12 rounds, 0.0325 after 40.
 DEMO_SETTINGS = RunSettings(
-    num_uavs=10, num_server_rounds=40, local_steps=10, measurements_per_round=500
+    num_uavs=10,
+    num_server_rounds=20,
+    local_steps=50,
+    measurements_per_round=2000,
+    strategy="fedadam",
+    server_lr=0.05,
 )
 PAPER_SETTINGS = RunSettings(
-    num_uavs=10, num_server_rounds=200, local_steps=10, measurements_per_round=500
+    num_uavs=10,
+    num_server_rounds=200,
+    local_steps=10,
+    measurements_per_round=500,
+    strategy="fedavg",
 )
 
 
@@ -44,7 +58,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     p.add_argument(
         "--paper",
         action="store_true",
-        help="the paper's full configuration (U=10, R=200, H=10, batch 500)",
+        help="the paper's full configuration (U=10, R=200, H=10, batch 500, FedAvg)",
     )
     p.add_argument(
         "--engine",
