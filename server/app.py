@@ -72,16 +72,24 @@ def make_strategy(rs: RunSettings) -> FedAvg:
     Yogi moments (Reddi et al. 2021, Flower's defaults for beta_1, beta_2 and tau). Their
     moments live in this process: a resumed run starts them afresh.
     """
-    sampling = {
-        "fraction_train": rs.fraction_train,
-        "min_train_nodes": rs.min_uavs,
-        "min_available_nodes": rs.min_uavs,
-    }
+    frac, least = rs.fraction_train, rs.min_uavs
     if rs.strategy == "fedadam":
-        return FedAdam(**sampling, eta=rs.server_lr, eta_l=rs.learning_rate)
+        return FedAdam(
+            fraction_train=frac,
+            min_train_nodes=least,
+            min_available_nodes=least,
+            eta=rs.server_lr,
+            eta_l=rs.learning_rate,
+        )
     if rs.strategy == "fedyogi":
-        return FedYogi(**sampling, eta=rs.server_lr, eta_l=rs.learning_rate)
-    return FedAvg(**sampling)
+        return FedYogi(
+            fraction_train=frac,
+            min_train_nodes=least,
+            min_available_nodes=least,
+            eta=rs.server_lr,
+            eta_l=rs.learning_rate,
+        )
+    return FedAvg(fraction_train=frac, min_train_nodes=least, min_available_nodes=least)
 
 
 @dataclass
