@@ -105,7 +105,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 def planning_service(
     model_dir: Path,
     log_path: Path,
-    timeout: float = 120.0,
+    timeout: float = 300.0,  # the final model's raster: 63 s at load ~20, >120 s once
     meanwhile: Callable[[], None] | None = None,
 ) -> Iterator[str]:
     """Run `uavfl serve` for a model path on a free 127.0.0.1 port; stop it by PID.
