@@ -28,7 +28,8 @@ DEFAULT_P0 = 0.4
 # FedAdam (server lr 0.05) on FedAvg's m_u-weighted mean. In-process, same seeds (MAE vs the
 # 40 x 40 truth after 12 rounds): FedAvg 0.0485, FedAdam 0.0393 (0.003: 0.127), FedYogi 0.01
 # 0.0648; FedAvg at client lr 0.01: 0.0661. The former default (FedAvg, H = 10, 500, R = 40):
-# 0.0799 after 12 rounds, 0.0325 after 40.
+# 0.0799 after 12 rounds, 0.0325 after 40. After 20 rounds (H = 50, 2,000): FedAvg 0.0361,
+# FedAdam 0.02 0.0352, FedAdam 0.05 0.0368 (the deployment-engine demo; 0.09 already at round 3).
 DEMO_SETTINGS = RunSettings(
     num_uavs=10,
     num_server_rounds=20,
