@@ -16,6 +16,17 @@ from uavfl.common.options import Option, add_config_flag, add_options, build, co
 
 LR_SCHEDULES = ("constant", "cosine")
 OPTIMIZERS = ("sgd", "momentum", "adam")
+# The ServerApp's aggregation: Flower's FedAvg, or its server-side optimisers on FedAvg's
+# m_u-weighted mean (flwr.serverapp.strategy.FedAdam / FedYogi, server learning rate server-lr).
+STRATEGIES = ("fedavg", "fedadam", "fedyogi")
+
+
+def ray_address_ok(address: str) -> bool:
+    """'' (a Ray instance of the run's own), 'auto' (Ray's own lookup) or HOST:PORT."""
+    if address in ("", "auto"):
+        return True
+    host, sep, port = address.rpartition(":")
+    return bool(sep and host and "/" not in host and port.isdigit() and 0 < int(port) < 65536)
 
 
 def app_config_defaults() -> dict[str, Any]:
@@ -30,6 +41,9 @@ def app_config_defaults() -> dict[str, Any]:
 
 
 _D = app_config_defaults()
+
+# Keys that say where a run writes or computes, not what it computes: `--resume` may change them.
+PLACEMENT_KEYS = ("out-dir", "ray-address")
 
 
 @dataclass(frozen=True)
@@ -68,6 +82,8 @@ class RunSettings:
     lr_final: float = _D["lr-final"]
     optimizer: str = _D["optimizer"]
     momentum: float = _D["momentum"]
+    strategy: str = _D["strategy"]
+    server_lr: float = _D["server-lr"]
     encoding: str = _D["encoding"]
     fourier_features: int = _D["fourier-features"]
     fourier_scale: float = _D["fourier-scale"]
@@ -83,6 +99,7 @@ class RunSettings:
     holdout_every: int = _D["holdout-every"]
     calibration_cell: float = _D["calibration-cell"]
     calibration_bandwidth: float = _D["calibration-bandwidth"]
+    ray_address: str = _D["ray-address"]
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -99,6 +116,8 @@ class RunSettings:
         need(self.lr_schedule in LR_SCHEDULES, f"lr-schedule must be one of {LR_SCHEDULES}")
         need(self.lr_final > 0, "lr-final must be > 0")
         need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}")
+        need(self.strategy in STRATEGIES, f"strategy must be one of {STRATEGIES}")
+        need(math.isfinite(self.server_lr) and self.server_lr > 0, "server-lr must be > 0")
         need(self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}")
         need(self.measurements_per_round >= 1, "measurements-per-round must be >= 1")
         need(self.save_every >= 1, "save-every must be >= 1")
@@ -112,6 +131,11 @@ class RunSettings:
         need(
             math.isfinite(self.calibration_bandwidth) and self.calibration_bandwidth > 0,
             "calibration-bandwidth must be > 0",
+        )
+        need(
+            ray_address_ok(self.ray_address),
+            f"ray-address must be '', 'auto' or HOST:PORT (a Ray head's GCS address), "
+            f"got {self.ray_address!r}",
         )
 
     @classmethod
@@ -223,6 +247,14 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("lr-final", "--lr-final", "last-round learning rate of the cosine schedule", "LR"),
     Option("optimizer", "--optimizer", "sgd (the paper's) | momentum | adam", "NAME"),
     Option("momentum", "--momentum", "momentum of the momentum optimizer", "BETA"),
+    Option(
+        "strategy",
+        "--strategy",
+        "server aggregation: fedavg (the paper's) | fedadam | fedyogi (Flower's, on FedAvg's "
+        "m_u-weighted mean)",
+        "NAME",
+    ),
+    Option("server-lr", "--server-lr", "server learning rate of fedadam / fedyogi", "ETA"),
     Option("encoding", "--encoding", "input encoding: none (the paper's) | fourier", "NAME"),
     Option("fourier-features", "--fourier-features", "number of Fourier frequencies", "N"),
     Option("fourier-scale", "--fourier-scale", "std of the Fourier frequencies (per area/2)", "S"),
@@ -253,6 +285,15 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
         "--calibration-bandwidth",
         "kernel bandwidth of the calibration sums (m)",
         "M",
+    ),
+    Option(
+        "ray-address",
+        "--ray-address",
+        "--engine simulation only: run the UAVs' ClientApps on an existing Ray cluster, its "
+        "head's GCS address HOST:PORT (`ray start --head --port PORT`) or 'auto' (the cluster "
+        "`ray start` last started on this machine, or RAY_ADDRESS); '' = a Ray instance of "
+        "the run's own",
+        "ADDR",
     ),
 )
 APP_CONFIG_TABLE = ("tool", "flwr", "app", "config")

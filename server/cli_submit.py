@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from uavfl.common.errors import FlowerCommandError
-    from uavfl.server.flwrctl import FlwrHome, write_app_dir
+    from uavfl.server.flwrctl import FlwrHome, flwr_said, write_app_dir
     from uavfl.server.watch import follow_run
 
     console = Console(stderr=True)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"SuperNode key {key} was already registered")
             continue
         if res.returncode != 0:
-            last = said.splitlines()[-1] if said else f"exit {res.returncode}"
+            last = flwr_said(said) or f"exit {res.returncode}"
             raise FlowerCommandError(
                 f"could not register {key} at {args.superlink} ({last[:200]}); check the "
                 "SuperLink runs with TLS and --enable-supernode-auth",
@@ -77,6 +77,13 @@ def run(args: argparse.Namespace) -> int:
     if args.register_key and args.num_server_rounds is None:
         return 0
     rs = settings_from_args(args)
+    if rs.ray_address:
+        from uavfl.common.errors import ConfigError
+
+        raise ConfigError(
+            "--ray-address is for `uavfl train --engine simulation`; a SuperLink started with "
+            "--simulation joins a Ray cluster named by RAY_ADDRESS in its own environment"
+        )
     app_dir = write_app_dir(home_dir / "app", rs)
     rc_path = home_dir / "run-config.toml"
     rc_path.write_text(tomli_w.dumps(rs.to_run_config()))
