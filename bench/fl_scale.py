@@ -42,22 +42,38 @@ def kind(cmd: str) -> str:
     return "other"
 
 
+def rollup(pid: int) -> dict[str, int]:
+    """Pss, Pss_Anon, Pss_File, Rss (KiB) of one process, from /proc/PID/smaps_rollup."""
+    out: dict[str, int] = {}
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+        name, _, rest = line.partition(":")
+        if name in ("Pss", "Pss_Anon", "Pss_File", "Rss"):
+            out[name] = int(rest.split()[0])
+    return out
+
+
 def sample(
-    pids: set[int], cpu: dict[int, float], pss: dict[int, int], kinds: dict[int, str]
+    pids: set[int],
+    cpu: dict[int, float],
+    pss: dict[int, dict[str, int]],
+    kinds: dict[int, str],
 ) -> int:
-    """Update CPU-s and peak PSS (KiB) per PID; return the PSS of these PIDs now."""
+    """Update CPU-s and the peak memory figures (KiB) per PID; return the PSS of these PIDs now.
+
+    Each figure's peak is kept on its own (Pss_Anon at its peak, Rss at its peak, ...).
+    """
     now = 0
     for p in pids:
-        with contextlib.suppress(OSError, ValueError, IndexError):
+        with contextlib.suppress(OSError, ValueError, IndexError, KeyError):
             cmd = Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()
             f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             cpu[p] = (int(f[11]) + int(f[12])) / TICK  # utime + stime
             kinds.setdefault(p, kind(cmd))
-            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
-                if line.startswith("Pss:"):
-                    kib = int(line.split()[1])
-                    pss[p] = max(pss.get(p, 0), kib)
-                    now += kib
+            mem = rollup(p)
+            peak = pss.setdefault(p, {})
+            for k, v in mem.items():
+                peak[k] = max(peak.get(k, 0), v)
+            now += mem["Pss"]
     return now
 
 
@@ -74,7 +90,7 @@ def main() -> None:
     ap.add_argument("--local-steps", type=int, default=10)
     args = ap.parse_args()
     cpu: dict[int, float] = {}
-    pss: dict[int, int] = {}
+    pss: dict[int, dict[str, int]] = {}
     kinds: dict[int, str] = {}
     marks: list[tuple[str, float]] = []
     peak = [0]
@@ -119,12 +135,23 @@ def main() -> None:
     by: dict[str, list[int]] = defaultdict(list)
     for p, k in kinds.items():
         by[k].append(p)
-    print(f"\n| {'process kind':<28} | {'n':>4} | {'CPU-s':>7} | {'peak PSS MiB (sum)':>18} |")
-    print(f"|{'-' * 30}|{'-' * 6}|{'-' * 9}|{'-' * 20}|")
+    print(
+        f"\n| {'process kind':<28} | {'n':>4} | {'CPU-s':>7} | {'peak PSS MiB (sum)':>18} | "
+        "MiB per process: PSS (anon + file), RSS |"
+    )
+    print(f"|{'-' * 30}|{'-' * 6}|{'-' * 9}|{'-' * 20}|{'-' * 42}|")
     for k, ps in sorted(by.items(), key=lambda kv: -sum(cpu.get(p, 0) for p in kv[1])):
+
+        def mean(field: str, ps: list[int] = ps) -> float:
+            return sum(pss.get(p, {}).get(field, 0) for p in ps) / len(ps) / 1024
+
+        per = (
+            f"{mean('Pss'):.0f} ({mean('Pss_Anon'):.0f} + {mean('Pss_File'):.0f}), "
+            f"{mean('Rss'):.0f}"
+        )
         print(
             f"| {k:<28} | {len(ps):4d} | {sum(cpu.get(p, 0) for p in ps):7.1f} | "
-            f"{sum(pss.get(p, 0) for p in ps) / 1024:18.0f} |"
+            f"{sum(pss.get(p, {}).get('Pss', 0) for p in ps) / 1024:18.0f} | {per:<40} |"
         )
     per_round = [r["round_s"] for r in res.rows]
     print(

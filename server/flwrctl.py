@@ -76,6 +76,8 @@ class FlwrHome:
     insecure: bool = True
     root_certificates: str | None = None
     num_supernodes: int | None = None  # simulation runtime only
+    cli_timeout_s: float = 60.0  # per `flwr` call (submit: twice this)
+    cli_attempts: int = 3  # tries of a call that times out (not submit: it must not run twice)
 
     def write(self) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
@@ -100,13 +102,32 @@ class FlwrHome:
     def env(self) -> dict[str, str]:
         return flower_env(FLWR_HOME=str(self.path))
 
-    def cli(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [flower_bin("flwr"), *args],
-            env=self.env(),
-            capture_output=True,
-            text=True,
-            timeout=timeout,
+    def cli(
+        self, *args: str, timeout: float | None = None, retry: bool = True
+    ) -> subprocess.CompletedProcess[str]:
+        """Run `flwr ARGS`; a call that times out is tried again, up to `cli_attempts` in all.
+
+        Under load (many UAV processes on 2 cores) one `flwr` call can take longer than its
+        timeout. `retry=False` is for a call that must not run twice (`flwr run` submits a run).
+        Raises FlowerCommandError (one line) once every attempt has timed out.
+        """
+        limit = self.cli_timeout_s if timeout is None else timeout
+        attempts = self.cli_attempts if retry else 1
+        for _ in range(attempts):
+            try:
+                return subprocess.run(
+                    [flower_bin("flwr"), *args],
+                    env=self.env(),
+                    capture_output=True,
+                    text=True,
+                    timeout=limit,
+                )
+            except subprocess.TimeoutExpired:
+                continue  # subprocess.run has killed and reaped the timed-out flwr process
+        tries = f"{attempts} times" if attempts > 1 else "once"
+        raise FlowerCommandError(
+            f"`flwr {args[0] if args else ''}` did not answer within {limit:g} s ({tries}): "
+            f"the SuperLink at {self.address} or this machine is overloaded or unreachable"
         )
 
     def submit(self, app_dir: Path, run_config: Path) -> int:
@@ -119,7 +140,8 @@ class FlwrHome:
             str(run_config),
             "--format",
             "json",
-            timeout=120.0,
+            timeout=2 * self.cli_timeout_s,
+            retry=False,
         )
         try:
             data = json.loads(res.stdout[res.stdout.index("{") :])
@@ -146,8 +168,8 @@ class FlwrHome:
             return ""
 
     def log(self, run_id: int) -> str:
-        res = self.cli("log", str(run_id), CONNECTION, "--show", timeout=30.0)
+        res = self.cli("log", str(run_id), CONNECTION, "--show", timeout=self.cli_timeout_s / 2)
         return res.stdout + res.stderr
 
     def stop(self, run_id: int) -> None:
-        self.cli("stop", str(run_id), CONNECTION, timeout=30.0)
+        self.cli("stop", str(run_id), CONNECTION, timeout=self.cli_timeout_s / 2)
