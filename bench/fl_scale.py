@@ -22,6 +22,7 @@ from collections import defaultdict
 from pathlib import Path
 
 KINDS = (
+    ("uavfl.client.zygote", "zygote (torch preloaded)"),
     ("flower-superlink", "SuperLink"),
     ("flower-superexec", "SuperExec (ServerApp side)"),
     ("flwr-serverapp", "ServerApp"),
@@ -66,6 +67,8 @@ def sample(
     for p in pids:
         with contextlib.suppress(OSError, ValueError, IndexError, KeyError):
             cmd = Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            if Path(f"/proc/{p}/comm").read_text().strip() == "uavfl-node":
+                cmd = "uavfl node (forked by the zygote)"  # a fork keeps the zygote's cmdline
             f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             cpu[p] = (int(f[11]) + int(f[12])) / TICK  # utime + stime
             kinds.setdefault(p, kind(cmd))

@@ -1,10 +1,14 @@
-"""Process trees on Linux: dying with the parent, descendants from /proc, kill and reap."""
+"""Process trees on Linux: dying with the parent, descendants from /proc, kill, reap, fork."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import select
 import signal
+import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -77,3 +81,91 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def set_name(name: str) -> None:
+    """Set this process's name (/proc/PID/comm, 15 bytes): a forked child has no own cmdline."""
+    if _LIBC is not None:
+        _LIBC.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+
+
+class ZygoteChild:
+    """A process forked by a zygote (client/zygote.py) on request, seen like a Popen.
+
+    The zygote is its parent, not this process: the zygote reports its exit code over the
+    connection that asked for it (one JSON line {"exit": code}). If the zygote is gone first,
+    the code is unknown (-1) once the process itself is gone.
+    """
+
+    def __init__(self, socket_path: str, argv: list[str], env: dict[str, str], log: Path) -> None:
+        self.args = argv
+        self.returncode: int | None = None
+        self._buf = b""
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(60.0)
+        try:
+            self._sock.connect(socket_path)
+            request = {"argv": argv, "env": env, "log": str(log)}
+            self._sock.sendall(json.dumps(request).encode() + b"\n")
+            reply = self._line(60.0)
+        except OSError:
+            self._sock.close()
+            raise
+        if reply is None or "pid" not in reply:
+            self._sock.close()
+            raise OSError(f"the zygote did not fork {argv[:1]}: {reply}")
+        self.pid = int(reply["pid"])
+
+    def _line(self, timeout: float) -> dict[str, Any] | None:
+        """The next JSON line from the zygote within `timeout` s; None if none (yet).
+
+        Raises EOFError once the zygote has closed the connection.
+        """
+        deadline = time.monotonic() + timeout
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left < 0 or not select.select([self._sock], [], [], max(0.0, left))[0]:
+                return None
+            chunk = self._sock.recv(4096)
+            if not chunk:
+                raise EOFError
+            self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        return dict(json.loads(line))
+
+    def poll(self, timeout: float = 0.0) -> int | None:
+        if self.returncode is not None:
+            return self.returncode
+        try:
+            msg = self._line(timeout)
+        except (EOFError, OSError):  # the zygote is gone: the child follows it (PDEATHSIG)
+            if not alive(self.pid):
+                self.returncode = -1
+                self._sock.close()
+            elif timeout:
+                time.sleep(min(timeout, 0.05))
+            return self.returncode
+        if msg is not None and "exit" in msg:
+            self.returncode = int(msg["exit"])
+            self._sock.close()
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = 0.2 if deadline is None else min(0.2, deadline - time.monotonic())
+            code = self.poll(max(0.0, left))
+            if code is not None:
+                return code
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+
+    def terminate(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            if self.returncode is None:
+                os.kill(self.pid, signal.SIGTERM)
+
+    def kill(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            if self.returncode is None:
+                os.kill(self.pid, signal.SIGKILL)

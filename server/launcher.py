@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -20,6 +22,7 @@ from uavfl.common.errors import FederationError, LaunchError
 from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
 from uavfl.common.processes import (
     CAN_DIE_WITH_PARENT,
+    ZygoteChild,
     alive,
     descendants,
     die_with_parent,
@@ -37,7 +40,7 @@ ENGINES = ("deployment", "simulation")
 @dataclass
 class Proc:
     name: str
-    popen: subprocess.Popen[bytes]
+    popen: subprocess.Popen[bytes] | ZygoteChild
     log_path: Path
     log_file: IO[bytes]
     uav_id: int | None = None
@@ -89,6 +92,8 @@ class LocalFederation:
         self.on_event = on_event or (lambda _msg: None)
         self._seen: dict[int, str] = {}  # PID -> start time of every descendant seen so far
         self._seen_at = 0.0
+        self.zygote: Proc | None = None
+        self._zygote_dir: str | None = None
 
     def _spawn(
         self, name: str, cmd: list[str], env: dict[str, str], uav_id: int | None = None
@@ -105,6 +110,62 @@ class LocalFederation:
             preexec_fn=die_with_parent if CAN_DIE_WITH_PARENT else None,
         )
         proc = Proc(name, popen, log_path, fh, uav_id)
+        self.procs.append(proc)
+        return proc
+
+    def start_zygote(self, wait: bool = True) -> str:
+        """Start the UAVs' fork server (client/zygote.py); returns its socket once it serves.
+
+        It imports torch and the UAV worker once; each `uavfl node` forked from it shares
+        those pages (copy-on-write) instead of holding its own copy (~140 MiB for torch).
+        Called again (after `wait=False`), it only waits for the one already started.
+        """
+        if self.zygote is None:
+            # A short private folder: a Unix socket path has at most 107 bytes.
+            self._zygote_dir = tempfile.mkdtemp(prefix="uavfl-zygote-")
+            cmd = [
+                sys.executable,
+                "-m",
+                "uavfl.client.zygote",
+                "--socket",
+                str(Path(self._zygote_dir) / "s"),
+                "--parent-pid",
+                str(os.getpid()),
+            ]
+            self.zygote = self._spawn("zygote", cmd, self._env("zygote"))
+        assert self._zygote_dir is not None
+        sock = str(Path(self._zygote_dir) / "s")
+        if not wait:
+            return sock
+        deadline = time.monotonic() + 300.0
+        while not Path(sock).exists():
+            if not self.zygote.alive():
+                raise LaunchError(
+                    f"the UAV zygote exited with code {self.zygote.popen.returncode}; see "
+                    f"{self.zygote.log_path}",
+                    detail=self.zygote.tail(),
+                )
+            if time.monotonic() > deadline:
+                raise LaunchError("the UAV zygote did not come up within 300 s")
+            time.sleep(0.05)
+        return sock
+
+    def _fork(
+        self, socket_path: str, name: str, cmd: list[str], env: dict[str, str], uav_id: int
+    ) -> Proc:
+        """Like _spawn for `python -m uavfl node ...`, but forked by the zygote."""
+        log_path = self.logs / f"{name}.log"
+        fh = open(log_path, "ab")  # noqa: SIM115 - closed in close()
+        try:
+            child = ZygoteChild(socket_path, cmd[3:], env, log_path)  # argv after `-m uavfl`
+        except OSError as err:
+            fh.close()
+            assert self.zygote is not None
+            raise LaunchError(
+                f"the UAV zygote could not start UAV {uav_id} ({err}); see {self.zygote.log_path}",
+                detail=self.zygote.tail(),
+            ) from None
+        proc = Proc(name, child, log_path, fh, uav_id)
         self.procs.append(proc)
         return proc
 
@@ -162,8 +223,14 @@ class LocalFederation:
         exec_poll_interval: float = 0.5,
         executor: str = "warm",
         wait: bool = True,
+        zygote: bool = CAN_DIE_WITH_PARENT,
     ) -> None:
-        """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder."""
+        """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder.
+
+        With `zygote` (Linux), each node is forked from one process that has imported torch
+        and the worker already (client/zygote.py), otherwise started as a new interpreter.
+        """
+        sock = self.start_zygote() if zygote else ""
         for i in range(settings.num_uavs):
             data_dir = self.out_dir / "uavs" / f"uav-{i:02d}"
             cmd = [
@@ -193,7 +260,10 @@ class LocalFederation:
             if keep_updates:
                 cmd.append("--keep-updates")
             env = {**self._env(f"uav-{i:02d}"), "UAVFL_NODE_FOLLOW_PARENT": "1"}
-            self._spawn(f"uav-{i:02d}", cmd, env, uav_id=i)
+            if sock:
+                self._fork(sock, f"uav-{i:02d}", cmd, env, uav_id=i)
+            else:
+                self._spawn(f"uav-{i:02d}", cmd, env, uav_id=i)
         if wait:
             self.wait_uavs_ready(settings.num_uavs)
 
@@ -258,6 +328,8 @@ class LocalFederation:
             p.log_file.close()
         kill_and_reap(tree)
         self.procs.clear()
+        if self._zygote_dir:
+            shutil.rmtree(self._zygote_dir, ignore_errors=True)
 
 
 def _signal_group(p: Proc, sig: int) -> None:
@@ -304,6 +376,8 @@ def train_local(
     fed = LocalFederation(out_dir, emit)
     t0 = time.monotonic()
     try:
+        if engine == "deployment" and CAN_DIE_WITH_PARENT:
+            fed.start_zygote(wait=False)  # it imports torch while the SuperLink starts
         fed.start_superlink(superlink_port, simulation=engine == "simulation")
         home = FlwrHome(
             fed.flwr_root / "cli",

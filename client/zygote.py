@@ -1,0 +1,199 @@
+"""A fork server for `uavfl node`: torch and the UAV worker imported once, each UAV forked from it.
+
+Why: a UAV worker's own memory is mostly what its imports build, not its data: `import torch`
+alone is ~140 MiB of private heap per process (its operator registry, Python objects), and a
+UAV worker peaked at ~260 MiB of anonymous memory (measured in docs/bench/fl_scale.txt). A
+forked child shares those pages with the zygote copy-on-write, so each UAV pays only for
+what it changes (its flight, data log, model, and its SuperNode and executor, which it still
+starts as their own processes).
+
+Every UAV stays its own OS process with its own data folder: the zygote forks one `uavfl node`
+per request and then runs exactly what `python -m uavfl node ARGS` runs (the `uavfl` command's
+entry point, in the child). The child gets its own session, log file and environment, and
+SIGTERM when the zygote dies; the zygote exits when the process that started it dies.
+
+Protocol (Unix socket in a private folder, same user only): a JSON line
+{"argv": ["node", ...], "env": {...}, "log": PATH}, answered by {"pid": N}; the connection stays
+open and gets {"exit": code} when that child exits (common/processes.py: ZygoteChild).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import runpy
+import selectors
+import signal
+import socket
+import struct
+import sys
+import traceback
+from pathlib import Path
+from typing import Any
+
+from uavfl.common.processes import die_with_parent, set_name
+
+_PRELOAD = (
+    "numpy",
+    "torch",
+    "uavfl.client.cli_node",
+    "uavfl.client.worker",
+    "uavfl.client.uav",
+    "uavfl.client.trainer",
+    "uavfl.client.holdout",
+    "uavfl.common.model",
+    "uavfl.common.runconfig",
+    "uavfl.common.scenario",
+)
+
+
+def preload() -> None:
+    """Import what every UAV worker imports, and pay torch's first-use cost, in one process."""
+    import importlib
+
+    import numpy as np
+
+    for name in _PRELOAD:
+        importlib.import_module(name)
+    from uavfl.client.trainer import Trainer
+    from uavfl.common.model import ModelSpec, build_model, get_weights
+    from uavfl.common.runconfig import TrainConfig
+
+    spec = ModelSpec()
+    xy = np.random.default_rng(0).uniform(0, 1000, size=(64, 2))
+    labels = np.zeros(64, dtype=np.int64)
+    trainer = Trainer()  # one torch thread: no thread pool exists to be lost in a fork
+    trainer.train(
+        spec,
+        get_weights(build_model(spec)),
+        xy,
+        labels,
+        TrainConfig(local_steps=1),
+        np.random.default_rng(0),
+    )
+
+
+def _same_user(conn: socket.socket) -> bool:
+    creds = conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    _pid, uid, _gid = struct.unpack("3i", creds)
+    return uid == os.getuid()
+
+
+def _child(
+    request: dict[str, Any], zygote: int, closing: list[socket.socket], sel: selectors.BaseSelector
+) -> int:
+    """In the forked child: become `uavfl node ARGS` with the request's log and environment."""
+    sel.close()
+    for sock in closing:
+        sock.close()
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGCHLD):
+        signal.signal(sig, signal.SIG_DFL)
+    os.setsid()  # its own process group, like a process the launcher starts itself
+    die_with_parent()
+    if os.getppid() != zygote:  # the zygote died during the fork
+        return 1
+    set_name("uavfl-node")
+    log = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    os.close(log)
+    os.close(null)
+    os.environ.clear()
+    os.environ.update(request["env"])
+    sys.argv = ["uavfl", *request["argv"]]
+    try:
+        runpy.run_module("uavfl", run_name="__main__", alter_sys=True)
+    except SystemExit as done:
+        code = done.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except BaseException:
+        traceback.print_exc()
+        return 1
+    return 0
+
+
+def serve(socket_path: Path, parent_pid: int) -> None:
+    """Fork one `uavfl node` per request until the parent is gone or SIGTERM."""
+    me = os.getpid()
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    socket_path.unlink(missing_ok=True)
+    listener.bind(str(socket_path))
+    listener.listen(64)
+    sel = selectors.DefaultSelector()
+    sel.register(listener, selectors.EVENT_READ)
+    waiting: dict[int, socket.socket] = {}  # child PID -> the connection that asked for it
+
+    def stop(_sig: int, _frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"zygote {me} ready at {socket_path}", flush=True)
+    try:
+        while os.getppid() == parent_pid:
+            if sel.select(timeout=0.2):
+                conn, _ = listener.accept()
+                conn.settimeout(30.0)
+                try:
+                    if not _same_user(conn):
+                        raise ValueError("a connection from another user")
+                    request = json.loads(conn.makefile("rb").readline())
+                    if not request.get("argv") or request["argv"][0] != "node":
+                        raise ValueError(f"only `uavfl node` is forked, not {request.get('argv')}")
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                    pid = os.fork()
+                    if pid == 0:
+                        code = 1
+                        try:
+                            code = _child(request, me, [listener, conn, *waiting.values()], sel)
+                        finally:
+                            sys.stdout.flush()
+                            sys.stderr.flush()
+                            os._exit(code)
+                    conn.sendall(json.dumps({"pid": pid}).encode() + b"\n")
+                    waiting[pid] = conn
+                except (OSError, ValueError) as err:  # one bad request, keep serving
+                    print(f"zygote: refused a request: {err}", flush=True)
+                    with contextlib.suppress(OSError):
+                        conn.sendall(json.dumps({"error": str(err)}).encode() + b"\n")
+                    conn.close()
+            _reap(waiting)
+    finally:
+        socket_path.unlink(missing_ok=True)
+
+
+def _reap(waiting: dict[int, socket.socket]) -> None:
+    """Tell each exited child's requester its exit code."""
+    while True:
+        try:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        conn = waiting.pop(pid, None)
+        if conn is not None:
+            with contextlib.suppress(OSError):  # the requester may be gone
+                code = os.waitstatus_to_exitcode(status)
+                conn.sendall(json.dumps({"exit": code}).encode() + b"\n")
+            conn.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m uavfl.client.zygote", description=__doc__)
+    ap.add_argument("--socket", type=Path, required=True, help="Unix socket to listen on")
+    ap.add_argument("--parent-pid", type=int, required=True, help="exit when this process exits")
+    args = ap.parse_args(argv)
+    set_name("uavfl-zygote")
+    preload()
+    serve(args.socket, args.parent_pid)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
