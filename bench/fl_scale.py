@@ -91,6 +91,11 @@ def main() -> None:
     ap.add_argument("--engine", default="deployment", choices=("deployment", "simulation"))
     ap.add_argument("--fraction-train", type=float, default=1.0)
     ap.add_argument("--local-steps", type=int, default=10)
+    ap.add_argument(
+        "--no-zygote",
+        action="store_true",
+        help="deployment: start each UAV as a new interpreter (the layout before the zygote)",
+    )
     args = ap.parse_args()
     cpu: dict[int, float] = {}
     pss: dict[int, dict[str, int]] = {}
@@ -122,12 +127,14 @@ def main() -> None:
             args.engine,
             on_event=lambda m: marks.append((m, time.monotonic() - t0)),
             on_round=lambda r: marks.append((f"round {r['round']} done", time.monotonic() - t0)),
+            zygote=not args.no_zygote,
         )
         end = time.monotonic() - t0
     stop.set()
     print(
         f"\nU = {args.uavs}, {args.rounds} rounds, {args.engine} engine, fraction-train "
-        f"{args.fraction_train}; load average before {load_before[0]:.2f}, after "
+        f"{args.fraction_train}{', no zygote' if args.no_zygote else ''}; load average "
+        f"before {load_before[0]:.2f}, after "
         f"{os.getloadavg()[0]:.2f}"
     )
     for m, t in marks:
@@ -162,9 +169,16 @@ def main() -> None:
         f"{', '.join(f'{x:.1f}' for x in per_round)}); UAVs answering per round: "
         f"{[r['uavs_answered'] for r in res.rows]}"
     )
+    # A UAV's own processes: its node (worker), SuperNode and executor (each one's peak).
+    own = sum(
+        v.get("Pss", 0)
+        for p, v in pss.items()
+        if kinds.get(p) in ("UAV worker (uavfl node)", "SuperNode", "ClientApp executor")
+    )
     print(
         f"peak PSS of all processes at once: {peak[0] / 1024 / 1024:.2f} GiB; per UAV "
-        f"{peak[0] / 1024 / args.uavs:.0f} MiB"
+        f"{peak[0] / 1024 / args.uavs:.0f} MiB (of all), {own / 1024 / args.uavs:.0f} MiB (its "
+        "own worker + SuperNode + executor)"
     )
 
 

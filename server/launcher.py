@@ -348,6 +348,7 @@ def train_local(
     on_started: Callable[[LocalFederation], None] | None = None,
     executor: str = "warm",
     resume: bool = False,
+    zygote: bool = True,
 ) -> TrainResult:
     """Run a whole training locally with real Flower processes; raises LaunchError on failure.
 
@@ -355,6 +356,8 @@ def train_local(
     (client/executor.py), "flower" in Flower's SuperExec (a new process per message).
     `resume`: continue the run in `settings.out_dir` after its last completed round (the
     ServerApp reloads that round's model; each UAV reopens its flight and data log there).
+    `zygote` (deployment, Linux): fork the UAV processes from one that imported torch once
+    (client/zygote.py) instead of starting a new interpreter for each.
     """
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -376,7 +379,8 @@ def train_local(
     fed = LocalFederation(out_dir, emit)
     t0 = time.monotonic()
     try:
-        if engine == "deployment" and CAN_DIE_WITH_PARENT:
+        zygote = zygote and engine == "deployment" and CAN_DIE_WITH_PARENT
+        if zygote:
             fed.start_zygote(wait=False)  # it imports torch while the SuperLink starts
         fed.start_superlink(superlink_port, simulation=engine == "simulation")
         home = FlwrHome(
@@ -395,7 +399,7 @@ def train_local(
         )
         if engine == "deployment":
             # Submitted first, the run's ServerApp waits for the UAVs while they start.
-            fed.start_uavs(settings, keep_updates, executor=executor)
+            fed.start_uavs(settings, keep_updates, executor=executor, zygote=zygote)
         if on_started:
             on_started(fed)
         limit = timeout_s or (
