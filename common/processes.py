@@ -123,8 +123,8 @@ class ZygoteChild:
         """
         deadline = time.monotonic() + timeout
         while b"\n" not in self._buf:
-            left = deadline - time.monotonic()
-            if left < 0 or not select.select([self._sock], [], [], max(0.0, left))[0]:
+            left = max(0.0, deadline - time.monotonic())  # 0: look once, do not wait
+            if not select.select([self._sock], [], [], left)[0]:
                 return None
             chunk = self._sock.recv(4096)
             if not chunk:
