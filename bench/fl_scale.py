@@ -94,7 +94,7 @@ def main() -> None:
     ap.add_argument(
         "--no-zygote",
         action="store_true",
-        help="deployment: start each UAV as a new interpreter (the layout before the zygote)",
+        help="deployment: start each UAV as a new interpreter (`uavfl train`'s default layout)",
     )
     args = ap.parse_args()
     cpu: dict[int, float] = {}

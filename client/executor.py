@@ -146,15 +146,11 @@ class WarmExecutor:
             except Exception as ex:
                 _LOG.error("failed to push the reply message", exc_info=ex)
                 sub_status, details = fi.SubStatus.FAILED, f"push failed: {ex}"
-            # Heartbeats end before the task's output: that push ends the task token, and a
-            # heartbeat sent after it gets 401, on which Flower's retry invoker SIGINTs its own
-            # process (right for a flwr-clientapp per task, fatal for this executor; seen at
-            # U = 50 under load: the executor stopped and the UAV was lost).
-            if heartbeat.is_running:
-                heartbeat.stop()
             fi.push_task_output(
                 client=client, context=context, sub_status=sub_status, details=details
             )
+            if heartbeat.is_running:
+                heartbeat.stop()
             client.close()
             self._invokers.discard(invoker)
         self.tasks += 1

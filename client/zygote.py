@@ -127,8 +127,15 @@ def serve(socket_path: Path, parent_pid: int) -> None:
     sel.register(listener, selectors.EVENT_READ)
     waiting: dict[int, socket.socket] = {}  # child PID -> the connection that asked for it
 
-    def stop(_sig: int, _frame: Any) -> None:
-        raise SystemExit(0)
+    def stop(_sig: int = 0, _frame: Any = None) -> None:
+        # At once, not through interpreter shutdown (tearing down torch's heap took seconds
+        # under load): SIGTERM to every node (they stop their own SuperNode and executor).
+        for pid in waiting:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGTERM)
+        with contextlib.suppress(OSError):
+            socket_path.unlink(missing_ok=True)
+        os._exit(0)
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
@@ -164,7 +171,7 @@ def serve(socket_path: Path, parent_pid: int) -> None:
                     conn.close()
             _reap(waiting)
     finally:
-        socket_path.unlink(missing_ok=True)
+        stop()  # the parent is gone (or an error): the nodes go with the zygote
 
 
 def _reap(waiting: dict[int, socket.socket]) -> None:

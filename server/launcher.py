@@ -223,7 +223,7 @@ class LocalFederation:
         exec_poll_interval: float = 0.5,
         executor: str = "warm",
         wait: bool = True,
-        zygote: bool = CAN_DIE_WITH_PARENT,
+        zygote: bool = False,
     ) -> None:
         """One `uavfl node` process per UAV (worker + SuperNode), each with its own folder.
 
@@ -348,7 +348,7 @@ def train_local(
     on_started: Callable[[LocalFederation], None] | None = None,
     executor: str = "warm",
     resume: bool = False,
-    zygote: bool = True,
+    zygote: bool = False,
 ) -> TrainResult:
     """Run a whole training locally with real Flower processes; raises LaunchError on failure.
 
@@ -357,7 +357,8 @@ def train_local(
     `resume`: continue the run in `settings.out_dir` after its last completed round (the
     ServerApp reloads that round's model; each UAV reopens its flight and data log there).
     `zygote` (deployment, Linux): fork the UAV processes from one that imported torch once
-    (client/zygote.py) instead of starting a new interpreter for each.
+    (client/zygote.py) instead of starting a new interpreter for each. Off by default: with it,
+    tests/server/test_resume.py's launcher-SIGKILL test failed with it (and once without).
     """
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
