@@ -38,6 +38,13 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         "flower: Flower's SuperExec, a new flwr-clientapp process per message (default: warm)",
     )
     p.add_argument(
+        "--zygote",
+        action="store_true",
+        help="deployment only: fork every UAV process from one process that imported torch "
+        "once (~230 MiB per UAV instead of ~470; for many UAVs, e.g. 50 on 24 GiB). Off by "
+        "default: see the README's 'Many UAVs' for what is not yet proven with it",
+    )
+    p.add_argument(
         "--superlink-port",
         type=int,
         default=0,
@@ -50,7 +57,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         help="continue the run in folder OUT after its last completed round, with the run "
         "config it was started with (its model, learning-rate schedule, and every UAV's "
         "flight and data log); run-config flags are not allowed with it, except where it "
-        "runs: --engine, --executor, --superlink-port, --ray-address",
+        "runs: --engine, --executor, --zygote, --superlink-port, --ray-address",
     )
     p.add_argument(
         "--keep-updates",
@@ -78,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
             keep_updates=args.keep_updates,
             superlink_port=args.superlink_port,
             executor=args.executor,
+            zygote=args.zygote,
             resume=args.resume is not None,
         )
     last = res.rows[-1]

@@ -355,12 +355,14 @@ def test_cli_train_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
         "100",
         "--eval-grid",
         "10",
+        "--zygote",  # the default layout is every other deployment test's
         "--out",
         str(out),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "done 1 rounds" in proc.stderr and "MAE" in proc.stderr
+    assert (out / "logs" / "zygote.log").is_file()  # the UAVs were forked from it
     assert (out / "global_model.safetensors").is_file()
     assert (out / "reliability.png").stat().st_size > 10_000  # the diagram of the last round
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
