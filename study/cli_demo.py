@@ -23,20 +23,24 @@ DEFAULT_START = (1000.0, 3400.0)
 DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
 
-# Few rounds, each worth more: a round's wall time is mostly Flower's waits, so H = 50 local
-# steps and 2,000 new measurements per UAV cost little more than H = 10 and 500; Flower's
-# FedAdam (server lr 0.05) on FedAvg's m_u-weighted mean. In-process, same seeds (MAE vs the
-# 40 x 40 truth after 12 rounds): FedAvg 0.0485, FedAdam 0.0393 (0.003: 0.127), FedYogi 0.01
-# 0.0648; FedAvg at client lr 0.01: 0.0661. The former default (FedAvg, H = 10, 500, R = 40):
-# 0.0799 after 12 rounds, 0.0325 after 40. After 20 rounds (H = 50, 2,000): FedAvg 0.0361,
-# FedAdam 0.02 0.0352, FedAdam 0.05 0.0368 (the deployment-engine demo; 0.09 already at round 3).
+# Few rounds, each worth more: a round's wall time is mostly Flower's waits, so H = 100 local
+# steps on 4,000 new measurements per UAV cost little more than H = 10 on 500. Flower's FedAdam
+# (server lr 0.02) on FedAvg's m_u-weighted mean. Measured in-process (study/emulate.py's way:
+# same seeds, holdout every 5, Flower's formulas), MAE vs the 40 x 40 truth after 20 rounds,
+# 2026-12-15, load 4-10 on 2 cores: this default 0.0309 (non-increasing from round 13: 0.0484,
+# 0.046, 0.0459, 0.0449, 0.0411, 0.0361, 0.0321, 0.0309); FedAdam 0.05, H = 50, 4,000: 0.0324
+# (min 0.0281 at round 18, oscillates 0.028-0.040 from round 13); FedAdam 0.05, H = 50, 2,000,
+# client lr-final 1e-4: 0.0422 (oscillates); FedAvg client lr 0.006, H = 50, 4,000: 0.0353
+# (monotone, slow). The former default (FedAdam 0.05, H = 50, 2,000) ended 0.0368 on the
+# deployment engine; FedAvg, H = 10, 500 needs R = 40 for 0.0325. FedAvg at client lr 0.01,
+# H = 100 diverges (0.185 after 12 rounds). Flower's FedAdam has no server-lr schedule.
 DEMO_SETTINGS = RunSettings(
     num_uavs=10,
     num_server_rounds=20,
-    local_steps=50,
-    measurements_per_round=2000,
+    local_steps=100,
+    measurements_per_round=4000,
     strategy="fedadam",
-    server_lr=0.05,
+    server_lr=0.02,
 )
 PAPER_SETTINGS = RunSettings(
     num_uavs=10,
