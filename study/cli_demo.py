@@ -28,7 +28,9 @@ DEFAULT_P0 = 0.4
 # (server lr 0.02) on FedAvg's m_u-weighted mean. Measured in-process (study/emulate.py's way:
 # same seeds, holdout every 5, Flower's formulas), MAE vs the 40 x 40 truth after 20 rounds,
 # 2026-12-15, load 4-10 on 2 cores: this default 0.0309 (non-increasing from round 13: 0.0484,
-# 0.046, 0.0459, 0.0449, 0.0411, 0.0361, 0.0321, 0.0309); FedAdam 0.05, H = 50, 4,000: 0.0324
+# 0.046, 0.0459, 0.0449, 0.0411, 0.0361, 0.0321, 0.0309); same at R = 24: 0.0302 (0.032-0.035
+# in rounds 20-23); server lr 0.03: 0.0305 (0.034-0.043 from round 15); FedAdam 0.05, H = 50,
+# 4,000: 0.0324
 # (min 0.0281 at round 18, oscillates 0.028-0.040 from round 13); FedAdam 0.05, H = 50, 2,000,
 # client lr-final 1e-4: 0.0422 (oscillates); FedAvg client lr 0.006, H = 50, 4,000: 0.0353
 # (monotone, slow). The former default (FedAdam 0.05, H = 50, 2,000) ended 0.0368 on the
