@@ -88,8 +88,18 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
         launcher.kill()  # SIGKILL: no cleanup code of the launcher runs
         launcher.wait(timeout=10)
         t0 = time.monotonic()
-        _wait(lambda: not leftover_processes(str(out)), 10, "the orphans to stop on their own")
+        while leftover_processes(str(out)) and time.monotonic() - t0 < 10:
+            time.sleep(0.2)
         stopped_s = time.monotonic() - t0
+        left = leftover_processes(str(out))
+        if left:  # say which and how long they take (bounded), then fail
+            while leftover_processes(str(out)) and time.monotonic() - t0 < 40:
+                time.sleep(0.5)
+            gone = "all gone" if not leftover_processes(str(out)) else "still there"
+            raise AssertionError(
+                f"not stopped within 10 s of the launcher's SIGKILL ({gone} at "
+                f"{time.monotonic() - t0:.1f} s): " + "; ".join(c.decode()[:120] for _, c in left)
+            )
         done_before = len(read_metrics(out))
         assert 2 <= done_before < R
     finally:
