@@ -73,16 +73,9 @@ def make_strategy(rs: RunSettings) -> FedAvg:
     moments live in this process: a resumed run starts them afresh.
     """
     frac, least = rs.fraction_train, rs.min_uavs
-    if rs.strategy == "fedadam":
-        return FedAdam(
-            fraction_train=frac,
-            min_train_nodes=least,
-            min_available_nodes=least,
-            eta=rs.server_lr,
-            eta_l=rs.learning_rate,
-        )
-    if rs.strategy == "fedyogi":
-        return FedYogi(
+    adaptive = {"fedadam": FedAdam, "fedyogi": FedYogi}.get(rs.strategy)
+    if adaptive is not None:
+        return adaptive(
             fraction_train=frac,
             min_train_nodes=least,
             min_available_nodes=least,
