@@ -1,9 +1,12 @@
-"""Shared test fixtures: a private cache for ground-truth grids, process-leak checks."""
+"""Shared test fixtures: a private cache for ground-truth grids, process-leak checks, `uavfl` in
+process."""
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,3 +39,29 @@ def processes_mentioning(text: str) -> list[tuple[int, bytes]]:
         if state != "Z" and text.encode() in blob:
             hits.append((int(d.name), (d / "cmdline").read_bytes().replace(b"\0", b" ")[:200]))
     return hits
+
+
+@dataclass
+class Ran:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+@pytest.fixture
+def uavfl(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> Any:
+    """Run `uavfl ARGS` in this process (argparse exits included) from a given folder."""
+
+    from uavfl.cli import main
+
+    def run(*args: str, cwd: Path) -> Ran:
+        monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            code = main(list(args))
+        except SystemExit as stop:
+            code = int(stop.code or 0)
+        out, err = capsys.readouterr()
+        return Ran(code, out, err)
+
+    return run

@@ -6,40 +6,14 @@ import socket
 import subprocess
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from uavfl.cli import main
 from uavfl.common.runconfig import TRAIN_OPTIONS, RunSettings
 from uavfl.study.cli_reproduce import STUDY_OPTIONS
 from uavfl.study.config import StudyConfig
-
-
-@dataclass
-class Ran:
-    returncode: int
-    stdout: str
-    stderr: str
-
-
-@pytest.fixture
-def uavfl(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> Any:
-    """Run `uavfl ARGS` in this process (argparse exits included) from a given folder."""
-
-    def run(*args: str, cwd: Path) -> Ran:
-        monkeypatch.chdir(cwd)
-        capsys.readouterr()
-        try:
-            code = main(list(args))
-        except SystemExit as stop:
-            code = int(stop.code or 0)
-        out, err = capsys.readouterr()
-        return Ran(code, out, err)
-
-    return run
 
 
 def uavfl_process(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:

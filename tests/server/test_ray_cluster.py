@@ -203,35 +203,16 @@ def test_simulation_engine_runs_on_an_existing_ray_cluster(
     assert leftover_processes(str(out)) == []
 
 
-@dataclass
-class Ran:
-    returncode: int
-    stdout: str
-    stderr: str
-
-
 def test_ray_address_where_nothing_listens_is_one_clear_error(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, uavfl: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Checked before any process starts; 'auto' is resolved by Ray's lookup first."""
-    from uavfl.cli import main
-
     dead = f"127.0.0.1:{free_port()}"
     monkeypatch.setenv("RAY_ADDRESS", dead)  # what Ray's 'auto' reads first
-    monkeypatch.chdir(tmp_path)
+    here = {"cwd": tmp_path}
 
-    def uavfl(*args: str) -> Ran:
-        """`uavfl ARGS` in this process (argparse exits included)."""
-        capsys.readouterr()
-        try:
-            code = main(list(args))
-        except SystemExit as stop:
-            code = int(stop.code or 0)
-        out, err = capsys.readouterr()
-        return Ran(code, out, err)
-
-    def train(*args: str) -> subprocess.CompletedProcess[str]:
-        return uavfl("train", *args, "--out", str(tmp_path / "out"))
+    def train(*args: str) -> Any:
+        return uavfl("train", *args, "--out", str(tmp_path / "out"), **here)
 
     assert_one_line_error(
         train("--engine", "simulation", "--ray-address", dead),
@@ -251,7 +232,9 @@ def test_ray_address_where_nothing_listens_is_one_clear_error(
     )
     assert not (tmp_path / "out").exists()  # nothing was started
     assert_one_line_error(
-        uavfl("submit", "--superlink", "127.0.0.1:1", "--ray-address", dead, "--rounds", "1"),
+        uavfl(
+            "submit", "--superlink", "127.0.0.1:1", "--ray-address", dead, "--rounds", "1", **here
+        ),
         "--ray-address is for `uavfl train --engine simulation`",
     )
     # --resume takes where to run again (as --engine): the address given now is the one used.
@@ -260,10 +243,14 @@ def test_ray_address_where_nothing_listens_is_one_clear_error(
     saved = {"run_config": {"num-uavs": 2, "num-server-rounds": 3, "ray-address": "auto"}}
     (run / "run.json").write_text(json.dumps(saved))
     assert_one_line_error(
-        uavfl("train", "--resume", str(run), "--engine", "simulation", "--ray-address", dead),
+        uavfl(
+            "train", "--resume", str(run), "--engine", "simulation", "--ray-address", dead, **here
+        ),
         f"--ray-address {dead}: no Ray cluster answers there",
     )
-    assert_one_line_error(uavfl("train", "--resume", str(run), "--uavs", "3"), "drop --uavs")
+    assert_one_line_error(
+        uavfl("train", "--resume", str(run), "--uavs", "3", **here), "drop --uavs"
+    )
     assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # nothing was started
 
 
