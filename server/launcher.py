@@ -1,4 +1,9 @@
-"""Local launch of a real federation: SuperLink, one `uavfl node` per UAV, submit, watch, stop."""
+"""Local launch of a real federation: SuperLink, one `uavfl node` per UAV, submit, watch, stop.
+
+One concept, the lifecycle of every process a local run starts (which is why it is ~470 lines,
+most of them LocalFederation). The zygote's start-up is the next piece to leave, once it is the
+default and its stop path is settled (README "How the federation is laid out").
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,9 @@
 """Path safety: plan truth-feasible pairs on the learned map, check every waypoint in truth;
-the safety study (margins) and the trade-off (no margin, best fixed margin, calibrated bound)."""
+the safety study (margins) and the trade-off (no margin, best fixed margin, calibrated bound).
+
+The two studies share the planning and truth-checking code here, so they stay one module; the
+pair sampling (pairs.py), the methods (methods.py) and the verdicts (verdicts.py) are their own.
+"""
 
 from __future__ import annotations
 
