@@ -5,38 +5,15 @@ from __future__ import annotations
 import math
 import platform
 from collections.abc import Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
-from uavfl.common.scenario import Scenario
-from uavfl.study.config import StudyConfig
 from uavfl.study.markdown import fmt, md_table
 from uavfl.study.report_safety import margin_section, safety_section, tradeoff_section
-from uavfl.study.safety import Fig5Path, SafetyStudy, Tradeoff
-from uavfl.study.training import ERR_KEYS, Comparison, Curve
-
-
-@dataclass
-class StudyResults:
-    """Everything the report shows, as the study computed it."""
-
-    cfg: StudyConfig
-    scn: Scenario
-    main_curve: Curve
-    sweeps: dict[str, dict[int, Curve]]
-    comparison: Comparison
-    fig5: list[Fig5Path]
-    safety: SafetyStudy
-    figs: dict[str, str]
-    elapsed_s: float
-    n_areas: int
-    tradeoff: Tradeoff | None = None
-    calibration_source: str = ""
-    yardstick_floor: float = float("nan")  # the truth's own cross-entropy
-    load: str = ""  # load average when the run ended (the wall times depend on it)
+from uavfl.study.results import StudyResults
+from uavfl.study.training import ERR_KEYS
 
 
 def final_loss(losses: Sequence[float], k: int = 3) -> float:

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from uavfl.study.markdown import fmt, md_table
 from uavfl.study.methods import DEFAULT_CONFIDENCE
 from uavfl.study.pairs import SLACK, SLACK_PAIR_M
+from uavfl.study.results import StudyResults
 from uavfl.study.safety import SafetyRow
 from uavfl.study.verdicts import tradeoff_cells, verdicts
-
-if TYPE_CHECKING:
-    from uavfl.study.report import StudyResults
 
 SAFETY_HEADER = [
     "P0",

@@ -23,7 +23,8 @@ def run_study(cfg: StudyConfig) -> Path:
     from uavfl.study.emulate import model_spec
     from uavfl.study.methods import PlannerSet, build_planner
     from uavfl.study.progress import StageProgress
-    from uavfl.study.report import StudyResults, write_report
+    from uavfl.study.report import write_report
+    from uavfl.study.results import StudyResults
     from uavfl.study.safety import fig5_paths, safety_study, safety_tradeoff
     from uavfl.study.training import compare_training, predict, run_sweeps, train_curve
     from uavfl.study.yardstick import Yardstick
