@@ -60,14 +60,17 @@ class WarmExecutor:
         self._control, _ = self._client(token=None, component="SuperExec")
 
     # -- Runtime API clients -------------------------------------------------------------
-    def _client(self, token: str | None, component: str) -> tuple[Any, Any]:
-        """A Runtime API client (and its retry invoker) as Flower's own processes build it."""
+    def _client(
+        self, token: str | None, component: str, *, heartbeat: bool = False
+    ) -> tuple[Any, Any]:
+        """A Runtime API client (and its retry invoker) as Flower's own processes build it; a
+        heartbeat's client retries transport errors only and never signals this process."""
         from uavfl.client import flower_internals as fi
 
         interceptors: list[Any] = [fi.RuntimeVersionHttpInterceptor(component_name=component)]
         if token is not None:
             interceptors.append(fi.RuntimeTokenHttpInterceptor(token))
-        invoker = fi.make_simple_http_retry_invoker()
+        invoker = fi.heartbeat_retry_invoker() if heartbeat else fi.make_simple_http_retry_invoker()
         if self.stop_event.is_set():
             invoker.max_tries = 1
         self._invokers.add(invoker)
@@ -120,7 +123,12 @@ class WarmExecutor:
         from uavfl.client import flower_internals as fi
 
         client, invoker = self._client(token=token, component="flwr-clientapp")
-        heartbeat = fi.HeartbeatSender(fi.task_heartbeat_fn(client))
+        # Its own client: a heartbeat that races the final push gets a 401, and on the task's
+        # client Flower's retry policy would answer that by SIGINTing this process.
+        hb_client, hb_invoker = self._client(
+            token=token, component="flwr-clientapp", heartbeat=True
+        )
+        heartbeat = fi.HeartbeatSender(fi.task_heartbeat_fn(hb_client))
         message = reply = context = None
         sub_status, details = fi.SubStatus.FAILED, "ClientApp task failed due to unknown reason"
         try:
@@ -152,7 +160,9 @@ class WarmExecutor:
             if heartbeat.is_running:
                 heartbeat.stop()
             client.close()
+            hb_client.close()
             self._invokers.discard(invoker)
+            self._invokers.discard(hb_invoker)
         self.tasks += 1
         self.failed += sub_status != fi.SubStatus.COMPLETED
 

@@ -23,8 +23,12 @@ Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
   task's final status (the same calls `run_clientapp` makes).
 - `flwr.supercore.heartbeat.HeartbeatSender` and `flwr.proto.runtime_pb2.SendTaskHeartbeatRequest`:
   the task heartbeat thread and its request. `task_heartbeat_fn` below is a copy of
-  `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in one place: a refused
-  heartbeat is logged instead of raising SIGINT (which would kill the warm process).
+  `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in two places: a refused
+  heartbeat is logged instead of raising SIGINT (which would kill the warm process), and so is
+  a 401/403 (the task's token is void once its output is pushed). The heartbeat runs on its own
+  client whose retry policy (`heartbeat_retry_invoker`, built from Flower's public
+  `flwr.supercore.retry.RetryInvoker`) retries transport errors only: Flower's simple invoker
+  SIGINTs its own process on a 401, which a heartbeat racing the final push got at U = 50.
 - `flwr.cli.install.install_from_fab`, `flwr.common.config.get_project_dir`,
   `flwr.clientapp.utils.get_load_client_app_fn`: install a FAB once and load its ClientApp.
 - `flwr.clientapp.client_app.LoadClientAppError`, `flwr.common.constant.ErrorCode` /
@@ -82,7 +86,11 @@ from flwr.supercore.interceptors import (  # noqa: E402
     RuntimeTokenHttpInterceptor,
     RuntimeVersionHttpInterceptor,
 )
-from flwr.supercore.retry import make_simple_http_retry_invoker  # noqa: E402
+from flwr.supercore.retry import (  # noqa: E402
+    RetryInvoker,
+    exponential,
+    make_simple_http_retry_invoker,
+)
 from flwr.supercore.runtime import RuntimeHttpClient  # noqa: E402
 from flwr.supernode.runtime.run_clientapp import (  # noqa: E402
     pull_task_input,
@@ -103,6 +111,7 @@ __all__ = [
     "TaskType",
     "UnsupportedFlowerError",
     "get_load_client_app_fn",
+    "heartbeat_retry_invoker",
     "get_project_dir",
     "install_from_fab",
     "installed_flower_version",
@@ -113,6 +122,17 @@ __all__ = [
     "require_supported_flower",
     "task_heartbeat_fn",
 ]
+
+
+def heartbeat_retry_invoker() -> Any:
+    """The task heartbeat client's retry policy: transport errors only, a few tries, never a
+    signal (an HTTP error status reaches `task_heartbeat_fn`, which decides)."""
+    return RetryInvoker(
+        wait_gen_factory=lambda: exponential(max_delay=2),
+        recoverable_exceptions=(httpx.TransportError,),
+        max_tries=3,
+        max_time=10.0,
+    )
 
 
 def task_heartbeat_fn(client: Any) -> Callable[[], bool]:
@@ -127,6 +147,11 @@ def task_heartbeat_fn(client: Any) -> Callable[[], bool]:
         except httpx.HTTPStatusError as err:
             if err.response.status_code in (503, 504):
                 return False
+            if err.response.status_code in (401, 403):  # the task is over: its token is void
+                _LOG.info(
+                    "task heartbeat refused (%d): the task has ended", err.response.status_code
+                )
+                return True
             raise
         if not res.success:  # Flower: signal.raise_signal(SIGINT), ending flwr-clientapp
             _LOG.warning("the SuperNode no longer knows this task (heartbeat refused)")

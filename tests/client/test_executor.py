@@ -173,9 +173,30 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
         assert first["pid"] == third["pid"] == executor.popen.pid  # served in the executor
         assert first["loaded-at"] == third["loaded-at"]  # the ClientApp was loaded once
         assert executor.alive()
+        # A heartbeat on an ended task's token (the race with the final push): a 401, which
+        # Flower's own retry policy answers by SIGINTing its process; the executor's survives it.
+        probe = subprocess.run(
+            [sys.executable, "-c", _HEARTBEAT_PROBE, f"127.0.0.1:{port}", *exec_tls],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert probe.returncode == 0 and "heartbeat -> True" in probe.stdout, probe.stderr[-2000:]
     finally:
         fed.close()
     assert leftover_processes(str(out)) == []
+
+
+_HEARTBEAT_PROBE = """
+import sys
+from pathlib import Path
+from uavfl.client import flower_internals as fi
+from uavfl.client.executor import WarmExecutor
+certs = Path(sys.argv[3]) if len(sys.argv) > 3 else None
+ex = WarmExecutor(sys.argv[1], root_certificates=certs)
+client, _ = ex._client(token="an-ended-task", component="flwr-clientapp", heartbeat=True)
+print("heartbeat ->", fi.task_heartbeat_fn(client)(), flush=True)
+"""
 
 
 def _empty_toml(tmp_path: Path) -> Path:
