@@ -27,6 +27,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -231,14 +232,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+# After its node is gone, how long the executor may take to finish the task in hand before it
+# exits hard: nobody is left to take the task's output, and a task blocked on a lock or a dead
+# connection must not keep the process alive (the launcher's SIGKILL test allows 10 s in all).
+ORPHAN_GRACE_S = 3.0
+
+
 def _watch_parent(pid: int, ex: WarmExecutor) -> None:
-    """Stop when the parent is gone (we get re-parented), so no executor outlives its node."""
+    """Stop when the parent is gone (we get re-parented), so no executor outlives its node:
+    first as a request (the task in hand finishes), then, after ORPHAN_GRACE_S, by `_exit`."""
     import os
 
     def watch() -> None:
         while not ex.stop_event.wait(0.5):
             if os.getppid() != pid:
                 ex.request_stop()
+        if os.getppid() != pid:  # stopped because the node is gone: bounded from here on
+            time.sleep(ORPHAN_GRACE_S)
+            # os.write, not logging: the thread in hand may hold the logging lock
+            os.write(2, b"executor: node gone, the task in hand not done in time: exit\n")
+            os._exit(3)
 
     threading.Thread(target=watch, daemon=True).start()
 

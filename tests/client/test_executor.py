@@ -13,8 +13,11 @@ other uavfl module may import Flower internals.
 from __future__ import annotations
 
 import ast
+import contextlib
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -287,3 +290,46 @@ def test_only_flower_internals_imports_non_public_flower_modules() -> None:
                 if name.split(".")[0] == "flwr" and name not in PUBLIC_FLOWER:
                     offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
     assert offenders == []
+
+
+def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
+    tmp_path: Path,
+) -> None:
+    """Its node gone, an executor stuck retrying a dead Runtime API (backoff waits of 8-16 s by
+    then) still exits ORPHAN_GRACE_S after it notices, instead of at the end of its backoff."""
+    from uavfl.client.executor import ORPHAN_GRACE_S
+    from uavfl.common.processes import alive
+
+    err = tmp_path / "executor.err"
+    # bash starts the executor in the background (its parent) and waits; the port has no listener
+    parent = subprocess.Popen(
+        [
+            "bash",
+            "-c",
+            f'"{sys.executable}" -m uavfl.client.executor --runtime-api-address '
+            f"127.0.0.1:{free_port()} --parent-pid $$ 2>{err} & echo $!; wait",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert parent.stdout is not None
+    pid = int(parent.stdout.readline())
+    try:
+        deadline = time.monotonic() + 60
+        while "retrying in" not in err.read_text() or time.monotonic() < deadline - 45:
+            assert time.monotonic() < deadline and alive(pid), err.read_text()[-2000:]
+            time.sleep(0.2)  # ~15 s of failed calls: the next backoff wait is long
+        parent.kill()
+        parent.wait(timeout=10)
+        t0 = time.monotonic()
+        while alive(pid) and time.monotonic() - t0 < 30:
+            time.sleep(0.1)
+        took = time.monotonic() - t0
+        assert not alive(pid), "the orphaned executor is still running after 30 s"
+        assert took < ORPHAN_GRACE_S + 3.0, f"exited {took:.1f} s after its node, {err.read_text()}"
+        assert "node gone, the task in hand not done in time: exit" in err.read_text()
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError):
+            parent.kill()
