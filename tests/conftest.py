@@ -1,14 +1,91 @@
 """Shared test fixtures: a private cache for ground-truth grids, process-leak checks, `uavfl` in
-process."""
+process; and how the suite shares the machine under pytest-xdist."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+# The suite runs on two pytest-xdist workers (`-n 2` in pyproject's addopts): most tests wait on
+# the processes they start (Flower polls, round timeouts, process start-up), so one worker left
+# half of the two cores idle. Whole modules go to one worker (`--dist loadscope`), so a module's
+# expensive fixture (a federation, a reproduce sweep, a browser) is built once.
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The modules that start federations first (they take ~70% of the time), each module's tests
+    in their own order: the workers then finish close together instead of one running the
+    longest module while the other is idle."""
+    heavy = {_module(i) for i in items if i.get_closest_marker("federation")}
+    items.sort(key=lambda i: 0 if _module(i) in heavy else 1)
+
+
+def _module(item: pytest.Item) -> str:
+    return item.nodeid.split("::")[0]
+
+
+class _MachineShare:
+    """A readers-writer lock over the workers (flock on files in the run's shared temp root):
+    every test holds it shared, a section that bounds a wall time holds it exclusively. A gate
+    keeps new shared takers out while an exclusive taker waits, so it is not starved."""
+
+    def __init__(self, root: Path) -> None:
+        self._gate = open(root / "alone.gate", "a")  # noqa: SIM115 - held for the worker's life
+        self._lock = open(root / "alone.lock", "a")  # noqa: SIM115
+
+    def take(self, mode: int) -> None:
+        fcntl.flock(self._gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(self._lock, mode)
+        finally:
+            fcntl.flock(self._gate, fcntl.LOCK_UN)
+
+    def release(self) -> None:
+        fcntl.flock(self._lock, fcntl.LOCK_UN)
+
+    @contextlib.contextmanager
+    def alone(self) -> Iterator[None]:
+        self.release()  # first let go of the shared hold: two waiting upgraders cannot deadlock
+        self.take(fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            self.release()
+            self.take(fcntl.LOCK_SH)
+
+
+_share: _MachineShare | None = None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    """Under xdist every test holds the machine share from its setup (module fixtures included)
+    to its teardown."""
+    global _share
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return (yield)
+    if _share is None:
+        root = item.config._tmp_path_factory.getbasetemp().parent  # type: ignore[attr-defined]
+        _share = _MachineShare(root)
+    _share.take(fcntl.LOCK_SH)
+    try:
+        return (yield)
+    finally:
+        _share.release()
+
+
+@pytest.fixture
+def alone() -> Any:
+    """`with alone():` runs a section with no other test running on the machine: for the few
+    checks of a wall time the issue sets (every process stopped within 10 s of a SIGKILL)."""
+    return _share.alone if _share is not None else contextlib.nullcontext
 
 
 @pytest.fixture(scope="session", autouse=True)

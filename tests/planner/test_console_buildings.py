@@ -76,6 +76,10 @@ def test_a_city_model_draws_every_building(driver: Any, tmp_path: Path) -> None:
         page.by_id("show-buildings").click()
         page.wait(lambda: canvas.get_attribute("data-buildings") == str(len(b)), "shown again")
         assert np.array_equal(_plot_pixels(page), on)
+        # Pixel positions while the service is up: once it stops, the page's status change may
+        # re-lay the canvas out, and positions read then no longer match `on`.
+        tall = b[b[:, 4] >= 90.0]
+        col, row = _to_pixel(page, (tall[:, 0] + tall[:, 2]) / 2, (tall[:, 1] + tall[:, 3]) / 2)
 
     lum_on = on[..., :3].astype(float).mean(axis=-1)
     lum_off = off[..., :3].astype(float).mean(axis=-1)
@@ -86,8 +90,6 @@ def test_a_city_model_draws_every_building(driver: Any, tmp_path: Path) -> None:
     assert np.all(lum_on <= lum_off + 1)  # the layer only darkens
     # The centre pixel of each of the tallest buildings (90 m: the darkest class, alpha 0.5)
     # is half-way from the map's colour to the buildings' (20, 20, 20): at least 40% of the way.
-    tall = b[b[:, 4] >= 90.0]
-    col, row = _to_pixel(page, (tall[:, 0] + tall[:, 2]) / 2, (tall[:, 1] + tall[:, 3]) / 2)
     inside = (col >= 0) & (row >= 0) & (col < on.shape[1]) & (row < on.shape[0])
     col, row = col[inside], row[inside]
     frac = (lum_off[row, col] - lum_on[row, col]) / np.maximum(lum_off[row, col] - 20.0, 1.0)

@@ -73,37 +73,39 @@ def _reference_logs(tmp: Path, rounds: int) -> list[tuple[np.ndarray, np.ndarray
 
 
 def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
-    tmp_path: Path, leftover_processes: Any
+    tmp_path: Path, leftover_processes: Any, alone: Any
 ) -> None:
     out = tmp_path / "run"
-    launcher = subprocess.Popen(
-        [*TRAIN, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
-    seen: set[int] = set()
-    try:
-        _wait(lambda: len(read_metrics(out)) >= 2, 300, "round 2")
-        time.sleep(0.5)  # mid-round 3
-        seen = descendants(launcher.pid)
-        assert seen, "the launcher started no processes?"
-        launcher.kill()  # SIGKILL: no cleanup code of the launcher runs
-        launcher.wait(timeout=10)
-        t0 = time.monotonic()
-        while leftover_processes(str(out)) and time.monotonic() - t0 < 10:
-            time.sleep(0.2)
-        stopped_s = time.monotonic() - t0
-        left = leftover_processes(str(out))
-        if left:  # say which and how long they take (bounded), then fail
-            while leftover_processes(str(out)) and time.monotonic() - t0 < 40:
-                time.sleep(0.5)
-            gone = "all gone" if not leftover_processes(str(out)) else "still there"
-            raise AssertionError(
-                f"not stopped within 10 s of the launcher's SIGKILL ({gone} at "
-                f"{time.monotonic() - t0:.1f} s): " + "; ".join(c.decode()[:120] for _, c in left)
-            )
-        done_before = len(read_metrics(out))
-        assert 2 <= done_before < R
-    finally:
-        _stop(launcher, seen)
+    with alone():  # the 10 s bound is the issue's: other tests' processes would stretch it
+        launcher = subprocess.Popen(
+            [*TRAIN, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        seen: set[int] = set()
+        try:
+            _wait(lambda: len(read_metrics(out)) >= 2, 300, "round 2")
+            time.sleep(0.5)  # mid-round 3
+            seen = descendants(launcher.pid)
+            assert seen, "the launcher started no processes?"
+            launcher.kill()  # SIGKILL: no cleanup code of the launcher runs
+            launcher.wait(timeout=10)
+            t0 = time.monotonic()
+            while leftover_processes(str(out)) and time.monotonic() - t0 < 10:
+                time.sleep(0.2)
+            stopped_s = time.monotonic() - t0
+            left = leftover_processes(str(out))
+            if left:  # say which and how long they take (bounded), then fail
+                while leftover_processes(str(out)) and time.monotonic() - t0 < 40:
+                    time.sleep(0.5)
+                gone = "all gone" if not leftover_processes(str(out)) else "still there"
+                raise AssertionError(
+                    f"not stopped within 10 s of the launcher's SIGKILL ({gone} at "
+                    f"{time.monotonic() - t0:.1f} s): "
+                    + "; ".join(c.decode()[:120] for _, c in left)
+                )
+            done_before = len(read_metrics(out))
+            assert 2 <= done_before < R
+        finally:
+            _stop(launcher, seen)
     print(f"every process stopped {stopped_s:.1f} s after the launcher's SIGKILL")
 
     resumed = subprocess.run(
@@ -147,36 +149,37 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
 
 
 def test_superlink_killed_stops_train_in_seconds_naming_resume(
-    tmp_path: Path, leftover_processes: Any
+    tmp_path: Path, leftover_processes: Any, alone: Any
 ) -> None:
     out = tmp_path / "sl"
-    launcher = subprocess.Popen(
-        [*TRAIN, "--rounds", "50", "--out", str(out)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    seen: set[int] = set()
-    try:
-        _wait(lambda: len(read_metrics(out)) >= 1, 300, "round 1")
-        seen = descendants(launcher.pid)
-        superlink = [
-            p
-            for p in seen
-            if b"flower-superlink" in Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[1]
-        ]
-        assert len(superlink) == 1
-        os.kill(superlink[0], signal.SIGKILL)
-        t0 = time.monotonic()
-        _, err = launcher.communicate(timeout=60)
-        took = time.monotonic() - t0
-        assert took < 20, f"uavfl train took {took:.1f} s to stop"
-        assert launcher.returncode == 2
-        last = err.strip().splitlines()[-1]
-        assert f"--resume {out}" in last, err[-1500:]
-        _wait(lambda: not leftover_processes(str(out)), 10, "every process to stop")
-    finally:
-        _stop(launcher, seen)
+    with alone():  # the issue's "within seconds": other tests' processes would stretch it
+        launcher = subprocess.Popen(
+            [*TRAIN, "--rounds", "50", "--out", str(out)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        seen: set[int] = set()
+        try:
+            _wait(lambda: len(read_metrics(out)) >= 1, 300, "round 1")
+            seen = descendants(launcher.pid)
+            superlink = [
+                p
+                for p in seen
+                if b"flower-superlink" in Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[1]
+            ]
+            assert len(superlink) == 1
+            os.kill(superlink[0], signal.SIGKILL)
+            t0 = time.monotonic()
+            _, err = launcher.communicate(timeout=60)
+            took = time.monotonic() - t0
+            assert took < 20, f"uavfl train took {took:.1f} s to stop"
+            assert launcher.returncode == 2
+            last = err.strip().splitlines()[-1]
+            assert f"--resume {out}" in last, err[-1500:]
+            _wait(lambda: not leftover_processes(str(out)), 10, "every process to stop")
+        finally:
+            _stop(launcher, seen)
 
 
 def test_a_killed_uav_restarted_by_hand_rejoins(tmp_path: Path, leftover_processes: Any) -> None:
