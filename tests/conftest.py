@@ -13,10 +13,11 @@ from typing import Any
 
 import pytest
 
-# The suite runs on two pytest-xdist workers (`-n 2` in pyproject's addopts): most tests wait on
-# the processes they start (Flower polls, round timeouts, process start-up), so one worker left
-# half of the two cores idle. Whole modules go to one worker (`--dist loadscope`), so a module's
-# expensive fixture (a federation, a reproduce sweep, a browser) is built once.
+# The suite runs on three pytest-xdist workers (`-n 3` in pyproject's addopts): most tests wait
+# on the processes they start (Flower polls, round timeouts, process start-up), so one worker
+# left half of the two cores idle (measured: 2 workers still used ~58% of them). Whole modules go
+# to one worker (`--dist loadscope`), so a module's expensive fixture (a federation, a reproduce
+# sweep, a browser) is built once; in the order below (`--no-loadscope-reorder`), not by size.
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

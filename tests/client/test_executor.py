@@ -316,8 +316,12 @@ def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
     pid = int(parent.stdout.readline())
     try:
         deadline = time.monotonic() + 60
-        while "retrying in" not in err.read_text() or time.monotonic() < deadline - 45:
-            assert time.monotonic() < deadline and alive(pid), err.read_text()[-2000:]
+
+        def text() -> str:  # bash opens the file in the child: it may not be there yet
+            return err.read_text() if err.exists() else ""
+
+        while "retrying in" not in text() or time.monotonic() < deadline - 45:
+            assert time.monotonic() < deadline and alive(pid), text()[-2000:]
             time.sleep(0.2)  # ~15 s of failed calls: the next backoff wait is long
         parent.kill()
         parent.wait(timeout=10)
@@ -326,8 +330,8 @@ def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
             time.sleep(0.1)
         took = time.monotonic() - t0
         assert not alive(pid), "the orphaned executor is still running after 30 s"
-        assert took < ORPHAN_GRACE_S + 3.0, f"exited {took:.1f} s after its node, {err.read_text()}"
-        assert "node gone, the task in hand not done in time: exit" in err.read_text()
+        assert took < ORPHAN_GRACE_S + 3.0, f"exited {took:.1f} s after its node, {text()}"
+        assert "node gone, the task in hand not done in time: exit" in text()
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
