@@ -19,7 +19,7 @@ import numpy as np
 
 from uavfl.common.errors import PlanFailure
 from uavfl.planner.connectivity import Connectivity
-from uavfl.planner.geometry import resample
+from uavfl.planner.geometry import resample, shortcut_below
 from uavfl.planner.outage_map import OutageMap
 
 # Within this much above the raster bottleneck, `Planner.plan` computes the certificate first:
@@ -60,6 +60,86 @@ def thin(pts: np.ndarray, bound: float) -> np.ndarray:
     return pts[keep]
 
 
+# How far ahead (thinned vertices) `pull` looks for a straight edge under the bottleneck level,
+# and how many times it passes over the path (each pass on the fewer vertices the last kept).
+PULL_WINDOW = 48
+PULL_PASSES = 3
+
+
+def pull(
+    upper: np.ndarray, cell: tuple[float, float], pts: np.ndarray, level: float, hop: float
+) -> np.ndarray:
+    """A subsequence of pts (ends kept) whose edges are hops <= `hop` or cross only cells with
+    `upper` <= level (C-contiguous corner maxima: the model stays near the level there)."""
+    idx = np.arange(len(pts))
+    for _ in range(PULL_PASSES):
+        keep = shortcut_below(upper, level, cell[0], cell[1], pts[idx], hop, PULL_WINDOW)
+        if len(keep) == len(idx):
+            break
+        idx = idx[keep]
+    return pts[idx]
+
+
+# The straight segment's waypoints are evaluated in these blocks, highest raster cell first, so a
+# refusal usually stops after the first: the blocks are fixed per pair, hence so are the numbers.
+STRAIGHT_BLOCKS = (16, 64)
+
+
+class Straight:
+    """The straight segment cut into <= one-step waypoints; their exact outages are evaluated
+    lazily, in the waypoints' order of decreasing raster `upper` (where the model is highest)."""
+
+    def __init__(
+        self, omap: OutageMap, start: tuple[float, float], goal: tuple[float, float], step_m: float
+    ) -> None:
+        self.omap = omap
+        self.wp = resample(np.array([start, goal], dtype=np.float64), step_m)
+        iy, ix = omap.cell_index(self.wp)
+        self._order = np.argsort(-omap.upper[iy, ix], kind="stable")
+        self._out = np.full(len(self.wp), np.nan)
+        self._done = 0  # the first `_done` of `_order` are evaluated
+        self._seen = -math.inf  # their largest outage
+
+    def _more(self) -> bool:
+        """Evaluate the next block; False when all are evaluated."""
+        n = len(self._order)
+        if self._done >= n:
+            return False
+        end = n
+        for b in STRAIGHT_BLOCKS:
+            if self._done < b < n:
+                end = b
+                break
+        sel = self._order[self._done : end]
+        vals = self.omap.exact(self.wp[sel])
+        self._out[sel] = vals
+        self._seen = max(self._seen, float(vals.max()))
+        self._done = end
+        return True
+
+    def exceeds(self, level: float) -> bool:
+        """Some waypoint's exact outage is > level (evaluates only until that is known)."""
+        while self._seen <= level and self._more():
+            pass
+        return self._seen > level
+
+    def reaches(self, level: float) -> bool:
+        """Some waypoint's exact outage is >= level."""
+        while self._seen < level and self._more():
+            pass
+        return self._seen >= level
+
+    def outage(self) -> np.ndarray:
+        """Every waypoint's exact outage."""
+        while self._more():
+            pass
+        return self._out
+
+    def certificate(self) -> Certificate:
+        out = self.outage()
+        return Certificate(self.wp, out, float(out.max()))
+
+
 class LeastP0:
     """The least P0 of pairs on one map (immutable inputs, a locked cache: thread-safe)."""
 
@@ -69,6 +149,7 @@ class LeastP0:
         self.step_m = float(step_m)
         self._cache: OrderedDict[tuple[tuple[float, float], ...], Certificate] = OrderedDict()
         self._lock = threading.Lock()
+        self._upper = conn.values.reshape(omap.shape)  # C-contiguous (a view, no copy)
 
     def ends(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray:
         return self.omap.exact(np.array([start, goal], dtype=np.float64))
@@ -81,21 +162,36 @@ class LeastP0:
             ex = self.ends(start, goal)
         return max(float(ex[0]), float(ex[1]), self.conn.bottleneck(start, goal))
 
+    def straight(self, start: tuple[float, float], goal: tuple[float, float]) -> Straight:
+        return Straight(self.omap, start, goal, self.step_m)
+
     def least(
-        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        ex: np.ndarray | None = None,
+        st: Straight | None = None,
     ) -> Certificate | None:
         """The certificate with the least P0 (straight segment or `certificate`), None: no path
-        below P0 = 1 (or an end outside the area)."""
+        below P0 = 1 (or an end outside the area). The straight segment is evaluated only as
+        far as it can matter: whole when it may beat the certificate, else until it is known not
+        to (one waypoint at or above the certificate's P0)."""
         pts = np.array([start, goal], dtype=np.float64)
         if not bool(np.all(self.omap.contains(pts))):
             return None
-        wp = resample(pts, self.step_m)
-        out = self.omap.exact(wp)
-        best = Certificate(wp, out, float(out.max()))
-        if best.p0 <= self.bottleneck(start, goal, ex):  # no certificate can beat it: skip
+        if st is None:
+            st = self.straight(start, goal)
+        if ex is None:
+            ex = self.ends(start, goal)
+        if not st.exceeds(self.bottleneck(start, goal, ex)):  # no certificate can beat it
+            best = st.certificate()
             return best if best.p0 < 1.0 else None
         cert = self.certificate(start, goal, ex)
-        if cert is not None and cert.p0 < best.p0:
+        if cert is None or not st.reaches(cert.p0):
+            best = st.certificate()
+            if cert is not None and cert.p0 < best.p0:
+                best = cert
+        else:
             best = cert
         return best if math.isfinite(best.p0) and best.p0 < 1.0 else None
 
@@ -123,7 +219,9 @@ class LeastP0:
         iy, ix = np.divmod(cells, self.omap.shape[1])
         mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
         pts = np.vstack([np.asarray([start]), mid, np.asarray([goal])])
-        wp = resample(thin(pts, self.step_m * (1.0 - 1e-9)), self.step_m)
+        hop = self.step_m * (1.0 - 1e-9)
+        pulled = pull(self._upper, (cx, cy), thin(pts, hop), raw, hop)
+        wp = resample(pulled, self.step_m)
         out = self.omap.exact(wp)
         cert = Certificate(wp, out, max(raw, float(out.max())))
         with self._lock:
@@ -133,7 +231,11 @@ class LeastP0:
         return cert
 
     def check(
-        self, start: tuple[float, float], goal: tuple[float, float], p0: float
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        p0: float,
+        st: Straight | None = None,
     ) -> Certificate | None:
         """Raise PlanFailure for the instantly decidable failures (the straight segment aside).
 
@@ -157,7 +259,7 @@ class LeastP0:
                 return cert
         if ex[0] <= p0 and ex[1] <= p0 and raw <= p0 and cert is None:
             return None
-        self.refuse(start, goal, p0, ex)
+        self.refuse(start, goal, p0, ex, st)
         raise AssertionError("unreachable")  # refuse raises
 
     def refuse(
@@ -166,11 +268,12 @@ class LeastP0:
         goal: tuple[float, float],
         p0: float,
         ex: np.ndarray | None = None,
+        st: Straight | None = None,
     ) -> None:
         """Raise the PlanFailure of a pair that has no path at p0, with the exact least P0."""
         if ex is None:
             ex = self.ends(start, goal)
-        best = self.least(start, goal, ex)
+        best = self.least(start, goal, ex, st)
         mfp = None if best is None else best.p0
         hint = (
             f"; the pair becomes feasible from p0 = {mfp!r}"

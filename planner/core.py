@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from uavfl.common.errors import PlanFailure
-from uavfl.planner.certificate import Certificate, LeastP0
+from uavfl.planner.certificate import Certificate, LeastP0, Straight
 from uavfl.planner.connectivity import Connectivity
 from uavfl.planner.geometry import max_step, path_length, point_free, resample, segment_free
 from uavfl.planner.graph_search import hop_path
@@ -92,11 +92,8 @@ class Planner:
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The straight segment cut into <= one-step waypoints, when every waypoint's exact
         outage is <= p0 (then it is the shortest path there is); else None."""
-        wp = resample(np.array([start, goal], dtype=np.float64), self.step_m)
-        out = self.omap.exact(wp)
-        if bool(np.all(out <= p0)):
-            return wp, out
-        return None
+        st = self.least_p0.straight(start, goal)
+        return None if st.exceeds(p0) else (st.wp, st.outage())
 
     @property
     def cell(self) -> tuple[float, float]:
@@ -164,12 +161,14 @@ class Planner:
         deadline = t0 + budget_s
         start = (float(start[0]), float(start[1]))
         goal = (float(goal[0]), float(goal[1]))
+        st: Straight | None = None
         if bool(np.all(self.omap.contains(np.array([start, goal])))):
             # Cost follows the answer: a connected straight segment is optimal, and one exact
-            # evaluation of its waypoints decides it (no raster, no search).
-            hit = self.straight(start, goal, p0)
-            if hit is not None:
-                wp, out = hit
+            # evaluation of its waypoints decides it (no raster, no search); a refusal reuses
+            # what was evaluated of it (highest raster cells first: often one small block).
+            st = self.least_p0.straight(start, goal)
+            if not st.exceeds(p0):
+                wp, out = st.wp, st.outage()
                 return PlanResult(
                     waypoints=wp,
                     outage=out,
@@ -181,7 +180,7 @@ class Planner:
                     planning_ms=(time.perf_counter() - t0) * 1e3,
                     notes=["straight segment connected"],
                 )
-        cert = self.least_p0.check(start, goal, p0)
+        cert = self.least_p0.check(start, goal, p0, st)
         notes: list[str] = []
         iterations = 0
         timed_out = False
@@ -195,7 +194,7 @@ class Planner:
                 timed_out = timed_out or cut
                 if raw is None:
                     if mode == "fast":
-                        return self._certified(start, goal, p0, cert, t0, iterations, notes)
+                        return self._certified(start, goal, p0, cert, t0, iterations, notes, st)
                     if timed_out or mode == "paper":
                         raise PlanFailure(
                             "budget_exhausted",
@@ -238,7 +237,7 @@ class Planner:
             if time.perf_counter() > deadline:
                 break
         if mode == "fast":
-            return self._certified(start, goal, p0, cert, t0, iterations, notes)
+            return self._certified(start, goal, p0, cert, t0, iterations, notes, st)
         raise PlanFailure(
             "budget_exhausted" if time.perf_counter() > deadline else "infeasible",
             "no path passed the exact check of every waypoint against the model "
@@ -256,13 +255,14 @@ class Planner:
         t0: float,
         iterations: int,
         notes: list[str],
+        st: Straight | None = None,
     ) -> PlanResult:
         """The certificate path (exactly checked when made, valid at every P0 >= cert.p0) when
         the search found no verified path; else the refusal with the exact least P0."""
         if cert is None:
             cert = self.certificate(start, goal)
         if cert is None or cert.p0 > p0:
-            self.least_p0.refuse(start, goal, p0)
+            self.least_p0.refuse(start, goal, p0, st=st)
         assert cert is not None
         return PlanResult(
             waypoints=cert.waypoints,

@@ -112,6 +112,90 @@ def free_prefix(
 
 
 @njit
+def segment_below(
+    grid: np.ndarray, level: float, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
+) -> bool:
+    """True when every cell the segment touches has grid <= level: `segment_free` on the mask
+    grid <= level without building it (the same supercover walk, corners counting both sides)."""
+    ny, nx = grid.shape
+    gx0 = min(max(x0 / cx, 0.0), nx - _EDGE)
+    gy0 = min(max(y0 / cy, 0.0), ny - _EDGE)
+    gx1 = min(max(x1 / cx, 0.0), nx - _EDGE)
+    gy1 = min(max(y1 / cy, 0.0), ny - _EDGE)
+    ix = _cell(gx0, nx)
+    iy = _cell(gy0, ny)
+    ex = _cell(gx1, nx)
+    ey = _cell(gy1, ny)
+    if grid[iy, ix] > level:
+        return False
+    dx = gx1 - gx0
+    dy = gy1 - gy0
+    inf = 1e300
+    if dx > 0:
+        sx = 1
+        tdx = 1.0 / dx
+        tmx = (ix + 1 - gx0) / dx
+    elif dx < 0:
+        sx = -1
+        tdx = -1.0 / dx
+        tmx = (gx0 - ix) / -dx
+    else:
+        sx = 0
+        tdx = inf
+        tmx = inf
+    if dy > 0:
+        sy = 1
+        tdy = 1.0 / dy
+        tmy = (iy + 1 - gy0) / dy
+    elif dy < 0:
+        sy = -1
+        tdy = -1.0 / dy
+        tmy = (gy0 - iy) / -dy
+    else:
+        sy = 0
+        tdy = inf
+        tmy = inf
+    limit = abs(ex - ix) + abs(ey - iy) + 4
+    for _ in range(limit):
+        if ix == ex and iy == ey:
+            return True
+        if abs(tmx - tmy) < 1e-12:
+            t = tmx
+            if t > 1.0:
+                return True
+            # exact corner crossing: both side cells count as touched
+            nx_ = ix + sx
+            ny_ = iy + sy
+            if nx_ < 0 or nx_ >= nx or ny_ < 0 or ny_ >= ny:
+                return True
+            if grid[iy, nx_] > level or grid[ny_, ix] > level:
+                return False
+            ix = nx_
+            iy = ny_
+            tmx += tdx
+            tmy += tdy
+        elif tmx < tmy:
+            t = tmx
+            if t > 1.0:
+                return True
+            ix += sx
+            if ix < 0 or ix >= nx:
+                return True
+            tmx += tdx
+        else:
+            t = tmy
+            if t > 1.0:
+                return True
+            iy += sy
+            if iy < 0 or iy >= ny:
+                return True
+            tmy += tdy
+        if grid[iy, ix] > level:
+            return False
+    return True
+
+
+@njit
 def segment_free(
     free: np.ndarray, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
 ) -> bool:
@@ -163,6 +247,33 @@ def shortcut(free: np.ndarray, cx: float, cy: float, pts: np.ndarray, hop: float
         out[m, 0] = pts[keep[m], 0]
         out[m, 1] = pts[keep[m], 1]
     return out
+
+
+@njit
+def shortcut_below(
+    grid: np.ndarray, level: float, cx: float, cy: float, pts: np.ndarray, hop: float, window: int
+) -> np.ndarray:
+    """The indices of a greedy shortcut of pts (ends kept): from each kept vertex the farthest of
+    the next `window` joined to it by a hop <= hop or a segment over cells with grid <= level.
+    Linear in the path's length (an unbounded look-ahead is quadratic)."""
+    n = pts.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    k = 1
+    keep[0] = 0
+    i = 0
+    while i < n - 1:
+        j = min(n - 1, i + window)
+        while j > i + 1:
+            d = math.hypot(pts[j, 0] - pts[i, 0], pts[j, 1] - pts[i, 1])
+            if d <= hop or segment_below(
+                grid, level, cx, cy, pts[i, 0], pts[i, 1], pts[j, 0], pts[j, 1]
+            ):
+                break
+            j -= 1
+        keep[k] = j
+        k += 1
+        i = j
+    return keep[:k].copy()
 
 
 @njit

@@ -11,7 +11,13 @@ import pytest
 
 from bench.oracles import disks_outage_fn
 from uavfl.planner.connectivity import Connectivity, hop_offsets
-from uavfl.planner.geometry import max_step, resample, segment_free
+from uavfl.planner.geometry import (
+    max_step,
+    resample,
+    segment_below,
+    segment_free,
+    shortcut_below,
+)
 from uavfl.planner.outage_map import OutageMap, build_map
 
 
@@ -174,3 +180,63 @@ def test_thin_keeps_the_ends_and_one_step_hops() -> None:
     assert max_step(out) <= 25.0 and len(out) < len(pts) / 2
     rows = {tuple(p) for p in pts}
     assert all(tuple(p) in rows for p in out)  # a subsequence: only path points
+
+
+def test_segment_below_is_segment_free_on_the_mask_at_the_level() -> None:
+    # The certificate's shortcut tests segments on the raster at a level without building the
+    # mask: the same walk, so the same answer as segment_free on grid <= level, corners included.
+    rng = np.random.default_rng(3)
+    grid = np.round(rng.random((40, 50)), 2)
+    for level in (0.5, 0.9, 0.97):
+        free = grid <= level
+        for _ in range(300):
+            a, b = rng.uniform([0, 0], [500, 400], (2, 2))
+            got = segment_below(grid, level, 10.0, 10.0, a[0], a[1], b[0], b[1])
+            assert got == segment_free(free, 10.0, 10.0, a[0], a[1], b[0], b[1])
+    corner = np.zeros((2, 2))
+    corner[0, 1] = 0.8  # one side cell of the corner at (10, 10)
+    assert not segment_below(corner, 0.5, 10.0, 10.0, 5.0, 5.0, 15.0, 15.0)
+    assert segment_below(corner, 0.8, 10.0, 10.0, 5.0, 5.0, 15.0, 15.0)
+
+
+def test_shortcut_below_keeps_the_ends_and_only_valid_edges() -> None:
+    rng = np.random.default_rng(1)
+    grid = np.round(rng.random((60, 60)), 2)
+    grid[20:40, 10:50] = 0.99  # a block to go around
+    pts = np.cumsum(rng.uniform(-6.0, 6.0, (500, 2)), axis=0) + 300.0  # a winding walk
+    pts = np.clip(pts, 0.0, 600.0)
+    for level in (0.6, 0.95):
+        idx = shortcut_below(grid, level, 10.0, 10.0, pts, 25.0, 16)
+        assert idx[0] == 0 and idx[-1] == len(pts) - 1 and np.all(np.diff(idx) > 0)
+        assert np.all(np.diff(idx) <= 16)
+        for i, j in zip(idx[:-1], idx[1:], strict=True):
+            a, b = pts[i], pts[j]
+            assert (
+                j == i + 1
+                or math.dist(a, b) <= 25.0
+                or segment_free(grid <= level, 10.0, 10.0, a[0], a[1], b[0], b[1])
+            )
+    assert len(shortcut_below(np.zeros((60, 60)), 0.5, 10.0, 10.0, pts, 25.0, 16)) < len(pts) / 8
+
+
+def test_the_pulled_certificate_is_short_valid_and_exact() -> None:
+    # Around a high block: the certificate is a path of <= one-step waypoints whose largest exact
+    # outage is its P0, the raster bottleneck; pulled taut it is far shorter than the tree path.
+    from uavfl.planner.certificate import LeastP0
+    from uavfl.planner.geometry import path_length
+
+    omap = build_map(disks_outage_fn([(250, 250, 240), (750, 250, 240)]), 1000.0, 500.0, 10.0)
+    conn = Connectivity(omap, 25.0)
+    lp = LeastP0(omap, conn, 25.0)
+    a, b = (100.0, 250.0), (900.0, 250.0)
+    cert = lp.certificate(a, b)
+    assert cert is not None and cert.p0 == pytest.approx(0.9)
+    assert np.array_equal(cert.waypoints[0], a) and np.array_equal(cert.waypoints[-1], b)
+    assert max_step(cert.waypoints) <= 25.0
+    np.testing.assert_array_equal(cert.outage, omap.exact(cert.waypoints))
+    assert cert.p0 == max(lp.bottleneck(a, b), float(cert.outage.max()))
+    _, cells = conn.bottleneck_path(a, b)
+    iy, ix = np.divmod(cells, omap.shape[1])
+    tree = np.vstack([[a], np.column_stack([(ix + 0.5) * 10.0, (iy + 0.5) * 10.0]), [b]])
+    assert path_length(tree) > 1.2 * math.dist(a, b)  # the tree path winds here ...
+    assert path_length(cert.waypoints) < 1.01 * math.dist(a, b)  # ... the certificate does not

@@ -201,3 +201,50 @@ def test_warm_up_compiles_the_service_kernels_and_no_oracle() -> None:
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_the_straight_segment_is_evaluated_only_as_far_as_it_decides(disk_map: OutageMap) -> None:
+    """Highest raster cells first, in fixed blocks: a refusal stops after the first block, and
+    what it decides (exceeds / reaches / the whole outage) is what the full evaluation says."""
+    from uavfl.planner.certificate import STRAIGHT_BLOCKS, Straight
+
+    calls: list[int] = []
+
+    def fn(xy: np.ndarray) -> np.ndarray:
+        calls.append(len(xy))
+        return disk_map.fn(xy)
+
+    counted = OutageMap(disk_map.width_m, disk_map.length_m, disk_map.values, disk_map.upper, fn)
+    start, goal = (300.0, 500.0), (1700.0, 500.0)  # across the island's ring of outage
+    full = disk_map.exact(Straight(disk_map, start, goal, STEP).wp)
+    for level in (0.05, 0.5, float(full.max()), 0.999):
+        st = Straight(counted, start, goal, STEP)
+        calls.clear()
+        assert st.exceeds(level) == bool(np.any(full > level))
+        assert st.reaches(level) == bool(np.any(full >= level))
+        if level == 0.05:
+            assert sum(calls) == STRAIGHT_BLOCKS[0] < len(full)
+        np.testing.assert_allclose(st.outage(), full, atol=1e-12)
+        assert sum(calls) == len(full)  # every waypoint once
+
+
+def test_refusals_name_the_least_of_the_straight_and_the_certificate(disk_map: OutageMap) -> None:
+    # The lazily evaluated straight segment and the certificate against the brute force: the
+    # whole straight segment's maximum and the certificate's P0, the smaller one.
+    pl = Planner(disk_map, STEP)
+    rng = np.random.default_rng(5)
+    seen = 0
+    for a, b in rng.uniform([0, 0], [disk_map.width_m, disk_map.length_m], (30, 2, 2)):
+        start, goal = (float(a[0]), float(a[1])), (float(b[0]), float(b[1]))
+        mfp = pl.min_feasible_p0(start, goal)
+        wp = pl.least_p0.straight(start, goal).wp
+        s = float(disk_map.exact(wp).max())
+        cert = pl.certificate(start, goal)
+        want = min(s, cert.p0) if cert is not None else s
+        assert mfp == (pytest.approx(want, abs=1e-12) if want < 1.0 else None)
+        if mfp is not None and mfp < s:
+            seen += 1
+            with pytest.raises(PlanFailure) as e:
+                pl.plan(start, goal, mfp - 1e-6)
+            assert e.value.min_feasible_p0 == mfp
+    assert seen >= 3  # pairs whose least P0 is the certificate's
