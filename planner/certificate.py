@@ -5,7 +5,11 @@ bottleneck is a corner maximum and the model can rise slightly above it inside a
 bottleneck alone is not it: a path at the bottleneck level, checked exactly, is. Any such path
 will do (its exact maximum is what it proves); the connectivity's spanning tree holds one for
 every pair (planner/connectivity.py), read in time proportional to its length - no search, so a
-refusal costs a lookup and one model call on the path's waypoints.
+refusal costs a lookup and one model call on the path's waypoints. That path winds (~3.8x the
+straight distance on the trained map, ~2.6x thinned), so it is pulled taut first over cells whose
+raster maximum is at most the bottleneck level (1.0-2.4x, median 1.1, on 14 trained-map pairs):
+fewer waypoints, fewer model calls.
+The straight segment, the other candidate, is evaluated only as far as it decides (`Straight`).
 """
 
 from __future__ import annotations
@@ -40,49 +44,29 @@ class Certificate:
     p0: float
 
 
-# How far along the tree path `thin` looks for the next waypoint: the path winds (~2 cells per
-# 10 m of progress on the trained map), so a one-step hop often skips 5-10 of its cells.
-THIN_WINDOW = 16
-
-
-def thin(pts: np.ndarray, bound: float) -> np.ndarray:
-    """A subsequence of pts (ends kept): from each kept point, the farthest of the next
-    THIN_WINDOW within `bound` of it (else the next). Only waypoints are constrained, so a path
-    of free cell centres stays one after thinning; its exact check costs ~5x fewer model calls."""
-    n = len(pts)
-    far = np.minimum(np.arange(n) + 1, n - 1)
-    for s in range(2, min(THIN_WINDOW, n - 1) + 1):
-        near = np.hypot(*(pts[s:] - pts[:-s]).T) <= bound
-        far[: n - s][near] = np.arange(s, n)[near]
-    keep = [0]
-    while keep[-1] < n - 1:
-        keep.append(int(far[keep[-1]]))
-    return pts[keep]
-
-
-# How far ahead (thinned vertices) `pull` looks for a straight edge under the bottleneck level,
-# and how many times it passes over the path (each pass on the fewer vertices the last kept).
-PULL_WINDOW = 48
-PULL_PASSES = 3
+# The look-ahead (vertices) of each pass of `pull`: the first, on the tree path's cells, also
+# thins it (the path winds, ~2 cells per 10 m of progress on the trained map, so a one-step hop
+# often skips 5-10 of them); the later ones, on the fewer vertices each kept, reach further.
+PULL_WINDOWS = (16, 48, 48, 48)
 
 
 def pull(
     upper: np.ndarray, cell: tuple[float, float], pts: np.ndarray, level: float, hop: float
 ) -> np.ndarray:
     """A subsequence of pts (ends kept) whose edges are hops <= `hop` or cross only cells with
-    `upper` <= level (C-contiguous corner maxima: the model stays near the level there)."""
+    `upper` <= level (C-contiguous corner maxima: the model stays near the level there). Only
+    waypoints are constrained, so a path of free cell centres stays one."""
     idx = np.arange(len(pts))
-    for _ in range(PULL_PASSES):
-        keep = shortcut_below(upper, level, cell[0], cell[1], pts[idx], hop, PULL_WINDOW)
-        if len(keep) == len(idx):
-            break
-        idx = idx[keep]
+    for window in PULL_WINDOWS:
+        idx = idx[shortcut_below(upper, level, cell[0], cell[1], pts[idx], hop, window)]
     return pts[idx]
 
 
 # The straight segment's waypoints are evaluated in these blocks, highest raster cell first, so a
 # refusal usually stops after the first: the blocks are fixed per pair, hence so are the numbers.
+# A segment of at most STRAIGHT_WHOLE waypoints is one block (one model call: a short plan).
 STRAIGHT_BLOCKS = (16, 64)
+STRAIGHT_WHOLE = 32
 
 
 class Straight:
@@ -106,14 +90,15 @@ class Straight:
         if self._done >= n:
             return False
         end = n
-        for b in STRAIGHT_BLOCKS:
+        for b in STRAIGHT_BLOCKS if n > STRAIGHT_WHOLE else ():
             if self._done < b < n:
                 end = b
                 break
         sel = self._order[self._done : end]
         vals = self.omap.exact(self.wp[sel])
         self._out[sel] = vals
-        self._seen = max(self._seen, float(vals.max()))
+        top = float(vals.max())
+        self._seen = max(self._seen, math.inf if math.isnan(top) else top)  # NaN: never free
         self._done = end
         return True
 
@@ -202,8 +187,9 @@ class LeastP0:
 
         The spanning-tree path between the entry cells that give the bottleneck (hops <= one
         step plus the edge neighbours, every cell's upper <= the bottleneck); its cell centres,
-        thinned and cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck,
-        endpoint and waypoint outages). Cached per pair."""
+        thinned and pulled taut over cells with upper <= the level (`pull`), cut into <= one-step
+        waypoints, are checked exactly: p0 = max(bottleneck, endpoint and waypoint outages).
+        Cached per pair."""
         key = (start, goal)
         with self._lock:
             hit = self._cache.get(key)
@@ -220,7 +206,7 @@ class LeastP0:
         mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
         pts = np.vstack([np.asarray([start]), mid, np.asarray([goal])])
         hop = self.step_m * (1.0 - 1e-9)
-        pulled = pull(self._upper, (cx, cy), thin(pts, hop), raw, hop)
+        pulled = pull(self._upper, (cx, cy), pts, raw, hop)
         wp = resample(pulled, self.step_m)
         out = self.omap.exact(wp)
         cert = Certificate(wp, out, max(raw, float(out.max())))

@@ -170,16 +170,19 @@ def test_resample_keeps_short_edges_and_cuts_long_ones() -> None:
     np.testing.assert_allclose(out[3:6, 0], [45.0, 70.0, 95.0])
 
 
-def test_thin_keeps_the_ends_and_one_step_hops() -> None:
-    from uavfl.planner.certificate import thin
+def test_pull_keeps_the_ends_and_one_step_hops() -> None:
+    # Every cell above the level: only hops <= one step join kept points, as thinning does.
+    from uavfl.planner.certificate import pull
 
     rng = np.random.default_rng(0)
-    pts = np.cumsum(rng.uniform(-6.0, 6.0, (400, 2)), axis=0)  # a winding walk, steps < 9 m
-    out = thin(pts, 25.0)
+    pts = np.cumsum(rng.uniform(-6.0, 6.0, (400, 2)), axis=0) + 500.0  # a winding walk < 9 m
+    out = pull(np.ones((100, 100)), (10.0, 10.0), pts, 0.5, 25.0)
     assert np.array_equal(out[0], pts[0]) and np.array_equal(out[-1], pts[-1])
     assert max_step(out) <= 25.0 and len(out) < len(pts) / 2
     rows = {tuple(p) for p in pts}
     assert all(tuple(p) in rows for p in out)  # a subsequence: only path points
+    # Every cell at or below it: the walk's ends joined directly.
+    assert len(pull(np.zeros((100, 100)), (10.0, 10.0), pts, 0.5, 25.0)) == 2
 
 
 def test_segment_below_is_segment_free_on_the_mask_at_the_level() -> None:

@@ -206,7 +206,7 @@ def test_warm_up_compiles_the_service_kernels_and_no_oracle() -> None:
 def test_the_straight_segment_is_evaluated_only_as_far_as_it_decides(disk_map: OutageMap) -> None:
     """Highest raster cells first, in fixed blocks: a refusal stops after the first block, and
     what it decides (exceeds / reaches / the whole outage) is what the full evaluation says."""
-    from uavfl.planner.certificate import STRAIGHT_BLOCKS, Straight
+    from uavfl.planner.certificate import STRAIGHT_BLOCKS, STRAIGHT_WHOLE, Straight
 
     calls: list[int] = []
 
@@ -226,6 +226,10 @@ def test_the_straight_segment_is_evaluated_only_as_far_as_it_decides(disk_map: O
             assert sum(calls) == STRAIGHT_BLOCKS[0] < len(full)
         np.testing.assert_allclose(st.outage(), full, atol=1e-12)
         assert sum(calls) == len(full)  # every waypoint once
+    short = Straight(counted, start, (900.0, 500.0), STEP)  # 600 m: 25 waypoints
+    calls.clear()
+    short.exceeds(0.0)
+    assert calls == [len(short.wp)] and len(short.wp) <= STRAIGHT_WHOLE  # one model call
 
 
 def test_refusals_name_the_least_of_the_straight_and_the_certificate(disk_map: OutageMap) -> None:
