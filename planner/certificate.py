@@ -206,15 +206,24 @@ class LeastP0:
         mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
         pts = np.vstack([np.asarray([start]), mid, np.asarray([goal])])
         hop = self.step_m * (1.0 - 1e-9)
-        pulled = pull(self._upper, (cx, cy), pts, raw, hop)
-        wp = resample(pulled, self.step_m)
-        out = self.omap.exact(wp)
-        cert = Certificate(wp, out, max(raw, float(out.max())))
+        cert = self._checked(pull(self._upper, (cx, cy), pts, raw, hop), raw)
+        if cert.p0 >= raw + NEAR:
+            # The model is far above the raster inside a cell the pulled path crosses (a
+            # function not close to linear across a cell): there the search could beat it, so
+            # try the tree path's own cell centres, hops only (level -inf), and keep the lower.
+            alt = self._checked(pull(self._upper, (cx, cy), pts, -math.inf, hop), raw)
+            if alt.p0 < cert.p0:
+                cert = alt
         with self._lock:
             self._cache[key] = cert
             while len(self._cache) > CERT_CACHE_SIZE:
                 self._cache.popitem(last=False)
         return cert
+
+    def _checked(self, pts: np.ndarray, raw: float) -> Certificate:
+        wp = resample(pts, self.step_m)
+        out = self.omap.exact(wp)
+        return Certificate(wp, out, max(raw, float(out.max())))
 
     def check(
         self,

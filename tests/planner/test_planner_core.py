@@ -194,6 +194,8 @@ def test_warm_up_compiles_the_service_kernels_and_no_oracle() -> None:
         "from uavfl.planner import core, rrt\n"
         "core.warm_up()\n"
         "assert all(k.signatures for k in rrt._GROW.values()), 'an RRT* mode was not compiled'\n"
+        "from uavfl.planner import geometry\n"
+        "assert geometry.shortcut_below.signatures, 'the certificate pull was not compiled'\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('bench', 'tests'))\n"
         "assert not bad, bad\n"
         "import importlib.util\n"
@@ -252,3 +254,22 @@ def test_refusals_name_the_least_of_the_straight_and_the_certificate(disk_map: O
                 pl.plan(start, goal, mfp - 1e-6)
             assert e.value.min_feasible_p0 == mfp
     assert seen >= 3  # pairs whose least P0 is the certificate's
+
+
+def test_the_least_p0_stays_exact_where_a_pulled_path_crosses_a_gap_inside_a_cell() -> None:
+    """On the bench's union of disks a cell can have its four corners in two disks and the gap
+    between them inside: the raster says 0.1, the function 0.9. A certificate pulled across
+    such a cell proves far more than the bottleneck, and the search would beat it; the tree
+    path's own cells are tried then, so the least P0 reported is still where paths begin."""
+    from bench.planner import synthetic
+
+    omap, _ = synthetic(1)
+    pl = Planner(omap, STEP)
+    a, b = (7506.097010396964, 6651.497350775334), (7907.779894274846, 7618.151559688506)
+    mfp = pl.min_feasible_p0(a, b)
+    assert mfp is not None and mfp < 0.4
+    with pytest.raises(PlanFailure) as e:
+        pl.plan(a, b, mfp - 1e-6)
+    assert e.value.min_feasible_p0 == mfp
+    res = pl.plan(a, b, mfp)
+    _assert_valid(res, omap, a, b, mfp)
