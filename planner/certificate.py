@@ -5,7 +5,11 @@ bottleneck is a corner maximum and the model can rise slightly above it inside a
 bottleneck alone is not it: a path at the bottleneck level, checked exactly, is. Any such path
 will do (its exact maximum is what it proves); the connectivity's spanning tree holds one for
 every pair (planner/connectivity.py), read in time proportional to its length - no search, so a
-refusal costs a lookup and one model call on the path's waypoints.
+refusal costs a lookup and one model call on the path's waypoints. That path winds (~3.8x the
+straight distance on the trained map, ~2.6x thinned), so it is pulled taut first over cells whose
+raster maximum is at most the bottleneck level (1.0-2.4x, median 1.1, on 14 trained-map pairs):
+fewer waypoints, fewer model calls.
+The straight segment, the other candidate, is evaluated only as far as it decides (`Straight`).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 
 from uavfl.common.errors import PlanFailure
 from uavfl.planner.connectivity import Connectivity
-from uavfl.planner.geometry import resample
+from uavfl.planner.geometry import resample, shortcut_below
 from uavfl.planner.outage_map import OutageMap
 
 # Within this much above the raster bottleneck, `Planner.plan` computes the certificate first:
@@ -40,24 +44,85 @@ class Certificate:
     p0: float
 
 
-# How far along the tree path `thin` looks for the next waypoint: the path winds (~2 cells per
-# 10 m of progress on the trained map), so a one-step hop often skips 5-10 of its cells.
-THIN_WINDOW = 16
+# The look-ahead (vertices) of each pass of `pull`: the first, on the tree path's cells, also
+# thins it (the path winds, ~2 cells per 10 m of progress on the trained map, so a one-step hop
+# often skips 5-10 of them); the later ones, on the fewer vertices each kept, reach further.
+PULL_WINDOWS = (16, 48, 48, 48)
 
 
-def thin(pts: np.ndarray, bound: float) -> np.ndarray:
-    """A subsequence of pts (ends kept): from each kept point, the farthest of the next
-    THIN_WINDOW within `bound` of it (else the next). Only waypoints are constrained, so a path
-    of free cell centres stays one after thinning; its exact check costs ~5x fewer model calls."""
-    n = len(pts)
-    far = np.minimum(np.arange(n) + 1, n - 1)
-    for s in range(2, min(THIN_WINDOW, n - 1) + 1):
-        near = np.hypot(*(pts[s:] - pts[:-s]).T) <= bound
-        far[: n - s][near] = np.arange(s, n)[near]
-    keep = [0]
-    while keep[-1] < n - 1:
-        keep.append(int(far[keep[-1]]))
-    return pts[keep]
+def pull(
+    upper: np.ndarray, cell: tuple[float, float], pts: np.ndarray, level: float, hop: float
+) -> np.ndarray:
+    """A subsequence of pts (ends kept) whose edges are hops <= `hop` or cross only cells with
+    `upper` <= level (C-contiguous corner maxima: the model stays near the level there). Only
+    waypoints are constrained, so a path of free cell centres stays one."""
+    idx = np.arange(len(pts))
+    for window in PULL_WINDOWS:
+        idx = idx[shortcut_below(upper, level, cell[0], cell[1], pts[idx], hop, window)]
+    return pts[idx]
+
+
+# The straight segment's waypoints are evaluated in these blocks, highest raster cell first, so a
+# refusal usually stops after the first: the blocks are fixed per pair, hence so are the numbers.
+# A segment of at most STRAIGHT_WHOLE waypoints is one block (one model call: a short plan).
+STRAIGHT_BLOCKS = (16, 64)
+STRAIGHT_WHOLE = 32
+
+
+class Straight:
+    """The straight segment cut into <= one-step waypoints; their exact outages are evaluated
+    lazily, in the waypoints' order of decreasing raster `upper` (where the model is highest)."""
+
+    def __init__(
+        self, omap: OutageMap, start: tuple[float, float], goal: tuple[float, float], step_m: float
+    ) -> None:
+        self.omap = omap
+        self.wp = resample(np.array([start, goal], dtype=np.float64), step_m)
+        iy, ix = omap.cell_index(self.wp)
+        self._order = np.argsort(-omap.upper[iy, ix], kind="stable")
+        self._out = np.full(len(self.wp), np.nan)
+        self._done = 0  # the first `_done` of `_order` are evaluated
+        self._seen = -math.inf  # their largest outage
+
+    def _more(self) -> bool:
+        """Evaluate the next block; False when all are evaluated."""
+        n = len(self._order)
+        if self._done >= n:
+            return False
+        end = n
+        for b in STRAIGHT_BLOCKS if n > STRAIGHT_WHOLE else ():
+            if self._done < b < n:
+                end = b
+                break
+        sel = self._order[self._done : end]
+        vals = self.omap.exact(self.wp[sel])
+        self._out[sel] = vals
+        top = float(vals.max())
+        self._seen = max(self._seen, math.inf if math.isnan(top) else top)  # NaN: never free
+        self._done = end
+        return True
+
+    def exceeds(self, level: float) -> bool:
+        """Some waypoint's exact outage is > level (evaluates only until that is known)."""
+        while self._seen <= level and self._more():
+            pass
+        return self._seen > level
+
+    def reaches(self, level: float) -> bool:
+        """Some waypoint's exact outage is >= level."""
+        while self._seen < level and self._more():
+            pass
+        return self._seen >= level
+
+    def outage(self) -> np.ndarray:
+        """Every waypoint's exact outage."""
+        while self._more():
+            pass
+        return self._out
+
+    def certificate(self) -> Certificate:
+        out = self.outage()
+        return Certificate(self.wp, out, float(out.max()))
 
 
 class LeastP0:
@@ -69,6 +134,7 @@ class LeastP0:
         self.step_m = float(step_m)
         self._cache: OrderedDict[tuple[tuple[float, float], ...], Certificate] = OrderedDict()
         self._lock = threading.Lock()
+        self._upper = conn.values.reshape(omap.shape)  # C-contiguous (a view, no copy)
 
     def ends(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray:
         return self.omap.exact(np.array([start, goal], dtype=np.float64))
@@ -81,21 +147,36 @@ class LeastP0:
             ex = self.ends(start, goal)
         return max(float(ex[0]), float(ex[1]), self.conn.bottleneck(start, goal))
 
+    def straight(self, start: tuple[float, float], goal: tuple[float, float]) -> Straight:
+        return Straight(self.omap, start, goal, self.step_m)
+
     def least(
-        self, start: tuple[float, float], goal: tuple[float, float], ex: np.ndarray | None = None
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        ex: np.ndarray | None = None,
+        st: Straight | None = None,
     ) -> Certificate | None:
         """The certificate with the least P0 (straight segment or `certificate`), None: no path
-        below P0 = 1 (or an end outside the area)."""
+        below P0 = 1 (or an end outside the area). The straight segment is evaluated only as
+        far as it can matter: whole when it may beat the certificate, else until it is known not
+        to (one waypoint at or above the certificate's P0)."""
         pts = np.array([start, goal], dtype=np.float64)
         if not bool(np.all(self.omap.contains(pts))):
             return None
-        wp = resample(pts, self.step_m)
-        out = self.omap.exact(wp)
-        best = Certificate(wp, out, float(out.max()))
-        if best.p0 <= self.bottleneck(start, goal, ex):  # no certificate can beat it: skip
+        if st is None:
+            st = self.straight(start, goal)
+        if ex is None:
+            ex = self.ends(start, goal)
+        if not st.exceeds(self.bottleneck(start, goal, ex)):  # no certificate can beat it
+            best = st.certificate()
             return best if best.p0 < 1.0 else None
         cert = self.certificate(start, goal, ex)
-        if cert is not None and cert.p0 < best.p0:
+        if cert is None or not st.reaches(cert.p0):
+            best = st.certificate()
+            if cert is not None and cert.p0 < best.p0:
+                best = cert
+        else:
             best = cert
         return best if math.isfinite(best.p0) and best.p0 < 1.0 else None
 
@@ -106,8 +187,9 @@ class LeastP0:
 
         The spanning-tree path between the entry cells that give the bottleneck (hops <= one
         step plus the edge neighbours, every cell's upper <= the bottleneck); its cell centres,
-        thinned and cut into <= one-step waypoints, are checked exactly: p0 = max(bottleneck,
-        endpoint and waypoint outages). Cached per pair."""
+        thinned and pulled taut over cells with upper <= the level (`pull`), cut into <= one-step
+        waypoints, are checked exactly: p0 = max(bottleneck, endpoint and waypoint outages).
+        Cached per pair."""
         key = (start, goal)
         with self._lock:
             hit = self._cache.get(key)
@@ -123,17 +205,32 @@ class LeastP0:
         iy, ix = np.divmod(cells, self.omap.shape[1])
         mid = np.column_stack([(ix + 0.5) * cx, (iy + 0.5) * cy])
         pts = np.vstack([np.asarray([start]), mid, np.asarray([goal])])
-        wp = resample(thin(pts, self.step_m * (1.0 - 1e-9)), self.step_m)
-        out = self.omap.exact(wp)
-        cert = Certificate(wp, out, max(raw, float(out.max())))
+        hop = self.step_m * (1.0 - 1e-9)
+        cert = self._checked(pull(self._upper, (cx, cy), pts, raw, hop), raw)
+        if cert.p0 >= raw + NEAR:
+            # The model is far above the raster inside a cell the pulled path crosses (a
+            # function not close to linear across a cell): there the search could beat it, so
+            # try the tree path's own cell centres, hops only (level -inf), and keep the lower.
+            alt = self._checked(pull(self._upper, (cx, cy), pts, -math.inf, hop), raw)
+            if alt.p0 < cert.p0:
+                cert = alt
         with self._lock:
             self._cache[key] = cert
             while len(self._cache) > CERT_CACHE_SIZE:
                 self._cache.popitem(last=False)
         return cert
 
+    def _checked(self, pts: np.ndarray, raw: float) -> Certificate:
+        wp = resample(pts, self.step_m)
+        out = self.omap.exact(wp)
+        return Certificate(wp, out, max(raw, float(out.max())))
+
     def check(
-        self, start: tuple[float, float], goal: tuple[float, float], p0: float
+        self,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        p0: float,
+        st: Straight | None = None,
     ) -> Certificate | None:
         """Raise PlanFailure for the instantly decidable failures (the straight segment aside).
 
@@ -157,7 +254,7 @@ class LeastP0:
                 return cert
         if ex[0] <= p0 and ex[1] <= p0 and raw <= p0 and cert is None:
             return None
-        self.refuse(start, goal, p0, ex)
+        self.refuse(start, goal, p0, ex, st)
         raise AssertionError("unreachable")  # refuse raises
 
     def refuse(
@@ -166,11 +263,12 @@ class LeastP0:
         goal: tuple[float, float],
         p0: float,
         ex: np.ndarray | None = None,
+        st: Straight | None = None,
     ) -> None:
         """Raise the PlanFailure of a pair that has no path at p0, with the exact least P0."""
         if ex is None:
             ex = self.ends(start, goal)
-        best = self.least(start, goal, ex)
+        best = self.least(start, goal, ex, st)
         mfp = None if best is None else best.p0
         hint = (
             f"; the pair becomes feasible from p0 = {mfp!r}"
