@@ -240,18 +240,18 @@ ORPHAN_GRACE_S = 3.0
 
 def _watch_parent(pid: int, ex: WarmExecutor) -> None:
     """Stop when the parent is gone (we get re-parented), so no executor outlives its node:
-    first as a request (the task in hand finishes), then, after ORPHAN_GRACE_S, by `_exit`."""
+    first as a request (the task in hand finishes), then, after ORPHAN_GRACE_S, by `_exit`.
+    It watches on after a stop request too: a node told to stop may die before it reaps us."""
     import os
 
     def watch() -> None:
-        while not ex.stop_event.wait(0.5):
-            if os.getppid() != pid:
-                ex.request_stop()
-        if os.getppid() != pid:  # stopped because the node is gone: bounded from here on
-            time.sleep(ORPHAN_GRACE_S)
-            # os.write, not logging: the thread in hand may hold the logging lock
-            os.write(2, b"executor: node gone, the task in hand not done in time: exit\n")
-            os._exit(3)
+        while os.getppid() == pid:
+            time.sleep(0.5)
+        ex.request_stop()
+        time.sleep(ORPHAN_GRACE_S)  # a normal stop ends the process (and this thread) before
+        # os.write, not logging: the thread in hand may hold the logging lock
+        os.write(2, b"executor: node gone, the task in hand not done in time: exit\n")
+        os._exit(3)
 
     threading.Thread(target=watch, daemon=True).start()
 

@@ -93,6 +93,8 @@ def serve(
 
     def _stop(signum: int, _frame: Any) -> None:
         nonlocal stopping
+        if stopping:  # a second SIGTERM (parent death + the node's own watch) must not break
+            return  # the node's cleanup, which stops and reaps its SuperNode and executor
         stopping = True
         raise KeyboardInterrupt
 

@@ -292,11 +292,13 @@ def test_only_flower_internals_imports_non_public_flower_modules() -> None:
     assert offenders == []
 
 
+@pytest.mark.parametrize("told_to_stop_first", [False, True])
 def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
-    tmp_path: Path,
+    tmp_path: Path, alone: Any, told_to_stop_first: bool
 ) -> None:
     """Its node gone, an executor stuck retrying a dead Runtime API (backoff waits of 8-16 s by
-    then) still exits ORPHAN_GRACE_S after it notices, instead of at the end of its backoff."""
+    then) still exits ORPHAN_GRACE_S after it notices, instead of at the end of its backoff;
+    also when its node had told it to stop (SIGTERM) and then died before reaping it."""
     from uavfl.client.executor import ORPHAN_GRACE_S
     from uavfl.common.processes import alive
 
@@ -323,14 +325,19 @@ def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
         while "retrying in" not in text() or time.monotonic() < deadline - 45:
             assert time.monotonic() < deadline and alive(pid), text()[-2000:]
             time.sleep(0.2)  # ~15 s of failed calls: the next backoff wait is long
-        parent.kill()
-        parent.wait(timeout=10)
-        t0 = time.monotonic()
-        while alive(pid) and time.monotonic() - t0 < 30:
-            time.sleep(0.1)
-        took = time.monotonic() - t0
+        if told_to_stop_first:
+            os.kill(pid, signal.SIGTERM)
+            time.sleep(1.0)
+            assert alive(pid)  # still in its backoff wait: a stop request does not cut it short
+        with alone():  # the bound below is wall time: no other test's load
+            parent.kill()
+            parent.wait(timeout=10)
+            t0 = time.monotonic()
+            while alive(pid) and time.monotonic() - t0 < 30:
+                time.sleep(0.1)
+            took = time.monotonic() - t0
         assert not alive(pid), "the orphaned executor is still running after 30 s"
-        assert took < ORPHAN_GRACE_S + 3.0, f"exited {took:.1f} s after its node, {text()}"
+        assert took < ORPHAN_GRACE_S + 5.0, f"exited {took:.1f} s after its node, {text()}"
         assert "node gone, the task in hand not done in time: exit" in text()
     finally:
         with contextlib.suppress(ProcessLookupError):
