@@ -24,16 +24,25 @@ def _cell(g: float, n: int) -> int:
 
 
 @njit
-def free_prefix(
-    free: np.ndarray, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
+def _blocked_prefix(
+    grid: np.ndarray,
+    level: float,
+    sign: int,
+    cx: float,
+    cy: float,
+    x0: float,
+    y0: float,
+    x1: float,
+    y1: float,
 ) -> float:
-    """Walk every cell the segment touches (supercover DDA).
+    """Walk every cell the segment touches (supercover DDA); a cell is blocked when
+    sign * grid > level (a free mask: sign -1, level -0.5; a raster under a level: 1, level).
 
-    Returns 2.0 when every touched cell is free, -1.0 when the first cell is blocked, else the
+    Returns 2.0 when no touched cell is blocked, -1.0 when the first cell is blocked, else the
     segment parameter t in [0, 1] at which the first blocked cell is entered. Where the segment
     passes exactly through a cell corner both side cells must be free (conservative).
     """
-    ny, nx = free.shape
+    ny, nx = grid.shape
     gx0 = min(max(x0 / cx, 0.0), nx - _EDGE)
     gy0 = min(max(y0 / cy, 0.0), ny - _EDGE)
     gx1 = min(max(x1 / cx, 0.0), nx - _EDGE)
@@ -42,7 +51,7 @@ def free_prefix(
     iy = _cell(gy0, ny)
     ex = _cell(gx1, nx)
     ey = _cell(gy1, ny)
-    if not free[iy, ix]:
+    if sign * grid[iy, ix] > level:
         return -1.0
     dx = gx1 - gx0
     dy = gy1 - gy0
@@ -84,7 +93,7 @@ def free_prefix(
             ny_ = iy + sy
             if nx_ < 0 or nx_ >= nx or ny_ < 0 or ny_ >= ny:
                 return 2.0
-            if not free[iy, nx_] or not free[ny_, ix]:
+            if sign * grid[iy, nx_] > level or sign * grid[ny_, ix] > level:
                 return t
             ix = nx_
             iy = ny_
@@ -106,9 +115,18 @@ def free_prefix(
             if iy < 0 or iy >= ny:
                 return 2.0
             tmy += tdy
-        if not free[iy, ix]:
+        if sign * grid[iy, ix] > level:
             return t
     return 2.0
+
+
+@njit
+def free_prefix(
+    free: np.ndarray, cx: float, cy: float, x0: float, y0: float, x1: float, y1: float
+) -> float:
+    """`_blocked_prefix` on a free mask: 2.0 all free, -1.0 first cell blocked, else the t at
+    which the first blocked cell is entered."""
+    return _blocked_prefix(free, -0.5, -1, cx, cy, x0, y0, x1, y1)
 
 
 @njit
@@ -117,82 +135,7 @@ def segment_below(
 ) -> bool:
     """True when every cell the segment touches has grid <= level: `segment_free` on the mask
     grid <= level without building it (the same supercover walk, corners counting both sides)."""
-    ny, nx = grid.shape
-    gx0 = min(max(x0 / cx, 0.0), nx - _EDGE)
-    gy0 = min(max(y0 / cy, 0.0), ny - _EDGE)
-    gx1 = min(max(x1 / cx, 0.0), nx - _EDGE)
-    gy1 = min(max(y1 / cy, 0.0), ny - _EDGE)
-    ix = _cell(gx0, nx)
-    iy = _cell(gy0, ny)
-    ex = _cell(gx1, nx)
-    ey = _cell(gy1, ny)
-    if grid[iy, ix] > level:
-        return False
-    dx = gx1 - gx0
-    dy = gy1 - gy0
-    inf = 1e300
-    if dx > 0:
-        sx = 1
-        tdx = 1.0 / dx
-        tmx = (ix + 1 - gx0) / dx
-    elif dx < 0:
-        sx = -1
-        tdx = -1.0 / dx
-        tmx = (gx0 - ix) / -dx
-    else:
-        sx = 0
-        tdx = inf
-        tmx = inf
-    if dy > 0:
-        sy = 1
-        tdy = 1.0 / dy
-        tmy = (iy + 1 - gy0) / dy
-    elif dy < 0:
-        sy = -1
-        tdy = -1.0 / dy
-        tmy = (gy0 - iy) / -dy
-    else:
-        sy = 0
-        tdy = inf
-        tmy = inf
-    limit = abs(ex - ix) + abs(ey - iy) + 4
-    for _ in range(limit):
-        if ix == ex and iy == ey:
-            return True
-        if abs(tmx - tmy) < 1e-12:
-            t = tmx
-            if t > 1.0:
-                return True
-            # exact corner crossing: both side cells count as touched
-            nx_ = ix + sx
-            ny_ = iy + sy
-            if nx_ < 0 or nx_ >= nx or ny_ < 0 or ny_ >= ny:
-                return True
-            if grid[iy, nx_] > level or grid[ny_, ix] > level:
-                return False
-            ix = nx_
-            iy = ny_
-            tmx += tdx
-            tmy += tdy
-        elif tmx < tmy:
-            t = tmx
-            if t > 1.0:
-                return True
-            ix += sx
-            if ix < 0 or ix >= nx:
-                return True
-            tmx += tdx
-        else:
-            t = tmy
-            if t > 1.0:
-                return True
-            iy += sy
-            if iy < 0 or iy >= ny:
-                return True
-            tmy += tdy
-        if grid[iy, ix] > level:
-            return False
-    return True
+    return _blocked_prefix(grid, level, 1, cx, cy, x0, y0, x1, y1) == 2.0
 
 
 @njit
