@@ -304,7 +304,9 @@ def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
     out = tmp_path / "fail"
-    rs = _fault_settings(out, uavs=2, rounds=3, min_uavs=2, timeout=10.0)
+    # 8 rounds: the kill comes from the round-1 callback, and on a busy machine (three test
+    # workers) rounds 2-3 had ended before it landed; the rounds after the failed one never run
+    rs = _fault_settings(out, uavs=2, rounds=8, min_uavs=2, timeout=10.0)
     feds: list[LocalFederation] = []
 
     def kill_all(row: dict[str, Any]) -> None:
@@ -315,11 +317,11 @@ def test_too_few_uavs_fails_clearly_and_keeps_the_last_model(
     rs = replace(rs, holdout_every=0)  # the paper: no held-out data, no calibration
     with pytest.raises(LaunchError, match="min-uavs is 2") as err:
         train_local(rs, on_round=kill_all, on_started=feds.append)
-    # the kill lands after round 1 (or, on a busy machine, after round 2): the failed round
-    # names the round whose model is kept, and the file holds exactly that round
+    # the kill lands after round 1 (or, on a busy machine, a round or two later): the failed
+    # round names the round whose model is kept, and the file holds exactly that round
     failed = int(re.search(r"round (\d+): ", str(err.value)).group(1))  # type: ignore[union-attr]
     _, meta = load_model(out / "global_model.safetensors")
-    assert failed in (2, 3) and meta.round == failed - 1
+    assert 2 <= failed <= 8 and meta.round == failed - 1
     assert f"the model of round {failed - 1} is kept" in str(err.value)
     assert meta.calibration is None
     assert not (out / "uavs" / "uav-00" / "holdout").exists()
