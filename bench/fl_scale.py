@@ -19,6 +19,7 @@ import tempfile
 import threading
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 KINDS = (
@@ -104,6 +105,7 @@ def main() -> None:
     from uavfl.common.processes import descendants
     from uavfl.common.runconfig import RunSettings
     from uavfl.server.launcher import train_local
+    from uavfl.study.cli_demo import DEMO_SETTINGS
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--uavs", type=int, default=10)
@@ -114,9 +116,15 @@ def main() -> None:
     ap.add_argument(
         "--no-zygote",
         action="store_true",
-        help="deployment: start each UAV as a new interpreter (`uavfl train`'s default layout)",
+        help="deployment: start each UAV as a new interpreter (`uavfl train --no-zygote`)",
     )
     ap.add_argument("--keep", type=Path, default=None, help="run in this folder and keep it")
+    ap.add_argument(
+        "--demo",
+        action="store_true",
+        help="`uavfl demo`'s training settings (H, measurements, optimiser, strategy), with "
+        "--uavs and --rounds",
+    )
     args = ap.parse_args()
     cpu: dict[int, float] = {}
     pss: dict[int, dict[str, int]] = {}
@@ -135,12 +143,13 @@ def main() -> None:
     threading.Thread(target=sampler, daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = args.keep or Path(tmp) / "run"
-        rs = RunSettings(
+        base = DEMO_SETTINGS if args.demo else RunSettings(local_steps=args.local_steps)
+        rs = replace(
+            base,
             num_uavs=args.uavs,
             num_server_rounds=args.rounds,
             min_uavs=1,
             fraction_train=args.fraction_train,
-            local_steps=args.local_steps,
             node_wait_timeout=600.0,
             round_timeout=600.0,
             out_dir=str(run_dir),

@@ -39,10 +39,12 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
     )
     p.add_argument(
         "--zygote",
-        action="store_true",
-        help="deployment only: fork every UAV process from one process that imported torch "
-        "once (~230 MiB per UAV instead of ~470; for many UAVs, e.g. 50 on 24 GiB). Off by "
-        "default: see the README's 'Many UAVs' for what is not yet proven with it",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="deployment only (Linux): fork every UAV process from one process that imported "
+        "torch once (~250 MiB per UAV instead of ~470; 50 UAVs fit in 24 GiB) and start the "
+        "10 UAVs in ~1 s instead of ~8; --no-zygote starts each UAV as a new interpreter "
+        "(default: on)",
     )
     p.add_argument(
         "--superlink-port",

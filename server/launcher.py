@@ -356,7 +356,7 @@ def train_local(
     on_started: Callable[[LocalFederation], None] | None = None,
     executor: str = "warm",
     resume: bool = False,
-    zygote: bool = False,
+    zygote: bool = True,
 ) -> TrainResult:
     """Run a whole training locally with real Flower processes; raises LaunchError on failure.
 
@@ -364,9 +364,8 @@ def train_local(
     (client/executor.py), "flower" in Flower's SuperExec (a new process per message).
     `resume`: continue the run in `settings.out_dir` after its last completed round (the
     ServerApp reloads that round's model; each UAV reopens its flight and data log there).
-    `zygote` (deployment, Linux): fork the UAV processes from one that imported torch once
-    (client/zygote.py) instead of starting a new interpreter for each. Off by default: with it,
-    tests/server/test_resume.py's launcher-SIGKILL test failed with it (and once without).
+    `zygote` (deployment, Linux; the default): fork the UAV processes from one that imported
+    torch once (client/zygote.py) instead of starting a new interpreter for each.
     """
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")

@@ -28,8 +28,10 @@ def follow_run(
 
     Rows are read from `out_dir/metrics.jsonl` (visible when the folder is shared with the
     ServerApp) and passed to `on_round` once each. `check` runs every pass and may raise to
-    stop following (e.g. a local process died). Each `flwr ls` costs ~0.8 CPU-s (it imports
-    flwr), so the status is asked every `idle_poll_s` until the last round's row is there.
+    stop following (e.g. a local process died). Each `flwr ls` costs ~0.8-1.2 CPU-s (it
+    imports flwr), so while rows keep coming the status is asked only once a round takes
+    twice as long as the one before (and at least `idle_poll_s`): a run whose rows come is
+    alive. Asked every 5 s, a 20-round demo paid ~60 calls, ~70 CPU-s on 2 cores.
     Raises FederationError when the run fails, or is stopped at `deadline` (monotonic time).
     `until_last_row`: return as soon as the last round's row is there (the ServerApp writes the
     round's model before its row, so the run's results are complete), without waiting for the
@@ -37,14 +39,20 @@ def follow_run(
     """
     seen = 0
     next_status = 0.0
+    last_row = 0.0  # monotonic time the last new row was seen
     rows: list[dict[str, Any]] = []
 
     def drain() -> None:
-        nonlocal seen, rows
+        nonlocal seen, rows, next_status, last_row
         rows = read_metrics(out_dir) if out_dir.is_dir() else []
         for row in rows[seen:]:
             if on_round:
                 on_round(row)
+        if len(rows) > seen:  # the run is alive: ask its status only once rows stop coming
+            now = time.monotonic()
+            gap = now - last_row if last_row else 0.0
+            last_row = now
+            next_status = max(next_status, now + max(idle_poll_s, 2.0 * gap))
         seen = len(rows)
 
     while True:

@@ -23,24 +23,28 @@ DEFAULT_START = (1000.0, 3400.0)
 DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
 
-# Few rounds, each worth more: a round's wall time is mostly Flower's waits, so H = 100 local
-# steps on 4,000 new measurements per UAV cost little more than H = 10 on 500. Flower's FedAdam
-# (server lr 0.02) on FedAvg's m_u-weighted mean. Measured in-process (study/emulate.py's way:
-# same seeds, holdout every 5, Flower's formulas), MAE vs the 40 x 40 truth after 20 rounds,
-# 2026-12-15, load 4-10 on 2 cores: this default 0.0309 (non-increasing from round 13: 0.0484,
-# 0.046, 0.0459, 0.0449, 0.0411, 0.0361, 0.0321, 0.0309); same at R = 24: 0.0302 (0.032-0.035
-# in rounds 20-23); server lr 0.03: 0.0305 (0.034-0.043 from round 15); FedAdam 0.05, H = 50,
-# 4,000: 0.0324
-# (min 0.0281 at round 18, oscillates 0.028-0.040 from round 13); FedAdam 0.05, H = 50, 2,000,
-# client lr-final 1e-4: 0.0422 (oscillates); FedAvg client lr 0.006, H = 50, 4,000: 0.0353
-# (monotone, slow). The former default (FedAdam 0.05, H = 50, 2,000) ended 0.0368 on the
-# deployment engine; FedAvg, H = 10, 500 needs R = 40 for 0.0325. FedAvg at client lr 0.01,
-# H = 100 diverges (0.185 after 12 rounds). Flower's FedAdam has no server-lr schedule.
+# Few rounds, each worth more: a round's wall time is mostly Flower's waits and messages, so
+# H = 60 local steps on 8,000 new measurements per UAV cost little more than H = 10 on 500.
+# Flower's FedAdam (server lr 0.02) on FedAvg's m_u-weighted mean. Measured in-process (the
+# ServerApp's formulas: m_u-weighted mean, then Flower's FedAdam step; same seeds as the
+# federation), MAE vs the 40 x 40 truth after 20 rounds, 2026-12-21 on 2 cores:
+#   this default (H = 60, 8,000, 12,000 steps in all):  seed 0 0.0287, seed 1 0.0366
+#   the former one (H = 100, 4,000, 20,000 steps):       seed 0 0.0309, seed 1 0.0404
+#   H = 50, 10,000 (10,000 steps): seed 0 0.0310 (0.0280 at round 19)
+#   FedAdam, R = 10, H = 120, 8,000, server lr cosine 0.03 -> 0.003: 0.0721 (a decaying
+#   server lr slows FedAdam down)
+#   FedAvg (seed 0): H = 50, 10,000: 0.0325; H = 100, 4,000, batch 250: 0.0333; R = 10,
+#   H = 100, 4,000: 0.0511; H = 100, 4,000 with bf16 autocast on the UAVs: 0.111
+# More measurements per round help more than more steps: a UAV's steps draw from more distinct
+# fading draws. Earlier (2026-12-15, H = 100, 4,000): R = 24 0.0302; server lr 0.03 0.0305;
+# FedAdam 0.05, H = 50, 4,000: 0.0324 (oscillates 0.028-0.040 from round 13); FedAvg, H = 10,
+# 500 needs R = 40 for 0.0325; FedAvg at client lr 0.01, H = 100 diverges. Flower's FedAdam has
+# no server-lr schedule.
 DEMO_SETTINGS = RunSettings(
     num_uavs=10,
     num_server_rounds=20,
-    local_steps=100,
-    measurements_per_round=4000,
+    local_steps=60,
+    measurements_per_round=8000,
     strategy="fedadam",
     server_lr=0.02,
 )
@@ -72,6 +76,13 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         choices=("deployment", "simulation"),
         default="deployment",
         help="Flower engine for training (default: deployment)",
+    )
+    p.add_argument(
+        "--zygote",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="deployment: fork the UAV processes from one that imported torch once, as "
+        "`uavfl train` does; --no-zygote starts each UAV as a new interpreter (default: on)",
     )
     p.add_argument(
         "--start",
@@ -193,7 +204,11 @@ def run(args: argparse.Namespace) -> int:
 
         def train() -> None:
             res = train_local(
-                rs, engine=args.engine, on_round=progress.round, on_event=progress.event
+                rs,
+                engine=args.engine,
+                on_round=progress.round,
+                on_event=progress.event,
+                zygote=args.zygote,
             )
             last = res.rows[-1]
             progress.event(

@@ -226,12 +226,14 @@ def test_simulation_runtime_gives_the_same_model(
 def test_flower_superexec_gives_the_same_model(
     deployment_run: Any, tmp_path: Path, leftover_processes: Any
 ) -> None:
-    """Flower's own SuperExec (a process per message) and the warm executor agree."""
+    """Flower's own SuperExec (a process per message), each UAV a new interpreter (no zygote),
+    and the default layout (warm executor, UAVs forked from the zygote) agree."""
     res, rs, _ = deployment_run
     out = tmp_path / "flower"
     cold_rs = RunSettings(**{**rs.__dict__, "out_dir": str(out)})
     _preflown(out, cold_rs)
-    cold = train_local(cold_rs, "deployment", executor="flower")
+    cold = train_local(cold_rs, "deployment", executor="flower", zygote=False)
+    assert not (out / "logs" / "zygote.log").exists()
     for a, b in zip(res.rows, cold.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
         # the same updates; FedAvg sums them in arrival order, so equal up to float rounding
@@ -357,14 +359,13 @@ def test_cli_train_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
         "100",
         "--eval-grid",
         "10",
-        "--zygote",  # the default layout is every other deployment test's
         "--out",
         str(out),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "done 1 rounds" in proc.stderr and "MAE" in proc.stderr
-    assert (out / "logs" / "zygote.log").is_file()  # the UAVs were forked from it
+    assert (out / "logs" / "zygote.log").is_file()  # by default the UAVs are forked from it
     assert (out / "global_model.safetensors").is_file()
     assert (out / "reliability.png").stat().st_size > 10_000  # the diagram of the last round
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
