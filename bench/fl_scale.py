@@ -34,6 +34,12 @@ KINDS = (
     ("bin/flwr ", "flwr CLI (submit, ls)"),
     ("ray", "Ray (actors, raylet, GCS)"),
 )
+# What the zygote forks, by the name it gives each child (client/zygote.py FORKED)
+FORKED_KINDS = {
+    "uavfl-node": "uavfl node (forked by the zygote)",
+    "flwr-supernode": "flower-supernode (forked by the zygote)",
+    "uavfl-executor": "uavfl.client.executor (forked by the zygote)",
+}
 TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -68,8 +74,8 @@ def sample(
     for p in pids:
         with contextlib.suppress(OSError, ValueError, IndexError, KeyError):
             cmd = Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-            if Path(f"/proc/{p}/comm").read_text().strip() == "uavfl-node":
-                cmd = "uavfl node (forked by the zygote)"  # a fork keeps the zygote's cmdline
+            comm = Path(f"/proc/{p}/comm").read_text().strip()
+            cmd = FORKED_KINDS.get(comm, cmd)  # a fork keeps the zygote's cmdline, not its name
             f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             cpu[p] = (int(f[11]) + int(f[12])) / TICK  # utime + stime
             kinds.setdefault(p, kind(cmd))

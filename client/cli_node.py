@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.common.flower import EXECUTORS
-from uavfl.common.processes import die_with_parent
+from uavfl.common.processes import ZYGOTE_SOCKET_ENV, die_with_parent
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -124,6 +124,25 @@ def executor_command(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def start_part(name: str, cmd: list[str], env: dict[str, str], executor: str) -> Any:
+    """Start the node's SuperNode or executor: forked by the zygote that forked this node, if
+    one did (its socket in ZYGOTE_SOCKET_ENV; with the warm executor), else a new interpreter.
+
+    Either way it stops when this node dies, even by SIGKILL: a child of ours gets SIGTERM by
+    PR_SET_PDEATHSIG; a forked one follows this PID (client/zygote.py), and the executor also
+    watches its --parent-pid.
+    """
+    from uavfl.common.processes import ZygoteChild
+
+    sock = os.environ.get(ZYGOTE_SOCKET_ENV)
+    if not sock or executor != "warm":
+        return subprocess.Popen(cmd, env=env, preexec_fn=die_with_parent)
+    # argv after the program: `flower-supernode ARGS`, `python -m uavfl.client.executor ARGS`
+    forked = ["supernode", *cmd[1:]] if name == "SuperNode" else ["executor", *cmd[3:]]
+    log = Path(os.readlink("/proc/self/fd/1"))  # this node's log, which the zygote opened
+    return ZygoteChild(sock, forked, env, log, follow_pid=os.getpid())
+
+
 def _watch_parent(parent: int) -> None:
     """Stop this node (SIGTERM to itself) once the process that started it is gone."""
     while os.getppid() == parent:
@@ -173,11 +192,16 @@ def run(args: argparse.Namespace) -> int:
         named = [("SuperNode", supernode_command(args, node_config))]
         if args.executor == "warm":
             named.append(("ClientApp executor", executor_command(args)))
-        for _name, cmd in named:
+        for name, cmd in named:
             logging.getLogger("uavfl.node").info("starting: %s", shlex.join(cmd))
             if not stopping.is_set():
-                # SIGTERM to the child if this node dies, even by SIGKILL: no lone SuperNode
-                children.append(subprocess.Popen(cmd, env=env, preexec_fn=die_with_parent))
+                children.append(start_part(name, cmd, env, args.executor))
+                logging.getLogger("uavfl.node").info(
+                    "%s started: pid %d%s",
+                    name,
+                    children[-1].pid,
+                    "" if isinstance(children[-1], subprocess.Popen) else " (forked by the zygote)",
+                )
         while not stopping.wait(0.5):  # the node lives only as long as all its parts
             for (name, _cmd), child in zip(named, children, strict=False):
                 if child.poll() is not None:

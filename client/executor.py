@@ -206,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"executor: {err}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    # httpx logs every request at INFO: ~4 polls a second, ~1,400 lines per UAV in a demo
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
         ex = WarmExecutor(
             args.runtime_api_address,
@@ -241,11 +243,16 @@ ORPHAN_GRACE_S = 3.0
 def _watch_parent(pid: int, ex: WarmExecutor) -> None:
     """Stop when the parent is gone (we get re-parented), so no executor outlives its node:
     first as a request (the task in hand finishes), then, after ORPHAN_GRACE_S, by `_exit`.
-    It watches on after a stop request too: a node told to stop may die before it reaps us."""
+    It watches on after a stop request too: a node told to stop may die before it reaps us.
+    Forked by the zygote (client/zygote.py), the node is not our parent: then it watches the PID."""
     import os
 
+    from uavfl.common.processes import alive
+
+    forked = os.getppid() != pid
+
     def watch() -> None:
-        while os.getppid() == pid:
+        while alive(pid) if forked else os.getppid() == pid:
             time.sleep(0.5)
         ex.request_stop()
         time.sleep(ORPHAN_GRACE_S)  # a normal stop ends the process (and this thread) before

@@ -21,6 +21,8 @@ Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
 - `flwr.supernode.runtime.run_clientapp.pull_task_input` / `push_message` /
   `push_task_output`: pull a task's Message, Context, Run and FAB; push the reply; report the
   task's final status (the same calls `run_clientapp` makes).
+- `flwr.supernode.cli.flower_supernode`: the `flower-supernode` command's entry point, which
+  client/zygote.py runs, unmodified, in a process it forks for a UAV node (`run_supernode`).
 - `flwr.supercore.heartbeat.HeartbeatSender` and `flwr.proto.runtime_pb2.SendTaskHeartbeatRequest`:
   the task heartbeat thread and its request. `task_heartbeat_fn` below is a copy of
   `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in two places: a refused
@@ -92,6 +94,7 @@ from flwr.supercore.retry import (  # noqa: E402
     make_simple_http_retry_invoker,
 )
 from flwr.supercore.runtime import RuntimeHttpClient  # noqa: E402
+from flwr.supernode.cli import flower_supernode  # noqa: E402
 from flwr.supernode.runtime.run_clientapp import (  # noqa: E402
     pull_task_input,
     push_message,
@@ -120,8 +123,17 @@ __all__ = [
     "push_message",
     "push_task_output",
     "require_supported_flower",
+    "run_supernode",
     "task_heartbeat_fn",
 ]
+
+
+def run_supernode(args: list[str]) -> None:
+    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does)."""
+    import sys
+
+    sys.argv = ["flower-supernode", *args]
+    flower_supernode()
 
 
 def heartbeat_retry_invoker() -> Any:

@@ -4,13 +4,18 @@ Why: a UAV worker's own memory is mostly what its imports build, not its data: `
 alone is ~140 MiB of private heap per process (its operator registry, Python objects), and a
 UAV worker peaked at ~260 MiB of anonymous memory (measured in docs/bench/fl_scale.txt). A
 forked child shares those pages with the zygote copy-on-write, so each UAV pays only for
-what it changes (its flight, data log, model, and its SuperNode and executor, which it still
-starts as their own processes).
+what it changes (its flight, data log and model).
 
 Every UAV stays its own OS process with its own data folder: the zygote forks one `uavfl node`
 per request and then runs exactly what `python -m uavfl node ARGS` runs (the `uavfl` command's
 entry point, in the child). The child gets its own session, log file and environment, and
 SIGTERM when the zygote dies; the zygote exits when the process that started it dies.
+
+A node forked so also asks the zygote for its two other processes (`supernode`: Flower's own
+`flower-supernode` entry point, unmodified; `executor`: client/executor.py), which import
+flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs ~25 CPU-s before round 1 on 2 cores)
+and hold ~180 MiB of private heap between them. Each follows its node (`follow_pid`): it is
+SIGTERMed once the node is gone, and leaves ORPHAN_GRACE_S later at the latest.
 
 Protocol (Unix socket in a private folder, same user only): a JSON line
 {"argv": ["node", ...], "env": {...}, "log": PATH}, answered by {"pid": N}; the connection stays
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import os
 import runpy
@@ -29,15 +35,23 @@ import signal
 import socket
 import struct
 import sys
+import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any
 
-from uavfl.common.processes import die_with_parent, set_name
+from uavfl.common.errors import UnsupportedFlowerError
+from uavfl.common.processes import alive, die_with_parent, set_name
+
+# What the zygote forks (the request's argv[0]) and the name each child takes (/proc/PID/comm)
+FORKED = {"node": "uavfl-node", "supernode": "flwr-supernode", "executor": "uavfl-executor"}
+ORPHAN_GRACE_S = 3.0  # a SuperNode whose node is gone: SIGTERM, then this long to leave
 
 _PRELOAD = (
     "numpy",
     "torch",
+    "uavfl.client.executor",
     "uavfl.client.cli_node",
     "uavfl.client.worker",
     "uavfl.client.uav",
@@ -57,6 +71,10 @@ def preload() -> None:
 
     for name in _PRELOAD:
         importlib.import_module(name)
+    # Flower's SuperNode and what the warm executor borrows (refused under another Flower:
+    # then a node's SuperNode and executor start as new interpreters and say so)
+    with contextlib.suppress(UnsupportedFlowerError):
+        importlib.import_module("uavfl.client.flower_internals")
     from uavfl.client.trainer import Trainer
     from uavfl.common.model import ModelSpec, build_model, get_weights
     from uavfl.common.runconfig import TrainConfig
@@ -94,7 +112,8 @@ def _child(
     die_with_parent()
     if os.getppid() != zygote:  # the zygote died during the fork
         return 1
-    set_name("uavfl-node")
+    what, args = request["argv"][0], list(request["argv"][1:])
+    set_name(FORKED[what])
     log = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
@@ -104,9 +123,22 @@ def _child(
     os.close(null)
     os.environ.clear()
     os.environ.update(request["env"])
-    sys.argv = ["uavfl", *request["argv"]]
+    follow = request.get("follow_pid")
+    if follow is not None:
+        threading.Thread(target=_follow, args=(int(follow),), daemon=True).start()
     try:
-        runpy.run_module("uavfl", run_name="__main__", alter_sys=True)
+        if what == "supernode":
+            from uavfl.client.flower_internals import run_supernode
+
+            run_supernode(args)
+        elif what == "executor":
+            from uavfl.client.executor import main as executor_main
+
+            sys.argv = ["uavfl.client.executor", *args]
+            return executor_main(args)
+        else:
+            sys.argv = ["uavfl", *request["argv"]]
+            runpy.run_module("uavfl", run_name="__main__", alter_sys=True)
     except SystemExit as done:
         code = done.code
         return code if isinstance(code, int) else (0 if code is None else 1)
@@ -114,6 +146,17 @@ def _child(
         traceback.print_exc()
         return 1
     return 0
+
+
+def _follow(pid: int) -> None:
+    """In a forked SuperNode: once its node (`pid`) is gone, stop, as its own child would
+    (PR_SET_PDEATHSIG follows the zygote here, not the node)."""
+    while alive(pid):
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(ORPHAN_GRACE_S)  # Flower's own shutdown ends the process before this, normally
+    os.write(2, f"{FORKED['supernode']}: node {pid} gone, exiting\n".encode())
+    os._exit(3)
 
 
 def serve(socket_path: Path, parent_pid: int) -> None:
@@ -149,8 +192,10 @@ def serve(socket_path: Path, parent_pid: int) -> None:
                     if not _same_user(conn):
                         raise ValueError("a connection from another user")
                     request = json.loads(conn.makefile("rb").readline())
-                    if not request.get("argv") or request["argv"][0] != "node":
-                        raise ValueError(f"only `uavfl node` is forked, not {request.get('argv')}")
+                    if not request.get("argv") or request["argv"][0] not in FORKED:
+                        raise ValueError(
+                            f"only {', '.join(FORKED)} are forked, not {request.get('argv')}"
+                        )
                     sys.stdout.flush()
                     sys.stderr.flush()
                     pid = os.fork()
@@ -198,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     set_name("uavfl-zygote")
     preload()
+    # Copy-on-write stays shared only if the children's cyclic GC does not write to the
+    # preloaded objects' GC headers: freeze them into the permanent generation first.
+    gc.freeze()
     serve(args.socket, args.parent_pid)
     return 0
 

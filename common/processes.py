@@ -28,6 +28,9 @@ def _load_libc() -> Any:
 
 _LIBC = _load_libc()  # loaded before any fork: a preexec_fn may only make the prctl call
 CAN_DIE_WITH_PARENT = _LIBC is not None
+# Set by the launcher for a node the zygote forks: the zygote's socket, so that the node's
+# SuperNode and executor are forked by it too (client/zygote.py).
+ZYGOTE_SOCKET_ENV = "UAVFL_ZYGOTE_SOCKET"
 
 
 def die_with_parent() -> None:
@@ -97,7 +100,14 @@ class ZygoteChild:
     the code is unknown (-1) once the process itself is gone.
     """
 
-    def __init__(self, socket_path: str, argv: list[str], env: dict[str, str], log: Path) -> None:
+    def __init__(
+        self,
+        socket_path: str,
+        argv: list[str],
+        env: dict[str, str],
+        log: Path,
+        follow_pid: int | None = None,
+    ) -> None:
         self.args = argv
         self.returncode: int | None = None
         self._buf = b""
@@ -105,7 +115,9 @@ class ZygoteChild:
         self._sock.settimeout(60.0)
         try:
             self._sock.connect(socket_path)
-            request = {"argv": argv, "env": env, "log": str(log)}
+            request: dict[str, Any] = {"argv": argv, "env": env, "log": str(log)}
+            if follow_pid is not None:  # the child stops once this process is gone
+                request["follow_pid"] = follow_pid
             self._sock.sendall(json.dumps(request).encode() + b"\n")
             reply = self._line(60.0)
         except OSError:

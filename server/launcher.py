@@ -27,6 +27,7 @@ from uavfl.common.errors import FederationError, LaunchError
 from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
 from uavfl.common.processes import (
     CAN_DIE_WITH_PARENT,
+    ZYGOTE_SOCKET_ENV,
     ZygoteChild,
     alive,
     descendants,
@@ -268,7 +269,8 @@ class LocalFederation:
             if keep_updates:
                 cmd.append("--keep-updates")
             env = {**self._env(f"uav-{i:02d}"), "UAVFL_NODE_FOLLOW_PARENT": "1"}
-            if sock:
+            if sock:  # its SuperNode and executor are forked by the zygote too
+                env[ZYGOTE_SOCKET_ENV] = sock
                 self._fork(sock, f"uav-{i:02d}", cmd, env, uav_id=i)
             else:
                 self._spawn(f"uav-{i:02d}", cmd, env, uav_id=i)

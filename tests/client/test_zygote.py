@@ -1,4 +1,5 @@
-"""The UAV zygote: forks `uavfl node` on request, reports exit codes, refuses other commands.
+"""The UAV zygote: forks `uavfl node` (and a node's SuperNode and executor) on request, reports
+exit codes, refuses other commands.
 
 A real zygote process (torch imported), real forked children; every process stopped by PID.
 """
@@ -15,6 +16,7 @@ from typing import Any
 import pytest
 
 from uavfl.common.processes import ZygoteChild, alive, descendants
+from uavfl.server.launcher import free_port
 
 
 @pytest.fixture
@@ -75,8 +77,41 @@ def test_a_forked_node_is_its_own_process_in_its_own_session(zygote: Any, tmp_pa
 
 def test_only_uavfl_node_is_forked(zygote: Any, tmp_path: Path) -> None:
     _proc, sock = zygote
-    with pytest.raises(OSError, match="only `uavfl node` is forked"):
+    with pytest.raises(OSError, match="only node, supernode, executor are forked"):
         ZygoteChild(sock, ["train", "--out", str(tmp_path)], dict(os.environ), tmp_path / "l")
+
+
+@pytest.mark.parametrize("part", ["supernode", "executor"])
+def test_a_forked_supernode_or_executor_stops_once_its_node_is_gone(
+    zygote: Any, tmp_path: Path, part: str
+) -> None:
+    """The zygote is their parent, not the node: each follows the node's PID instead."""
+    _proc, sock = zygote
+    node = subprocess.Popen(["sleep", "600"])  # stands in for the `uavfl node` they belong to
+    try:
+        if part == "supernode":  # Flower's SuperNode, retrying a SuperLink that is not there
+            argv = ["supernode", "--superlink", "127.0.0.1:1", "--insecure", "--isolation",
+                    "process", "--port", str(free_port()), "--max-retries", "1000"]  # fmt: skip
+            comm = "flwr-supernode"
+        else:  # the warm executor, polling a Runtime API that is not there
+            argv = ["executor", "--runtime-api-address", "127.0.0.1:1", "--parent-pid",
+                    str(node.pid)]  # fmt: skip
+            comm = "uavfl-executor"
+        log = tmp_path / f"{part}.log"
+        child = ZygoteChild(sock, argv, dict(os.environ), log, follow_pid=node.pid)
+        time.sleep(3)  # it runs (and keeps retrying) while its node lives
+        assert child.poll() is None, log.read_text()
+        assert Path(f"/proc/{child.pid}/comm").read_text().strip() == comm
+        node.kill()
+        node.wait(timeout=10)
+        t0 = time.monotonic()
+        code = child.wait(timeout=20)
+        # gone within its watch period (0.5 s) + the grace it gives a stop (3 s), bounded loosely
+        assert time.monotonic() - t0 < 10, log.read_text()
+        assert code is not None
+    finally:
+        node.kill()
+        node.wait(timeout=10)
 
 
 def test_the_zygote_and_its_children_stop_when_its_parent_dies(tmp_path: Path) -> None:

@@ -250,8 +250,6 @@ def test_flower_superexec_gives_the_same_model(
 def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
-    from uavfl.common.processes import descendants
-
     out = tmp_path / "exec-lost"
     # 4 rounds: the kill comes once round 1's row is written, when round 2 may be done already
     rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
@@ -261,11 +259,11 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     def kill_executor_of_uav_1(row: dict[str, Any]) -> None:
         if row["round"] == 1:
             node = next(p for p in feds[0].uav_procs() if p.uav_id == 1)
-            for pid in descendants(node.popen.pid):
-                with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                    if b"uavfl.client.executor" in fh.read():
-                        os.kill(pid, signal.SIGKILL)
-                        killed.append(pid)
+            # the zygote forked it (its parent, not the node's): the node's log names its PID
+            said = (out / "logs" / "uav-01.log").read_text()
+            pid = int(re.findall(r"ClientApp executor started: pid (\d+)", said)[-1])
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
             node.popen.wait(timeout=30)  # the node notices and ends itself
 
     res = train_local(rs, on_round=kill_executor_of_uav_1, on_started=feds.append)
