@@ -57,24 +57,38 @@ def _port_open(port: int) -> bool:
     return False
 
 
+def _distinct_free_ports(n: int) -> list[int]:
+    """n free 127.0.0.1 ports, all different: each held bound until all n are picked."""
+    socks = []
+    try:
+        for _ in range(n):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.bind(("127.0.0.1", 0))
+            socks.append(sock)
+        return [sock.getsockname()[1] for sock in socks]
+    finally:
+        for sock in socks:
+            sock.close()
+
+
 @pytest.fixture
 def ray_head(leftover_processes: Any) -> Iterator[RayHead]:
     """A one-node Ray cluster with 2 CPUs: own temp dir (short: Ray's socket paths are
     bounded), every port picked free, no dashboard; stopped by its own process tree."""
     temp_dir = Path(tempfile.mkdtemp(prefix="uavfl-ray-", dir="/tmp"))
-    port = free_port()
-    ports = {
-        flag: str(free_port())
-        for flag in (
-            "--ray-client-server-port",
-            "--node-manager-port",
-            "--object-manager-port",
-            "--dashboard-agent-listen-port",
-            "--dashboard-agent-grpc-port",
-            "--runtime-env-agent-port",
-            "--metrics-export-port",
-        )
-    }
+    # Every port free and all different: free ports picked one after another can repeat
+    # (Ray refused a run that got the same port for two of its components).
+    port, *others = _distinct_free_ports(8)
+    flags = (
+        "--ray-client-server-port",
+        "--node-manager-port",
+        "--object-manager-port",
+        "--dashboard-agent-listen-port",
+        "--dashboard-agent-grpc-port",
+        "--runtime-env-agent-port",
+        "--metrics-export-port",
+    )
+    ports = {flag: str(p) for flag, p in zip(flags, others, strict=True)}
     cmd = [str(RAY), "start", "--head", "--block", "--port", str(port), "--num-cpus", "2"]
     cmd += ["--include-dashboard=false", "--disable-usage-stats", "--node-ip-address"]
     cmd += ["127.0.0.1", "--temp-dir", str(temp_dir), *[a for kv in ports.items() for a in kv]]
