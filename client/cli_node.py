@@ -129,7 +129,7 @@ def start_part(name: str, cmd: list[str], env: dict[str, str], executor: str) ->
     one did (its socket in ZYGOTE_SOCKET_ENV; with the warm executor), else a new interpreter.
 
     Either way it stops when this node dies, even by SIGKILL: a child of ours gets SIGTERM by
-    PR_SET_PDEATHSIG; a forked one follows this PID (client/zygote.py), and the executor also
+    PR_SET_PDEATHSIG; a forked SuperNode follows this PID (client/zygote.py), and the executor
     watches its --parent-pid.
     """
     from uavfl.common.processes import ZygoteChild
@@ -140,7 +140,9 @@ def start_part(name: str, cmd: list[str], env: dict[str, str], executor: str) ->
     # argv after the program: `flower-supernode ARGS`, `python -m uavfl.client.executor ARGS`
     forked = ["supernode", *cmd[1:]] if name == "SuperNode" else ["executor", *cmd[3:]]
     log = Path(os.readlink("/proc/self/fd/1"))  # this node's log, which the zygote opened
-    return ZygoteChild(sock, forked, env, log, follow_pid=os.getpid())
+    # the executor watches its --parent-pid itself; the SuperNode (Flower's) needs the zygote to
+    follow = os.getpid() if name == "SuperNode" else None
+    return ZygoteChild(sock, forked, env, log, follow_pid=follow)
 
 
 def _watch_parent(parent: int) -> None:

@@ -14,8 +14,9 @@ SIGTERM when the zygote dies; the zygote exits when the process that started it 
 A node forked so also asks the zygote for its two other processes (`supernode`: Flower's own
 `flower-supernode` entry point, unmodified; `executor`: client/executor.py), which import
 flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs ~25 CPU-s before round 1 on 2 cores)
-and hold ~180 MiB of private heap between them. Each follows its node (`follow_pid`): it is
-SIGTERMed once the node is gone, and leaves ORPHAN_GRACE_S later at the latest.
+and hold ~180 MiB of private heap between them. The SuperNode follows its node (`follow_pid`):
+it is SIGTERMed once the node is gone and leaves ORPHAN_GRACE_S later at the latest; the
+executor watches its node itself (its --parent-pid).
 
 Protocol (Unix socket in a private folder, same user only): a JSON line
 {"argv": ["node", ...], "env": {...}, "log": PATH}, answered by {"pid": N}; the connection stays
@@ -46,7 +47,6 @@ from uavfl.common.processes import alive, die_with_parent, set_name
 
 # What the zygote forks (the request's argv[0]) and the name each child takes (/proc/PID/comm)
 FORKED = {"node": "uavfl-node", "supernode": "flwr-supernode", "executor": "uavfl-executor"}
-ORPHAN_GRACE_S = 3.0  # a SuperNode whose node is gone: SIGTERM, then this long to leave
 
 _PRELOAD = (
     "numpy",
@@ -150,7 +150,9 @@ def _child(
 
 def _follow(pid: int) -> None:
     """In a forked SuperNode: once its node (`pid`) is gone, stop, as its own child would
-    (PR_SET_PDEATHSIG follows the zygote here, not the node)."""
+    (PR_SET_PDEATHSIG follows the zygote here, not the node); the executor's grace, then exit."""
+    from uavfl.client.executor import ORPHAN_GRACE_S
+
     while alive(pid):
         time.sleep(0.5)
     os.kill(os.getpid(), signal.SIGTERM)

@@ -98,7 +98,9 @@ def test_a_forked_supernode_or_executor_stops_once_its_node_is_gone(
                     str(node.pid)]  # fmt: skip
             comm = "uavfl-executor"
         log = tmp_path / f"{part}.log"
-        child = ZygoteChild(sock, argv, dict(os.environ), log, follow_pid=node.pid)
+        # the SuperNode is followed by the zygote's watch; the executor by its own --parent-pid
+        follow = node.pid if part == "supernode" else None
+        child = ZygoteChild(sock, argv, dict(os.environ), log, follow_pid=follow)
         time.sleep(3)  # it runs (and keeps retrying) while its node lives
         assert child.poll() is None, log.read_text()
         assert Path(f"/proc/{child.pid}/comm").read_text().strip() == comm
