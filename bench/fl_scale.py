@@ -131,6 +131,12 @@ def main() -> None:
         help="`uavfl demo`'s training settings (H, measurements, optimiser, strategy), with "
         "--uavs and --rounds",
     )
+    ap.add_argument(
+        "--holdout-every",
+        type=int,
+        default=None,
+        help="override holdout-every (0: no held-out data, so no evaluate messages)",
+    )
     args = ap.parse_args()
     cpu: dict[int, float] = {}
     pss: dict[int, dict[str, int]] = {}
@@ -160,6 +166,8 @@ def main() -> None:
             round_timeout=600.0,
             out_dir=str(run_dir),
         )
+        if args.holdout_every is not None:
+            rs = replace(rs, holdout_every=args.holdout_every)
         res = train_local(
             rs,
             args.engine,

@@ -19,7 +19,7 @@ import numpy as np
 from flwr.app import Array, ArrayRecord, Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
-from uavfl.common.evalsums import SUMS_KEY
+from uavfl.common.evalsums import EVALUATE_ARRAYS, EVALUATE_KEY, EVALUATE_METRICS, SUMS_KEY
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 
 _IMPORTED_AT = time.time()  # with the spawn time, tells where a round's seconds go
@@ -139,9 +139,18 @@ def _weights_of(msg: Message) -> dict[str, np.ndarray]:
 
 @app.train()
 def train(msg: Message, context: Context) -> Message:
-    """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss."""
+    """One round of Algorithm 1 on this UAV; replies weights, num-examples = m_u, loss.
+
+    A train message that also carries an `evaluate` ConfigRecord (the server's evaluate step of
+    the round that made these weights, server/calibrate.py) is answered with this UAV's
+    held-out sums of the received weights too, computed before it trains: one message instead
+    of an EVALUATE plus a TRAIN, with the same weights in both.
+    """
     called_at = time.time()
     weights = _weights_of(msg)
+    held_out = None
+    if EVALUATE_KEY in msg.content.config_records:
+        held_out = _evaluate(dict(msg.content.config_records[EVALUATE_KEY]), weights, context)
     cfg = dict(msg.content["config"])
     cfg.pop(LAYOUT_KEY, None)
     data_dir = context.node_config.get("data-dir")
@@ -164,17 +173,26 @@ def train(msg: Message, context: Context) -> Message:
         }
     )
     flat, _layout = pack({k: new_weights[k] for k in weights})  # same order as received
-    out = ArrayRecord({FLAT_KEY: Array(flat)})
-    return Message(RecordDict({"arrays": out, "metrics": metrics}), reply_to=msg)
+    out: dict[str, Any] = {"arrays": ArrayRecord({FLAT_KEY: Array(flat)}), "metrics": metrics}
+    if held_out is not None:
+        out[EVALUATE_ARRAYS], out[EVALUATE_METRICS] = held_out
+    return Message(RecordDict(out), reply_to=msg)
 
 
 @app.evaluate()
 def evaluate(msg: Message, context: Context) -> Message:
     """The global model on this UAV's held-out rows: replies sums only (client/holdout.py)."""
-    called_at = time.time()
-    weights = _weights_of(msg)
     cfg = dict(msg.content["config"])
     cfg.pop(LAYOUT_KEY, None)
+    arrays, metrics = _evaluate(cfg, _weights_of(msg), context)
+    return Message(RecordDict({"arrays": arrays, "metrics": metrics}), reply_to=msg)
+
+
+def _evaluate(
+    cfg: dict[str, Any], weights: dict[str, np.ndarray], context: Context
+) -> tuple[ArrayRecord, MetricRecord]:
+    """The held-out sums of `weights` (an evaluate config) and their metrics, as replied."""
+    called_at = time.time()
     data_dir = context.node_config.get("data-dir")
     if data_dir:
         from uavfl.client import wire
@@ -193,4 +211,4 @@ def evaluate(msg: Message, context: Context) -> Message:
         }
     )
     arrays = ArrayRecord({SUMS_KEY: Array(np.ascontiguousarray(sums, dtype=np.float32))})
-    return Message(RecordDict({"arrays": arrays, "metrics": metrics}), reply_to=msg)
+    return arrays, metrics

@@ -22,7 +22,9 @@ Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
   `push_task_output`: pull a task's Message, Context, Run and FAB; push the reply; report the
   task's final status (the same calls `run_clientapp` makes).
 - `flwr.supernode.cli.flower_supernode`: the `flower-supernode` command's entry point, which
-  client/zygote.py runs, unmodified, in a process it forks for a UAV node (`run_supernode`).
+  client/zygote.py runs in a process it forks for a UAV node (`run_supernode`), with
+  `flwr.supernode.start_client_internal`'s module attribute `time` replaced by `_PacedTime`:
+  its fixed waits of 3 s (idle pull) and 0.5 s (looking for the reply) become 1 s and 0.05 s.
 - `flwr.supercore.heartbeat.HeartbeatSender` and `flwr.proto.runtime_pb2.SendTaskHeartbeatRequest`:
   the task heartbeat thread and its request. `task_heartbeat_fn` below is a copy of
   `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in two places: a refused
@@ -42,6 +44,7 @@ Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
 from __future__ import annotations
 
 import logging
+import time as _time
 from collections.abc import Callable
 from importlib import metadata
 from typing import Any
@@ -94,6 +97,7 @@ from flwr.supercore.retry import (  # noqa: E402
     make_simple_http_retry_invoker,
 )
 from flwr.supercore.runtime import RuntimeHttpClient  # noqa: E402
+from flwr.supernode import start_client_internal  # noqa: E402
 from flwr.supernode.cli import flower_supernode  # noqa: E402
 from flwr.supernode.runtime.run_clientapp import (  # noqa: E402
     pull_task_input,
@@ -128,10 +132,40 @@ __all__ = [
 ]
 
 
-def run_supernode(args: list[str]) -> None:
-    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does)."""
+# The SuperNode's fixed waits (flwr/supernode/start_client_internal.py): 3 s between pulls
+# when the SuperLink had no message, 0.5 s between looks into its own in-memory state for the
+# ClientApp's reply (and for an object's content). Between rounds every node is idle, so a
+# round's message waited up to 3 s before its node saw it, and the UAV that replied last in
+# one round was likely the one that waited longest in the next; on 2 cores that put ~2 s on
+# each round's critical path (docs/bench/demo.txt). An idle pull is one HTTP request to the
+# SuperLink (~4 ms of CPU on each side); a look into the state is local and cheap.
+SUPERNODE_IDLE_PULL_S = 1.0
+SUPERNODE_STATE_POLL_S = 0.05
+
+
+class _PacedTime:
+    """`time` for flwr.supernode.start_client_internal, with shorter fixed waits."""
+
+    real_sleep = staticmethod(_time.sleep)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(_time, name)
+
+    def sleep(self, seconds: float) -> None:
+        if seconds == 3:
+            seconds = SUPERNODE_IDLE_PULL_S
+        elif seconds == 0.5:
+            seconds = SUPERNODE_STATE_POLL_S
+        self.real_sleep(seconds)
+
+
+def run_supernode(args: list[str], paced: bool = True) -> None:
+    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does);
+    `paced`: with the shorter waits above (the waits' module attribute `time` is replaced)."""
     import sys
 
+    if paced:
+        start_client_internal.time = _PacedTime()  # type: ignore[assignment]
     sys.argv = ["flower-supernode", *args]
     flower_supernode()
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -23,11 +25,26 @@ log = logging.getLogger("uavfl.worker")
 WARM_UP_TIMEOUT_S = 300.0
 
 
+# The nice value of the thread that trains: a UAV's training is batch work that fills the cores,
+# while Flower's message handling (SuperNode, executor, SuperLink, ServerApp) is short and
+# latency-bound; on 2 cores shared by 10 UAVs, a round's last train message waited ~6 s for a
+# SuperNode to get the CPU. The training's own throughput is the same (it gets every idle cycle).
+TRAIN_NICE = 10
+
+
+def lower_priority() -> None:
+    """Give the calling thread (only: on Linux a nice value is per thread) TRAIN_NICE."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), TRAIN_NICE)
+
+
 def handle(
     uav: UAV, header: dict[str, Any], arrays: dict[str, np.ndarray], keep_updates: bool = False
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Serve one request: `ping`, `train` or `evaluate` (held-out sums of a global model)."""
     op = header.get("op")
+    if op in ("train", "evaluate"):
+        lower_priority()
     if op == "ping":
         return {"ok": True, "uav_id": uav.uav_id, "num_examples": len(uav.log)}, {}
     if op == "train":

@@ -12,7 +12,8 @@ entry point, in the child). The child gets its own session, log file and environ
 SIGTERM when the zygote dies; the zygote exits when the process that started it dies.
 
 A node forked so also asks the zygote for its two other processes (`supernode`: Flower's own
-`flower-supernode` entry point, unmodified; `executor`: client/executor.py), which import
+`flower-supernode` entry point, its two fixed waits shortened (client/flower_internals.py);
+`executor`: client/executor.py), which import
 flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs ~25 CPU-s before round 1 on 2 cores)
 and hold ~180 MiB of private heap between them. The SuperNode follows its node (`follow_pid`):
 it is SIGTERMed once the node is gone and leaves ORPHAN_GRACE_S later at the latest; the

@@ -18,6 +18,11 @@ from uavfl.common.calibration import RELIABILITY_BINS, SUM_KEYS
 from uavfl.common.errors import PackingError
 
 SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
+# A train message may carry the evaluate step of the round that made its weights: its config
+# under EVALUATE_KEY, the reply's sums and metrics under EVALUATE_ARRAYS / EVALUATE_METRICS.
+EVALUATE_KEY = "evaluate"
+EVALUATE_ARRAYS = "evaluate-arrays"
+EVALUATE_METRICS = "evaluate-metrics"
 # The evaluate message's config keys (besides spec.*, server-round and the weight layout).
 GRID_KEYS = ("calibration.width-m", "calibration.length-m", "calibration.cell-m")
 BANDWIDTH_KEY = "calibration.bandwidth-m"

@@ -13,25 +13,25 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType
+from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAdam, FedAvg, FedYogi
 
-from uavfl.common.calibration import AnchorGrid
+from uavfl.common.calibration import AnchorGrid, Calibration
 from uavfl.common.errors import ModelFileError, RoundFailed
+from uavfl.common.evalsums import EVALUATE_ARRAYS, EVALUATE_KEY, EVALUATE_METRICS
 from uavfl.common.model import build_model, get_weights
 from uavfl.common.modelfile import ModelMeta
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY, pack, unpack
 from uavfl.common.processes import die_with_parent
 from uavfl.common.runconfig import RoundConfig, RunSettings
-from uavfl.common.scenario import load_scenario
-from uavfl.server.calibrate import combine, evaluate_messages
+from uavfl.common.scenario import Scenario, load_scenario
+from uavfl.server.calibrate import combine, evaluate_config, evaluate_messages
 from uavfl.server.evaluate import Evaluator
 from uavfl.server.flower_pull import bound_reply_pulls, reply_pull_limit_s
 from uavfl.server.output import OutputFolder
@@ -91,7 +91,6 @@ class Batch:
 
     messages: list[Message]
     timeout: float
-    on_done: Callable[[Batch], None] | None = None
     replies: list[Message] = field(default_factory=list)
     arrivals: list[float] = field(default_factory=list)  # seconds after the push
     pending: dict[str, int] = field(default_factory=dict)  # message id -> node id
@@ -104,14 +103,13 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
     """Push every batch's messages at once, in order, and collect each batch's replies in time.
 
     A SuperNode pulls its messages one at a time in the order they were pushed, and pulls the
-    next one right after replying (it sleeps 3 s only when it found none): a round's evaluate
-    messages pushed just before the next round's train messages cost no extra idle wait.
+    next one right after replying (it sleeps only when it found none): evaluate messages pushed
+    just before the train messages cost no extra idle wait.
 
     A batch is done when every node has answered, at its timeout, or when only nodes that
     missed the previous round (`suspects`, e.g. a UAV whose process died but whose heartbeat
     has not expired on the SuperLink yet) are left: those still get the message, but the batch
-    does not wait the full timeout for them again. `on_done` is called as soon as its batch is
-    done (the others may still be running).
+    does not wait the full timeout for them again.
     """
     msgs = [m for b in batches for m in b.messages]
     ids = list(grid.push_messages(msgs)) if msgs else []
@@ -134,8 +132,6 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
             only_suspects = set(b.pending.values()) <= suspects and b.replies
             if not b.pending or now >= b.pushed_at + b.timeout or only_suspects:
                 b.done, b.done_at = True, now
-                if b.on_done is not None:
-                    b.on_done(b)
         waiting = [mid for b in batches if not b.done for mid in b.pending]
         if not waiting:
             return
@@ -151,10 +147,13 @@ def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
         time.sleep(poll)
 
 
-def _typed(messages: list[Message], kind: str, server_round: int) -> list[Message]:
+def _typed(
+    messages: list[Message], kind: str, server_round: int, extra: dict[str, Any] | None = None
+) -> list[Message]:
+    """The messages as `kind` of round `server_round`, with `extra` records added."""
     return [
         Message(
-            content=m.content,
+            content=RecordDict({**m.content, **extra}) if extra else m.content,
             dst_node_id=m.metadata.dst_node_id,
             message_type=kind,
             group_id=str(server_round),
@@ -165,25 +164,27 @@ def _typed(messages: list[Message], kind: str, server_round: int) -> list[Messag
 
 @dataclass
 class _Aggregated:
-    """A round aggregated; its model file and metrics row wait for its evaluate replies."""
+    """A round aggregated; its model file and metrics row wait for its held-out sums."""
 
     round: int
     weights: dict[str, np.ndarray]
     row: dict[str, Any]
-    evaluate: Batch | None = None
+    evaluate_cfg: dict[str, Any] | None = None  # the evaluate step to ask for (held-out data)
+    targets: list[int] = field(default_factory=list)  # the nodes to ask ([]: all connected)
 
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
     """Algorithm 1, GBS side, for num-server-rounds rounds (continuing a resumed run).
 
-    With held-out data (holdout-every > 0), each aggregated round's weights go to every UAV in
-    an EVALUATE message (server/calibrate.py); the round's model file, written once, carries
-    the Calibration of exactly those weights. The evaluate messages of round r are pushed
-    together with the train messages of round r + 1 (just before them: each SuperNode runs
-    them first), so the step costs one more message per node (Flower's polls and the upload)
-    and the UAV's prediction, not one more 3 s idle wait of the SuperNode; round r's file and
-    metrics row are written as soon as its evaluate replies are in.
+    With held-out data (holdout-every > 0), every UAV is asked for its held-out sums of each
+    aggregated round's weights (server/calibrate.py): inside round r + 1's train messages,
+    which carry those weights anyway, and in EVALUATE messages to the UAVs round r + 1 does not
+    sample and after the last round. Round r's model file, written once, carries the
+    Calibration of exactly those weights; it and round r's metrics row are written once round
+    r + 1's replies are in (even if round r + 1 then fails). Round r's weights and row are
+    checkpointed before round r + 1's messages go out (OutputFolder.save_pending), so a run
+    resumed in between evaluates round r instead of training it again.
     """
     rs = RunSettings.from_mapping(context.run_config)
     bound_reply_pulls(reply_pull_limit_s(rs.round_timeout))  # a UAV killed mid-upload
@@ -218,31 +219,28 @@ def main(grid: Grid, context: Context) -> None:
     suspects: set[int] = set()  # nodes that did not answer the last round
     t_start = time.monotonic()
 
-    def finish(agg: _Aggregated) -> None:
-        """Write the round's model file (with its calibration) and metrics row."""
+    def finish(agg: _Aggregated, asked: int = 0, *batches: Batch) -> None:
+        """Write the round's model file (with the calibration from the held-out sums in the
+        replies of `batches`, `asked` UAVs asked) and its metrics row."""
         row = agg.row
         calibration = None
-        if agg.evaluate is not None:
+        if agg.evaluate_cfg is not None:
             t0 = time.monotonic()
+            replies = [m for b in batches for m in b.replies]
             calibration, fields, summary = combine(
-                agg.evaluate.replies, anchors, rs.calibration_bandwidth, agg.round
+                replies, anchors, rs.calibration_bandwidth, agg.round
             )
             write_reliability(out.root, summary)
             row.update(fields)
-            row["evaluate_uavs_asked"] = len(agg.evaluate.messages)
-            row["holdout_evaluate_s"] = agg.evaluate.done_at - agg.evaluate.pushed_at
-            row["holdout_arrivals_s"] = [round(a, 3) for a in agg.evaluate.arrivals]
+            row["evaluate_uavs_asked"] = asked
+            if batches:
+                pushed = min(b.pushed_at for b in batches)
+                row["holdout_evaluate_s"] = max(b.done_at for b in batches) - pushed
+                row["holdout_arrivals_s"] = sorted(
+                    round(b.pushed_at - pushed + a, 3) for b in batches for a in b.arrivals
+                )
             row["calibrate_s"] = time.monotonic() - t0
-        meta = ModelMeta(
-            round=agg.round,
-            scenario_name=scn.name,
-            scenario_sha256=scn.sha256,
-            spec=first.spec,
-            metrics={
-                k: float(row[k]) for k in ("train_loss", "mae", "max_err", "brier", "cross_entropy")
-            },
-            calibration=calibration,
-        )
+        meta = _meta(agg, scn, first, calibration)
         keep = agg.round % rs.save_every == 0 or agg.round == rs.num_server_rounds
         meta = out.save_round(agg.weights, meta, keep_round_file=keep)
         row["model_version"] = meta.version
@@ -258,7 +256,16 @@ def main(grid: Grid, context: Context) -> None:
             row["round_s"],
         )
 
-    pending: _Aggregated | None = None  # the last round, waiting for its evaluate replies
+    pending: _Aggregated | None = None  # the last round, waiting for its held-out sums
+    if resumed is not None and rs.holdout_every > 0:
+        # a round aggregated before the crash whose held-out sums never came: ask for them now
+        checkpoint = out.pending_round(done)
+        if checkpoint is not None:
+            weights, saved_row = checkpoint
+            done += 1
+            cfg_done = _evaluate_cfg(rs, first, done, anchors)
+            pending = _Aggregated(done, weights, saved_row, cfg_done)
+            log.info("round %d was aggregated before the crash: evaluating it now", done)
     nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
     for server_round in range(done + 1, rs.num_server_rounds + 1):
         t_round = time.monotonic()
@@ -278,12 +285,32 @@ def main(grid: Grid, context: Context) -> None:
         )
         t_send = time.monotonic()
         t_push_unix = time.time()
-        train = Batch(_typed(sampled, MessageType.TRAIN, server_round), rs.round_timeout)
-        # the previous round's evaluate first: each node pulls its messages in push order
-        exchange(
-            grid, [pending.evaluate, train] if pending and pending.evaluate else [train], suspects
+        # The previous round's evaluate step rides on this round's train messages (same
+        # weights); the UAVs this round does not sample get it as EVALUATE messages, pushed
+        # first (each node pulls its messages in push order).
+        ride = (
+            {EVALUATE_KEY: ConfigRecord(pending.evaluate_cfg)}
+            if pending and pending.evaluate_cfg
+            else {}
         )
-        pending = None
+        train = Batch(_typed(sampled, MessageType.TRAIN, server_round, ride), rs.round_timeout)
+        batches = [train]
+        if pending is not None and pending.evaluate_cfg is not None:
+            chosen = {m.metadata.dst_node_id for m in sampled}
+            others = [n for n in (pending.targets or nodes) if n not in chosen]
+            if others:
+                msgs = evaluate_messages(others, flat, layout, pending.evaluate_cfg)
+                batches.insert(0, Batch(msgs, rs.round_timeout))
+        exchange(grid, batches, suspects)
+        if pending is not None:  # written even if this round fails below
+            finish(pending, sum(len(b.messages) for b in batches), *batches)
+            pending = None
+        for m in train.replies:  # Flower's aggregation wants one ArrayRecord, one MetricRecord
+            if not m.has_content():  # an error reply
+                continue
+            for key in (EVALUATE_ARRAYS, EVALUATE_METRICS):
+                if key in m.content:
+                    del m.content[key]
         replies, arrivals = train.replies, train.arrivals
         t_replies = time.monotonic()
         valid = [m for m in replies if not m.has_error()]
@@ -351,27 +378,44 @@ def main(grid: Grid, context: Context) -> None:
         }
         agg = _Aggregated(server_round, new_weights, row)
         if rs.holdout_every > 0:
-            new_flat, _ = pack(new_weights)
-            targets = sorted(grid.get_node_ids()) or nodes
-            agg.evaluate = Batch(
-                evaluate_messages(
-                    targets,
-                    new_flat,
-                    layout,
-                    first.spec,
-                    server_round,
-                    anchors,
-                    rs.calibration_bandwidth,
-                ),
-                rs.round_timeout,
-                on_done=lambda _b, a=agg: finish(a),  # type: ignore[misc]
-            )
+            agg.evaluate_cfg = _evaluate_cfg(rs, first, server_round, anchors)
+            agg.targets = sorted(grid.get_node_ids()) or nodes
+            out.save_pending(agg.weights, _meta(agg, scn, first), row)
             pending = agg
         else:
             finish(agg)
         weights = new_weights
-    if pending is not None and pending.evaluate is not None:  # the last round's evaluate
-        exchange(grid, [pending.evaluate], suspects)
+    if pending is not None:  # the last round's evaluate step: every connected UAV
+        flat, layout = pack(pending.weights)
+        assert pending.evaluate_cfg is not None
+        targets = sorted(grid.get_node_ids()) or pending.targets or nodes
+        last = Batch(
+            evaluate_messages(targets, flat, layout, pending.evaluate_cfg), rs.round_timeout
+        )
+        exchange(grid, [last], suspects)
+        finish(pending, len(last.messages), last)
+
+
+def _meta(
+    agg: _Aggregated, scn: Scenario, first: RoundConfig, calibration: Calibration | None = None
+) -> ModelMeta:
+    """The model file's metadata of an aggregated round."""
+    return ModelMeta(
+        round=agg.round,
+        scenario_name=scn.name,
+        scenario_sha256=scn.sha256,
+        spec=first.spec,
+        metrics={
+            k: float(agg.row[k]) for k in ("train_loss", "mae", "max_err", "brier", "cross_entropy")
+        },
+        calibration=calibration,
+    )
+
+
+def _evaluate_cfg(
+    rs: RunSettings, first: RoundConfig, server_round: int, anchors: AnchorGrid
+) -> dict[str, Any]:
+    return evaluate_config(first.spec, server_round, anchors, rs.calibration_bandwidth)
 
 
 def _metric(msg: Message, key: str, kind: type = int) -> Any:

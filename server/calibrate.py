@@ -1,11 +1,13 @@
 """The evaluate step, GBS side: ask every UAV for its held-out sums, add them into a Calibration.
 
-After a round's aggregation every connected UAV gets an EVALUATE message with the new global
-weights; it replies the kernel sums W, R, V, Q of its held-out residuals on the anchor grid,
-its reliability histogram, its squared-error sum and its held-out count
-(client/holdout.py). Sums are additive, so the server's Calibration is the one of all UAVs'
-held-out rows together (common/calibration.py). A UAV that does not answer, or answers with an
-error, is left out of that round's sums and the count says so.
+After a round's aggregation every connected UAV is asked for its held-out sums of the new
+global weights: in the next round's TRAIN message, which carries those weights anyway (one
+message less per UAV and round), or in an EVALUATE message to a UAV the next round does not
+sample, and to every UAV after the last round. It replies the kernel sums W, R, V, Q of its
+held-out residuals on the anchor grid, its reliability histogram, its squared-error sum and
+its held-out count (client/holdout.py). Sums are additive, so the server's Calibration is the
+one of all UAVs' held-out rows together (common/calibration.py). A UAV that does not answer, or
+answers with an error, is left out of that round's sums and the count says so.
 """
 
 from __future__ import annotations
@@ -25,7 +27,15 @@ from uavfl.common.calibration import (
     calibration_from_sums,
 )
 from uavfl.common.errors import PackingError
-from uavfl.common.evalsums import BANDWIDTH_KEY, GRID_KEYS, RELIABILITY_KEYS, SUMS_KEY, unpack_sums
+from uavfl.common.evalsums import (
+    BANDWIDTH_KEY,
+    EVALUATE_ARRAYS,
+    EVALUATE_METRICS,
+    GRID_KEYS,
+    RELIABILITY_KEYS,
+    SUMS_KEY,
+    unpack_sums,
+)
 from uavfl.common.model import ModelSpec
 from uavfl.common.packing import FLAT_KEY, LAYOUT_KEY
 from uavfl.server.reliability import reliability_summary
@@ -33,20 +43,13 @@ from uavfl.server.reliability import reliability_summary
 log = logging.getLogger("uavfl.server")
 
 
-def evaluate_messages(
-    nodes: list[int],
-    flat: np.ndarray,
-    layout: str,
-    spec: ModelSpec,
-    server_round: int,
-    grid: AnchorGrid,
-    bandwidth_m: float,
-) -> list[Message]:
-    """One EVALUATE message per node with the round's global weights and the grid to sum on."""
+def evaluate_config(
+    spec: ModelSpec, server_round: int, grid: AnchorGrid, bandwidth_m: float
+) -> dict[str, Any]:
+    """What a UAV needs to sum its held-out residuals of round `server_round`'s weights."""
     cfg: dict[str, Any] = {f"spec.{k}": v for k, v in spec.to_dict().items()}
     cfg.update(
         {
-            LAYOUT_KEY: layout,
             "server-round": server_round,
             GRID_KEYS[0]: float(grid.width_m),
             GRID_KEYS[1]: float(grid.length_m),
@@ -54,10 +57,17 @@ def evaluate_messages(
             BANDWIDTH_KEY: float(bandwidth_m),
         }
     )
+    return cfg
+
+
+def evaluate_messages(
+    nodes: list[int], flat: np.ndarray, layout: str, cfg: dict[str, Any]
+) -> list[Message]:
+    """One EVALUATE message per node with the round's global weights and `evaluate_config`."""
     content = RecordDict(
         {
             "arrays": ArrayRecord({FLAT_KEY: Array(np.ascontiguousarray(flat))}),
-            "config": ConfigRecord(cfg),
+            "config": ConfigRecord({**cfg, LAYOUT_KEY: layout}),
         }
     )
     return [
@@ -65,10 +75,22 @@ def evaluate_messages(
             content=content,
             dst_node_id=n,
             message_type=MessageType.EVALUATE,
-            group_id=str(server_round),
+            group_id=str(cfg["server-round"]),
         )
         for n in nodes
     ]
+
+
+def held_out_records(m: Message) -> tuple[Any, Any]:
+    """(metrics, arrays) of a reply's held-out sums: an EVALUATE reply's own records, or a
+    TRAIN reply's EVALUATE_METRICS / EVALUATE_ARRAYS (the evaluate step sent with the train
+    message); KeyError if the reply carries none."""
+    content = m.content
+    if EVALUATE_METRICS in content.metric_records:
+        return content.metric_records[EVALUATE_METRICS], content.array_records[EVALUATE_ARRAYS]
+    if m.metadata.message_type == MessageType.TRAIN:
+        raise KeyError("a train reply without held-out sums")
+    return content.metric_records["metrics"], content.array_records["arrays"]
 
 
 def combine(
@@ -83,8 +105,8 @@ def combine(
             log.warning("round %d: a UAV's evaluate failed: %s", model_round, m.error.reason)
             continue
         try:
-            metrics = m.content.metric_records["metrics"]
-            cal, rel = unpack_sums(m.content.array_records["arrays"][SUMS_KEY].numpy(), grid.shape)
+            metrics, arrays = held_out_records(m)
+            cal, rel = unpack_sums(arrays[SUMS_KEY].numpy(), grid.shape)
             n, sq = int(_num(metrics["holdout-count"])), _num(metrics["holdout-sq-err"])
         except (PackingError, KeyError, TypeError, ValueError) as err:
             log.warning("round %d: an evaluate reply is unusable: %s", model_round, err)

@@ -76,6 +76,16 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def distinct_free_port(taken: set[int], tries: int = 100) -> int:
+    """A free port on 127.0.0.1 not in `taken` (added to it)."""
+    for _ in range(tries):
+        port = free_port()
+        if port not in taken:
+            taken.add(port)
+            return port
+    raise LaunchError(f"no free port on 127.0.0.1 outside the {len(taken)} this run uses")
+
+
 def port_is_free(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         try:
@@ -240,7 +250,11 @@ class LocalFederation:
         and the worker already (client/zygote.py), otherwise started as a new interpreter.
         """
         sock = self.start_zygote() if zygote else ""
+        # each SuperNode binds its Runtime API port only later: one port handed out twice by
+        # free_port() would fail a UAV's start, so no port is given to two processes of the run
+        taken = {int(self.address.rsplit(":", 1)[1])} if self.address else set()
         for i in range(settings.num_uavs):
+            port = distinct_free_port(taken)
             data_dir = self.out_dir / "uavs" / f"uav-{i:02d}"
             cmd = [
                 sys.executable,
@@ -256,7 +270,7 @@ class LocalFederation:
                 "--data-dir",
                 str(data_dir),
                 "--port",
-                str(free_port()),
+                str(port),
                 "--seed",
                 str(settings.seed),
                 "--exec-poll-interval",

@@ -17,6 +17,8 @@ from uavfl.common.runconfig import PLACEMENT_KEYS
 LATEST = "global_model.safetensors"
 METRICS = "metrics.jsonl"
 RUN_INFO = "run.json"
+PENDING_MODEL = "pending_round.safetensors"
+PENDING_ROW = "pending_round.json"
 
 
 class OutputFolder:
@@ -50,6 +52,30 @@ class OutputFolder:
             atomic_write_bytes(self.round_path(meta.round), data)
         atomic_write_bytes(self.latest, data)
         return meta
+
+    def save_pending(
+        self, weights: dict[str, np.ndarray], meta: ModelMeta, row: dict[str, Any]
+    ) -> None:
+        """Checkpoint a round aggregated but not yet evaluated (its calibration comes with the
+        next round's replies): written before the next round's messages go out, so a resumed
+        run re-sends exactly the round the UAVs may have measured already (client/uav.py)."""
+        data, meta = encode_model(weights, meta)
+        atomic_write_bytes(self.root / PENDING_MODEL, data)
+        atomic_write_bytes(
+            self.root / PENDING_ROW, json.dumps({"round": meta.round, "row": row}).encode()
+        )
+
+    def pending_round(self, last: int) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+        """(weights, metrics row) of round last + 1 if it was aggregated but not evaluated."""
+        try:
+            saved = json.loads((self.root / PENDING_ROW).read_bytes())
+            path = self.root / PENDING_MODEL
+            weights, meta = decode_model(path.read_bytes(), str(path))
+        except (OSError, ValueError):  # none, or torn: the round was not checkpointed
+            return None
+        if int(saved.get("round", -1)) != last + 1 or meta.round != last + 1:
+            return None
+        return weights, dict(saved["row"])
 
     def resume_point(
         self, run_config: dict[str, Any] | None = None

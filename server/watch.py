@@ -88,8 +88,20 @@ _EXCEPTION_LINE = re.compile(r"^\s*(?:[\w.]+\.)?(\w+(?:Error|Exception|Failed|Fa
 
 
 def cause(log: str) -> str:
-    """The last exception line of a ServerApp log (`Class: message`), else its last line."""
-    lines = [ln.strip() for ln in log.splitlines() if ln.strip()]
+    """The last exception of a ServerApp log (`Class: message`), else its last line.
+
+    The line that ends the last traceback (the first one not indented after it) wins: Flower's
+    own exceptions are not all named *Error (e.g. InconsistentMessageReplies)."""
+    raw = log.splitlines()
+    starts = [i for i, ln in enumerate(raw) if ln.startswith("Traceback (most recent call last)")]
+    if starts:
+        for ln in raw[starts[-1] + 1 :]:
+            if ln.strip() and not ln[0].isspace():
+                m = re.match(r"^(?:[\w.]+\.)?(\w+): (.+)$", ln.strip())
+                if m:
+                    return f"{m.group(1)}: {m.group(2)}"
+                break
+    lines = [ln.strip() for ln in raw if ln.strip()]
     for line in reversed(lines):
         m = _EXCEPTION_LINE.match(line)
         if m:

@@ -35,6 +35,10 @@ DEFAULT_P0 = 0.4
 #   server lr slows FedAdam down)
 #   FedAvg (seed 0): H = 50, 10,000: 0.0325; H = 100, 4,000, batch 250: 0.0333; R = 10,
 #   H = 100, 4,000: 0.0511; H = 100, 4,000 with bf16 autocast on the UAVs: 0.111
+# Fewer, longer rounds (2026-12-21 evening; fewer rounds = fewer Flower round trips), FedAdam:
+#   R = 16, H = 75, 10,000, server lr 0.02: 0.0434; at 0.03: seed 0 0.0272, seed 1 0.0429
+#   R = 14, H = 86, 11,500, server lr 0.02: 0.0395; 0.03: 0.0440; 0.035: 0.0372
+#   so the default stays (mean of the two seeds 0.0327 against 0.0350 for R = 16 at 0.03).
 # More measurements per round help more than more steps: a UAV's steps draw from more distinct
 # fading draws. Earlier (2026-12-15, H = 100, 4,000): R = 24 0.0302; server lr 0.03 0.0305;
 # FedAdam 0.05, H = 50, 4,000: 0.0324 (oscillates 0.028-0.040 from round 13); FedAvg, H = 10,

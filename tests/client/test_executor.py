@@ -344,3 +344,24 @@ def test_an_orphaned_executor_exits_within_its_grace_even_with_a_call_in_hand(
             os.kill(pid, signal.SIGKILL)
         with contextlib.suppress(ProcessLookupError):
             parent.kill()
+
+
+def test_the_forked_supernode_waits_less_than_flowers_fixed_sleeps(monkeypatch: Any) -> None:
+    """Flower 1.42.0's SuperNode sleeps a fixed 3 s between pulls when idle and 0.5 s between
+    looks for a reply; the paced `time` run_supernode gives it shortens exactly those two."""
+    import inspect
+
+    from flwr.supernode import start_client_internal
+
+    from uavfl.client import flower_internals as fi
+
+    source = inspect.getsource(start_client_internal)
+    assert "time.sleep(3)" in source and "time.sleep(0.5)" in source  # the waits it paces
+    slept: list[float] = []
+    monkeypatch.setattr(fi._PacedTime, "real_sleep", staticmethod(slept.append))
+    paced = fi._PacedTime()
+    for s in (3, 0.5, 0.1):
+        paced.sleep(s)
+    assert slept == [fi.SUPERNODE_IDLE_PULL_S, fi.SUPERNODE_STATE_POLL_S, 0.1]
+    assert fi.SUPERNODE_IDLE_PULL_S < 3 and fi.SUPERNODE_STATE_POLL_S < 0.5
+    assert paced.monotonic is time.monotonic  # everything else is `time` itself

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,11 +27,11 @@ from uavfl.client.holdout import committed_holdout
 from uavfl.client.uav import UAV
 from uavfl.common.calibration import AnchorGrid, add_sums, residual_sums
 from uavfl.common.model import predict_outage
-from uavfl.common.modelfile import load_model
+from uavfl.common.modelfile import decode_model, load_model
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.launcher import LaunchError, LocalFederation, train_local
-from uavfl.server.output import read_metrics
+from uavfl.server.output import OutputFolder, read_metrics
 
 pytestmark = pytest.mark.federation
 
@@ -170,6 +171,39 @@ def test_every_model_file_carries_the_calibration_of_its_own_weights(deployment_
     rel = json.loads((res.out_dir / "reliability.json").read_text())
     assert rel["round"] == 2 and rel["count"] == res.rows[-1]["holdout_count"]
     assert sum(b["count"] for b in rel["bins"]) == rel["count"]
+
+
+def test_a_round_aggregated_but_not_evaluated_before_a_crash_is_evaluated_on_resume(
+    deployment_run: Any, tmp_path: Path, leftover_processes: Any
+) -> None:
+    """A round's held-out sums come with the next round's replies, so a crash can fall between
+    its aggregation and its calibration. Its checkpoint (written before any later message went
+    out) is what a resume starts from: the round is evaluated then, not trained again."""
+    res, rs, _ = deployment_run
+    out = tmp_path / "crashed"
+    shutil.copytree(res.out_dir, out, ignore=shutil.ignore_patterns("*.sock", ".flwr"))
+    folder = OutputFolder(out)
+    rows = read_metrics(out)
+    weights_2, meta_2 = decode_model(folder.round_path(2).read_bytes())
+    # the folder as a crash after round 2's aggregation leaves it
+    row_2 = {k: v for k, v in rows[1].items() if not k.startswith(("holdout", "evaluate"))}
+    folder.save_pending(weights_2, replace(meta_2, calibration=None), row_2)
+    folder.metrics_path.write_text(json.dumps(rows[0]) + "\n")
+    shutil.copy(folder.round_path(1), folder.latest)
+    folder.round_path(2).unlink()
+
+    again = train_local(replace(rs, out_dir=str(out)), "deployment", resume=True)
+    assert [r["round"] for r in again.rows] == [1, 2]
+    assert again.rows[1]["train_loss"] == rows[1]["train_loss"]  # not trained again
+    assert again.rows[1]["uav_examples"] == rows[1]["uav_examples"]
+    _assert_calibrated(out, rs, [0, 1, 2], [2])
+    weights, _ = decode_model(folder.latest.read_bytes())
+    for k in weights_2:
+        np.testing.assert_array_equal(weights[k], weights_2[k])
+    for u in range(3):  # no UAV measured anything more
+        log = out / "uavs" / f"uav-{u:02d}" / "measurements.bin"
+        assert log.stat().st_size == (res.out_dir / log.relative_to(out)).stat().st_size
+    assert leftover_processes(str(out)) == []
 
 
 def test_global_model_is_the_m_u_weighted_mean(deployment_run: Any) -> None:

@@ -272,3 +272,28 @@ def test_resume_point_of_an_output_folder(tmp_path: Path) -> None:
     out.append_metrics({"round": 4})
     with pytest.raises(FederationError, match="not 1..4"):
         out.resume_point(cfg)
+
+
+def test_a_pending_round_is_found_only_whole_and_right_after_the_last_one(tmp_path: Path) -> None:
+    """The checkpoint of a round aggregated but not evaluated: round last + 1 only, and a torn
+    or mismatched pair of files counts as no checkpoint (that round was not pushed further)."""
+    from uavfl.common.model import ModelSpec, build_model, get_weights
+    from uavfl.common.modelfile import ModelMeta
+    from uavfl.server.output import PENDING_MODEL, PENDING_ROW, OutputFolder
+
+    out = OutputFolder(tmp_path)
+    assert out.pending_round(0) is None
+    spec = ModelSpec(width_m=1000.0, length_m=1000.0)
+    w = get_weights(build_model(spec, init_seed=1))
+    meta = ModelMeta(round=3, scenario_name="s", scenario_sha256="x", spec=spec, metrics={})
+    out.save_pending(w, meta, {"round": 3, "train_loss": 0.5})
+    found = out.pending_round(2)
+    assert found is not None and found[1] == {"round": 3, "train_loss": 0.5}
+    np.testing.assert_array_equal(found[0][next(iter(w))], w[next(iter(w))])
+    assert out.pending_round(3) is None and out.pending_round(1) is None
+    (tmp_path / PENDING_ROW).write_text('{"round": 3, "ro')  # torn
+    assert out.pending_round(2) is None
+    (tmp_path / PENDING_ROW).write_text('{"round": 4, "row": {}}')  # not the model's round
+    assert out.pending_round(3) is None
+    (tmp_path / PENDING_MODEL).write_bytes(b"not a model")
+    assert out.pending_round(2) is None

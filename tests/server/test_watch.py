@@ -12,7 +12,7 @@ import pytest
 
 from uavfl.common.errors import FederationError
 from uavfl.server.output import METRICS
-from uavfl.server.watch import follow_run
+from uavfl.server.watch import cause, follow_run
 
 
 class _Home:
@@ -73,3 +73,28 @@ def test_a_run_whose_rows_stop_is_asked_and_its_failure_is_reported(tmp_path: Pa
     # found within idle_poll_s (or twice the last gap between rows) of the last row, not at the
     # deadline: bounded generously for a loaded machine
     assert time.monotonic() - t0 < 15
+
+
+# The end of a real ServerApp log (Flower 1.42.0): its exception is not named *Error.
+FLOWER_LOG = """\
+\x1b[92mINFO \x1b[0m:      aggregate_train: Received 2 results and 0 failures
+\x1b[91mERROR \x1b[0m:     ServerApp raised an exception
+Traceback (most recent call last):
+  File "/x/flwr/superlink/runtime/run_serverapp.py", line 221, in run_serverapp
+    context = run_(
+  File "/x/flwr/serverapp/strategy/strategy_utils.py", line 201, in validate_message_reply
+    raise InconsistentMessageReplies(
+flwr.serverapp.exception.InconsistentMessageReplies: Expected exactly one ArrayRecord in replies.
+\x1b[91mERROR \x1b[0m:     Exit Code: 200
+
+The strategy received replies that cannot be aggregated.
+\x1b[92mINFO \x1b[0m:      Printing logstream for run_id `1`
+"""
+
+
+def test_the_cause_of_a_failed_run_is_the_exception_that_ended_its_last_traceback() -> None:
+    assert cause(FLOWER_LOG) == (
+        "InconsistentMessageReplies: Expected exactly one ArrayRecord in replies."
+    )
+    assert cause("x\nValueError: bad value\nlast words") == "ValueError: bad value"
+    assert cause("only a line") == "only a line"
