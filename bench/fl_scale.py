@@ -172,7 +172,9 @@ def main() -> None:
             rs,
             args.engine,
             on_event=lambda m: marks.append((m, time.monotonic() - t0)),
-            on_round=lambda r: marks.append((f"round {r['round']} done", time.monotonic() - t0)),
+            # a round's row is written once its held-out sums are in: with held-out data,
+            # with the next round's replies (its own seconds are the table's round_s)
+            on_round=lambda r: marks.append((f"round {r['round']} written", time.monotonic() - t0)),
             zygote=not args.no_zygote,
         )
         end = time.monotonic() - t0

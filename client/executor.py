@@ -27,7 +27,6 @@ import logging
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -247,20 +246,15 @@ def _watch_parent(pid: int, ex: WarmExecutor) -> None:
     Forked by the zygote (client/zygote.py), the node is not our parent: then it watches the PID."""
     import os
 
-    from uavfl.common.processes import alive
+    from uavfl.common.processes import alive, exit_once_gone
 
     forked = os.getppid() != pid
-
-    def watch() -> None:
-        while alive(pid) if forked else os.getppid() == pid:
-            time.sleep(0.5)
-        ex.request_stop()
-        time.sleep(ORPHAN_GRACE_S)  # a normal stop ends the process (and this thread) before
-        # os.write, not logging: the thread in hand may hold the logging lock
-        os.write(2, b"executor: node gone, the task in hand not done in time: exit\n")
-        os._exit(3)
-
-    threading.Thread(target=watch, daemon=True).start()
+    exit_once_gone(
+        (lambda: not alive(pid)) if forked else (lambda: os.getppid() != pid),
+        ex.request_stop,
+        ORPHAN_GRACE_S,
+        "executor: node gone, the task in hand not done in time: exit",
+    )
 
 
 if __name__ == "__main__":

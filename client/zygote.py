@@ -37,14 +37,12 @@ import signal
 import socket
 import struct
 import sys
-import threading
-import time
 import traceback
 from pathlib import Path
 from typing import Any
 
 from uavfl.common.errors import UnsupportedFlowerError
-from uavfl.common.processes import alive, die_with_parent, set_name
+from uavfl.common.processes import alive, die_with_parent, exit_once_gone, set_name
 
 # What the zygote forks (the request's argv[0]) and the name each child takes (/proc/PID/comm)
 FORKED = {"node": "uavfl-node", "supernode": "flwr-supernode", "executor": "uavfl-executor"}
@@ -126,7 +124,7 @@ def _child(
     os.environ.update(request["env"])
     follow = request.get("follow_pid")
     if follow is not None:
-        threading.Thread(target=_follow, args=(int(follow),), daemon=True).start()
+        _follow(int(follow))
     try:
         if what == "supernode":
             from uavfl.client.flower_internals import run_supernode
@@ -154,12 +152,12 @@ def _follow(pid: int) -> None:
     (PR_SET_PDEATHSIG follows the zygote here, not the node); the executor's grace, then exit."""
     from uavfl.client.executor import ORPHAN_GRACE_S
 
-    while alive(pid):
-        time.sleep(0.5)
-    os.kill(os.getpid(), signal.SIGTERM)
-    time.sleep(ORPHAN_GRACE_S)  # Flower's own shutdown ends the process before this, normally
-    os.write(2, f"{FORKED['supernode']}: node {pid} gone, exiting\n".encode())
-    os._exit(3)
+    exit_once_gone(
+        lambda: not alive(pid),
+        lambda: os.kill(os.getpid(), signal.SIGTERM),  # Flower's own shutdown, normally enough
+        ORPHAN_GRACE_S,
+        f"{FORKED['supernode']}: node {pid} gone, exiting",
+    )
 
 
 def serve(socket_path: Path, parent_pid: int) -> None:

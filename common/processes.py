@@ -10,7 +10,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +86,25 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def exit_once_gone(
+    gone: Callable[[], bool], stop: Callable[[], None], grace_s: float, last_words: str
+) -> None:
+    """Watch until `gone()` (polled every 0.5 s), then `stop()` and, if this process is still
+    here `grace_s` later, `os._exit(3)` after writing `last_words` to stderr (os.write, not
+    logging: the thread in hand may hold the logging lock). Runs in a daemon thread of its own:
+    a process whose owner died must not outlive it, even when its normal stop hangs."""
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(0.5)
+        stop()
+        time.sleep(grace_s)  # a normal stop ends the process (and this thread) before
+        os.write(2, last_words.encode() + b"\n")
+        os._exit(3)
+
+    threading.Thread(target=watch, name="uavfl-owner-watch", daemon=True).start()
 
 
 def set_name(name: str) -> None:

@@ -246,6 +246,7 @@ def main(grid: Grid, context: Context) -> None:
         row["model_version"] = meta.version
         row["elapsed_s"] = time.monotonic() - t_start
         out.append_metrics(row)
+        out.clear_pending()  # only round agg.round's can be there: the next is saved later
         log.info(
             "round %d/%d loss %.4f mae %.4f (%d UAVs, %.2f s)",
             agg.round,

@@ -1,8 +1,9 @@
 """Local launch of a real federation: SuperLink, one `uavfl node` per UAV, submit, watch, stop.
 
-One concept, the lifecycle of every process a local run starts (which is why it is ~470 lines,
-most of them LocalFederation). The zygote's start-up is the next piece to leave, once it is the
-default and its stop path is settled (README "How the federation is laid out").
+One concept, the lifecycle of every process a local run starts (which is why it is ~490 lines,
+most of them LocalFederation). The zygote's start-up (`start_zygote`, `_fork`, ~55 lines) stays
+here although it is the default now: it registers its processes in the same list, logs and
+stop order as every other process (`close`), so moving it out would hand that state across.
 """
 
 from __future__ import annotations

@@ -65,6 +65,11 @@ class OutputFolder:
             self.root / PENDING_ROW, json.dumps({"round": meta.round, "row": row}).encode()
         )
 
+    def clear_pending(self) -> None:
+        """Drop the checkpoint once its round's row is written (a stale one is ignored anyway)."""
+        for name in (PENDING_ROW, PENDING_MODEL):
+            (self.root / name).unlink(missing_ok=True)
+
     def pending_round(self, last: int) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
         """(weights, metrics row) of round last + 1 if it was aggregated but not evaluated."""
         try:

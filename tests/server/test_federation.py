@@ -203,6 +203,7 @@ def test_a_round_aggregated_but_not_evaluated_before_a_crash_is_evaluated_on_res
     for u in range(3):  # no UAV measured anything more
         log = out / "uavs" / f"uav-{u:02d}" / "measurements.bin"
         assert log.stat().st_size == (res.out_dir / log.relative_to(out)).stat().st_size
+    assert not (out / "pending_round.json").exists()  # dropped once round 2's row is written
     assert leftover_processes(str(out)) == []
 
 

@@ -297,3 +297,6 @@ def test_a_pending_round_is_found_only_whole_and_right_after_the_last_one(tmp_pa
     assert out.pending_round(3) is None
     (tmp_path / PENDING_MODEL).write_bytes(b"not a model")
     assert out.pending_round(2) is None
+    out.clear_pending()
+    assert not (tmp_path / PENDING_MODEL).exists() and not (tmp_path / PENDING_ROW).exists()
+    out.clear_pending()  # nothing there: no error
