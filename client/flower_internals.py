@@ -159,13 +159,12 @@ class _PacedTime:
         self.real_sleep(seconds)
 
 
-def run_supernode(args: list[str], paced: bool = True) -> None:
-    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does);
-    `paced`: with the shorter waits above (the waits' module attribute `time` is replaced)."""
+def run_supernode(args: list[str]) -> None:
+    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does),
+    with the shorter waits above (the waits' module attribute `time` is replaced)."""
     import sys
 
-    if paced:
-        start_client_internal.time = _PacedTime()  # type: ignore[assignment]
+    start_client_internal.time = _PacedTime()  # type: ignore[assignment]
     sys.argv = ["flower-supernode", *args]
     flower_supernode()
 

@@ -1,8 +1,8 @@
 """The GBS side as a Flower ServerApp: FedAvg (m_u / M) or FedAdam/FedYogi, a model file a round.
 
-The round loop pushes and pulls messages itself (Grid.push_messages / pull_messages, polled
-every 50-500 ms) instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s
-between pulls; aggregation is Flower's own FedAvg.aggregate_train (weighted by the
+The round loop pushes and pulls messages itself (server/exchange.py, polled every 50-500 ms)
+instead of Strategy.start(), whose Grid.send_and_receive sleeps a fixed 3 s between pulls;
+aggregation is Flower's own FedAvg.aggregate_train (weighted by the
 "num-examples" metric; FedAdam / FedYogi step from that mean, see `make_strategy`). Weights
 travel as one flat vector (common/packing.py). After each aggregation an evaluate step on the
 UAVs' held-out measurements gives the round's model its calibrated bound (server/calibrate.py).
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
+from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType
 from flwr.serverapp import Grid, ServerApp
 from flwr.serverapp.strategy import FedAdam, FedAvg, FedYogi
 
@@ -33,34 +33,14 @@ from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import Scenario, load_scenario
 from uavfl.server.calibrate import combine, evaluate_config, evaluate_messages
 from uavfl.server.evaluate import Evaluator
+from uavfl.server.exchange import Batch, exchange, typed, wait_for_nodes
 from uavfl.server.flower_pull import bound_reply_pulls, reply_pull_limit_s
 from uavfl.server.output import OutputFolder
 from uavfl.server.reliability import write_reliability
 
 log = logging.getLogger("uavfl.server")
-# Reply polling backs off from 50 ms to 0.5 s while nothing arrives: every pull is work for the
-# SuperLink (measured: a fixed 50 ms poll cost it ~10 CPU-s per 10-UAV round on a busy machine).
-POLL_MIN_S = 0.05
-POLL_MAX_S = 0.5
 
 app = ServerApp()
-
-
-def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> list[int]:
-    """Wait until `wanted` nodes are connected, or `timeout` with at least `minimum`."""
-    deadline = time.monotonic() + timeout
-    while True:
-        nodes = sorted(grid.get_node_ids())
-        if len(nodes) >= wanted:
-            return nodes
-        if time.monotonic() > deadline:
-            if len(nodes) >= minimum:
-                return nodes
-            raise RoundFailed(
-                f"only {len(nodes)} UAV node(s) connected after {timeout:.0f} s; "
-                f"need at least {minimum}"
-            )
-        time.sleep(0.2)
 
 
 def make_strategy(rs: RunSettings) -> FedAvg:
@@ -83,83 +63,6 @@ def make_strategy(rs: RunSettings) -> FedAvg:
             eta_l=rs.learning_rate,
         )
     return FedAvg(fraction_train=frac, min_train_nodes=least, min_available_nodes=least)
-
-
-@dataclass
-class Batch:
-    """Messages of one kind for one round, and the replies that came back in time."""
-
-    messages: list[Message]
-    timeout: float
-    replies: list[Message] = field(default_factory=list)
-    arrivals: list[float] = field(default_factory=list)  # seconds after the push
-    pending: dict[str, int] = field(default_factory=dict)  # message id -> node id
-    pushed_at: float = 0.0  # monotonic
-    done_at: float = 0.0
-    done: bool = False
-
-
-def exchange(grid: Grid, batches: list[Batch], suspects: set[int]) -> None:
-    """Push every batch's messages at once, in order, and collect each batch's replies in time.
-
-    A SuperNode pulls its messages one at a time in the order they were pushed, and pulls the
-    next one right after replying (it sleeps only when it found none): evaluate messages pushed
-    just before the train messages cost no extra idle wait.
-
-    A batch is done when every node has answered, at its timeout, or when only nodes that
-    missed the previous round (`suspects`, e.g. a UAV whose process died but whose heartbeat
-    has not expired on the SuperLink yet) are left: those still get the message, but the batch
-    does not wait the full timeout for them again.
-    """
-    msgs = [m for b in batches for m in b.messages]
-    ids = list(grid.push_messages(msgs)) if msgs else []
-    t0 = time.monotonic()
-    owner: dict[str, Batch] = {}
-    it = iter(ids)
-    for b in batches:
-        b.pushed_at = t0
-        for m in b.messages:
-            mid = next(it)
-            if mid:
-                b.pending[mid] = m.metadata.dst_node_id
-                owner[mid] = b
-    poll = POLL_MIN_S
-    while True:
-        now = time.monotonic()
-        for b in batches:
-            if b.done:
-                continue
-            only_suspects = set(b.pending.values()) <= suspects and b.replies
-            if not b.pending or now >= b.pushed_at + b.timeout or only_suspects:
-                b.done, b.done_at = True, now
-        waiting = [mid for b in batches if not b.done for mid in b.pending]
-        if not waiting:
-            return
-        poll = min(POLL_MAX_S, poll * 1.5)
-        for reply in grid.pull_messages(waiting):
-            b = owner[reply.metadata.reply_to_message_id]
-            b.replies.append(reply)
-            b.arrivals.append(time.monotonic() - t0)
-            b.pending.pop(reply.metadata.reply_to_message_id, None)
-            poll = POLL_MIN_S  # replies come in bursts: look again soon
-        if any(not b.pending for b in batches if not b.done):
-            continue
-        time.sleep(poll)
-
-
-def _typed(
-    messages: list[Message], kind: str, server_round: int, extra: dict[str, Any] | None = None
-) -> list[Message]:
-    """The messages as `kind` of round `server_round`, with `extra` records added."""
-    return [
-        Message(
-            content=RecordDict({**m.content, **extra}) if extra else m.content,
-            dst_node_id=m.metadata.dst_node_id,
-            message_type=kind,
-            group_id=str(server_round),
-        )
-        for m in messages
-    ]
 
 
 @dataclass
@@ -294,7 +197,7 @@ def main(grid: Grid, context: Context) -> None:
             if pending and pending.evaluate_cfg
             else {}
         )
-        train = Batch(_typed(sampled, MessageType.TRAIN, server_round, ride), rs.round_timeout)
+        train = Batch(typed(sampled, MessageType.TRAIN, server_round, ride), rs.round_timeout)
         batches = [train]
         if pending is not None and pending.evaluate_cfg is not None:
             chosen = {m.metadata.dst_node_id for m in sampled}
