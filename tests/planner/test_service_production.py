@@ -257,8 +257,6 @@ def test_workers_over_tls_with_key_all_swap_models(trained: TrainedModels, tmp_p
     with run_server(folder, tmp_path / "serve.log", *args, scheme="https", verify=ca) as srv:
         auth = {"Authorization": f"Bearer {KEY}"}
         with httpx.Client(verify=ca, timeout=10) as c:
-            assert c.get(srv.base + "/model").status_code == 401
-            assert c.get(srv.base + "/model", headers=auth).status_code == 200
 
             def rounds(want: int, deadline_s: float) -> dict[int, int]:
                 """Worker pid -> served round, until both workers answered with `want`."""
@@ -276,7 +274,11 @@ def test_workers_over_tls_with_key_all_swap_models(trained: TrainedModels, tmp_p
                     time.sleep(0.02)
                 raise AssertionError(f"workers {seen}, want all on round {want}: {srv.log_tail()}")
 
+            # run_server is ready once one worker answers; the other may still be loading its
+            # model (a CI run's /model got 503 there), so both are waited for before the checks
             before = rounds(1, 90)
+            assert c.get(srv.base + "/model").status_code == 401
+            assert c.get(srv.base + "/model", headers=auth).status_code == 200
             shutil.copyfile(trained.round2, folder / ".tmp")
             (folder / ".tmp").replace(folder / "global_model.safetensors")
             after = rounds(2, 90)
