@@ -314,7 +314,10 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
 
 def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: Any) -> None:
     out = tmp_path / "lost"
-    rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
+    # 8 rounds: the kill comes from round 1's row, which (held-out sums riding in round 2's
+    # train messages) is written only after round 2; on a busy CI machine (three test workers)
+    # it landed after round 4 of a 4-round run
+    rs = _fault_settings(out, uavs=3, rounds=8, min_uavs=2, timeout=15.0)
     events: list[str] = []
     feds: list[LocalFederation] = []
 
@@ -324,13 +327,13 @@ def test_a_lost_uav_does_not_sink_the_run(tmp_path: Path, leftover_processes: An
             os.killpg(victim.popen.pid, signal.SIGKILL)
 
     res = train_local(rs, on_round=kill_uav_2, on_event=events.append, on_started=feds.append)
-    assert [r["round"] for r in res.rows] == [1, 2, 3, 4]
+    assert [r["round"] for r in res.rows] == list(range(1, 9))
     assert res.rows[0]["uavs_answered"] == 3
     assert res.rows[-1]["uavs_answered"] == 2 and res.rows[-1]["lost_uavs"] == [2]
     assert res.lost_uavs == [2]
     # its evaluate went unanswered too: the calibration comes from the two others
     assert res.rows[0]["evaluate_uavs_answered"] == 3
-    _assert_calibrated(out, rs, [0, 1], [4])
+    _assert_calibrated(out, rs, [0, 1], [8])
     assert any("UAV 2 was lost" in e for e in events)
     assert leftover_processes(str(out)) == []
 
