@@ -270,7 +270,13 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("save-every", "--save-every", "keep a model file every k rounds (latest always)", "K"),
     Option("eval-grid", "--eval-grid", "ground-truth grid n (n x n points) for the MAE", "N"),
     Option("eval-draws", "--eval-draws", "Monte Carlo draws per ground-truth point", "N"),
-    Option("round-timeout", "--round-timeout", "seconds to wait for the UAVs per round", "S"),
+    Option(
+        "round-timeout",
+        "--round-timeout",
+        "seconds to wait for the UAVs per round (the first round also waits node-wait-timeout "
+        "more, while the UAVs' apps load)",
+        "S",
+    ),
     Option("node-wait-timeout", "--node-wait-timeout", "seconds to wait for the UAVs to join", "S"),
     Option(
         "holdout-every",

@@ -171,6 +171,10 @@ def main(grid: Grid, context: Context) -> None:
             pending = _Aggregated(done, weights, saved_row, cfg_done)
             log.info("round %d was aggregated before the crash: evaluating it now", done)
     nodes = wait_for_nodes(grid, rs.num_uavs, rs.min_uavs, rs.node_wait_timeout)
+    # A node counts as connected before its app has loaded (the simulation engine starts its Ray
+    # actors, a cold executor imports torch, once the first message is there): the run's first
+    # exchange also waits for that, so it gets node-wait-timeout on top of the round's.
+    startup_s = rs.node_wait_timeout
     for server_round in range(done + 1, rs.num_server_rounds + 1):
         t_round = time.monotonic()
         nodes = sorted(grid.get_node_ids()) or nodes
@@ -197,14 +201,15 @@ def main(grid: Grid, context: Context) -> None:
             if pending and pending.evaluate_cfg
             else {}
         )
-        train = Batch(typed(sampled, MessageType.TRAIN, server_round, ride), rs.round_timeout)
+        limit_s, startup_s = rs.round_timeout + startup_s, 0.0
+        train = Batch(typed(sampled, MessageType.TRAIN, server_round, ride), limit_s)
         batches = [train]
         if pending is not None and pending.evaluate_cfg is not None:
             chosen = {m.metadata.dst_node_id for m in sampled}
             others = [n for n in (pending.targets or nodes) if n not in chosen]
             if others:
                 msgs = evaluate_messages(others, flat, layout, pending.evaluate_cfg)
-                batches.insert(0, Batch(msgs, rs.round_timeout))
+                batches.insert(0, Batch(msgs, limit_s))
         exchange(grid, batches, suspects)
         if pending is not None:  # written even if this round fails below
             finish(pending, sum(len(b.messages) for b in batches), *batches)
@@ -294,7 +299,8 @@ def main(grid: Grid, context: Context) -> None:
         assert pending.evaluate_cfg is not None
         targets = sorted(grid.get_node_ids()) or pending.targets or nodes
         last = Batch(
-            evaluate_messages(targets, flat, layout, pending.evaluate_cfg), rs.round_timeout
+            evaluate_messages(targets, flat, layout, pending.evaluate_cfg),
+            rs.round_timeout + startup_s,
         )
         exchange(grid, [last], suspects)
         finish(pending, len(last.messages), last)

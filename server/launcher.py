@@ -437,7 +437,9 @@ def train_local(
         if on_started:
             on_started(fed)
         limit = timeout_s or (
-            settings.node_wait_timeout + 120.0 + settings.num_server_rounds * settings.round_timeout
+            2 * settings.node_wait_timeout
+            + 120.0
+            + settings.num_server_rounds * settings.round_timeout
         )
         lost: list[int] = []
 

@@ -75,8 +75,6 @@ def test_demo_infeasible_pair_says_what_to_ask_for(tmp_path: Path) -> None:
         "10",
         "--p0",
         "0.01",
-        "--engine",
-        "simulation",
         "--out",
         str(out),
     ]

@@ -30,8 +30,10 @@ from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import decode_model, load_model
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
+from uavfl.server.evaluate import Evaluator
 from uavfl.server.launcher import LaunchError, LocalFederation, train_local
 from uavfl.server.output import OutputFolder, read_metrics
+from uavfl.study import emulate
 
 pytestmark = pytest.mark.federation
 
@@ -242,10 +244,16 @@ def test_simulation_runtime_gives_the_same_model(
 ) -> None:
     res, rs, _ = deployment_run
     out = tmp_path / "sim"
-    sim_rs = RunSettings(**{**rs.__dict__, "out_dir": str(out)})
+    # Round 1 also starts the Ray actors (~20 s on a quiet machine, over a minute on a loaded
+    # one): longer than this round timeout, which the run's first exchange gets
+    # node-wait-timeout on top of. Round 2 is well under a second.
+    sim_rs = RunSettings(
+        **{**rs.__dict__, "out_dir": str(out), "round_timeout": 10.0, "node_wait_timeout": 240.0}
+    )
     _preflown(out, sim_rs)
     sim = train_local(sim_rs, "simulation")
     assert [r["round"] for r in sim.rows] == [1, 2]
+    assert sim.rows[0]["round_s"] > sim_rs.round_timeout  # the start-up allowance was needed
     for a, b in zip(res.rows, sim.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
         assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
@@ -256,6 +264,31 @@ def test_simulation_runtime_gives_the_same_model(
         assert a["holdout_count"] == b["holdout_count"]
         assert a["holdout_brier"] == pytest.approx(b["holdout_brier"], rel=1e-4)
     assert leftover_processes(str(out)) == []
+
+
+def test_the_in_process_emulation_is_the_deployment_run(
+    deployment_run: Any, tmp_path: Path
+) -> None:
+    """study.emulate.federated (the ServerApp's FedAvg without Flower, the UAVs' own seeds) gives
+    the deployment run's losses, MAE and weights: so a test may use it as the uninterrupted run
+    to compare with (tests/server/test_resume.py) instead of training one more federation."""
+    res, rs, _ = deployment_run
+    _preflown(tmp_path, rs)  # the UAVs' data folders as the run found them
+    scn = load_scenario(rs.scenario or None)
+    ev = Evaluator(scn, rs.eval_grid, rs.eval_draws)
+    maes: list[float] = []
+    tr = emulate.federated(
+        scn,
+        rs,
+        tmp_path / "uavs",
+        on_weights=lambda _r, spec, w: maes.append(ev.errors(spec, w)["mae"]),
+    )
+    assert tr.losses == pytest.approx([r["train_loss"] for r in res.rows], rel=1e-5)
+    assert maes == pytest.approx([r["mae"] for r in res.rows], rel=1e-5)
+    ref = _weights(res.out_dir / "global_model.safetensors")
+    assert ref.keys() == tr.weights.keys()
+    for k in ref:
+        np.testing.assert_allclose(tr.weights[k], ref[k], **SAME_MODEL, err_msg=k)
 
 
 def test_flower_superexec_gives_the_same_model(

@@ -24,8 +24,10 @@ from uavfl.common.modelfile import load_model
 from uavfl.common.processes import descendants
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
+from uavfl.server.evaluate import Evaluator
 from uavfl.server.launcher import LocalFederation, free_port, train_local
 from uavfl.server.output import read_metrics
+from uavfl.study import emulate
 
 pytestmark = pytest.mark.federation
 
@@ -138,14 +140,19 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
     assert rows[-1]["uavs_answered"] == U
     assert leftover_processes(str(out)) == []
 
-    # ... and the model is as good as an uninterrupted run's (MAE within noise)
-    ref_out = tmp_path / "ref"
-    ref = subprocess.run(
-        [*TRAIN, "--out", str(ref_out)], capture_output=True, text=True, timeout=400
+    # ... and the model is an uninterrupted run's: the same run in-process (study.emulate,
+    # shown equal to a deployment run by test_the_in_process_emulation_is_the_deployment_run;
+    # a deployment run here gave the resumed MAE to 1.5e-6), round by round
+    maes: list[float] = []
+    ev = Evaluator(scn, rs.eval_grid, rs.eval_draws)
+    ref = emulate.federated(
+        scn,
+        rs,
+        tmp_path / "ref",
+        on_weights=lambda _r, spec, w: maes.append(ev.errors(spec, w)["mae"]),
     )
-    assert ref.returncode == 0, ref.stderr[-2000:]
-    mae_ref = read_metrics(ref_out)[-1]["mae"]
-    assert abs(rows[-1]["mae"] - mae_ref) < 0.01, (rows[-1]["mae"], mae_ref)
+    assert [r["train_loss"] for r in rows] == pytest.approx(ref.losses, rel=1e-4)
+    assert [r["mae"] for r in rows] == pytest.approx(maes, abs=1e-3)
 
 
 def test_superlink_killed_stops_train_in_seconds_naming_resume(
