@@ -106,6 +106,8 @@ class UAV:
         extra = self._rng_state()
         if server_round is not None:
             extra["measured_round"] = server_round
+            # the mini-batch stream as this round's training starts (see train_round)
+            extra["round_sampler"] = extra["sampler"]
         self.log.append(xy, labels, extra)
         return n
 
@@ -131,6 +133,15 @@ class UAV:
         trainer draws its mini-batches from views of it.
         """
         added = self.measure(new_measurements, server_round, holdout_every)
+        start = self.log.state.get("round_sampler")
+        if (
+            server_round is not None
+            and start
+            and self.log.state.get("measured_round") == server_round
+        ):
+            # A round sent again (its reply lost in a crash after this UAV had trained it)
+            # trains on the same mini-batches as the first time, not on the stream after them.
+            self.sampler.bit_generator.state = start
         if len(self.log) == 0:
             raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
         new_w, loss = self.trainer.train(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from uavfl.client import wire
-from uavfl.client.uav import UAV
+from uavfl.client.uav import UAV, RoundResult
 from uavfl.client.worker import serve
 from uavfl.common.model import ModelSpec, build_model, get_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings, TrainConfig
@@ -92,3 +92,25 @@ def test_a_round_sent_again_reuses_its_measurements(tmp_path: Path) -> None:
     ref = UAV(scn, 0, 2, tmp_path / "ref", seed=1)
     ref.measure(100)
     np.testing.assert_array_equal(again.log.xy, ref.log.xy)
+
+
+def test_a_round_trained_again_after_a_crash_gives_the_same_model(tmp_path: Path) -> None:
+    """The UAV trained round 2 and committed it, then its reply was lost (launcher killed): the
+    resumed run sends round 2 again, and the restarted UAV trains on the same mini-batches, so
+    its weights and loss are those of the first time (the resumed run stays the uninterrupted
+    one), and round 3 goes on as in a run without the crash."""
+    scn = load_scenario(None)
+    spec = ModelSpec(encoding="none")
+    w = get_weights(build_model(spec))
+    cfg = TrainConfig(local_steps=3, batch_size=64)
+
+    def rounds(uav: UAV, first: int, last: int) -> list[RoundResult]:
+        return [uav.train_round(spec, w, cfg, 100, r) for r in range(first, last + 1)]
+
+    ref = rounds(UAV(scn, 0, 2, tmp_path / "ref", seed=1), 1, 3)
+    crashed = UAV(scn, 0, 2, tmp_path / "run", seed=1)
+    rounds(crashed, 1, 2)  # round 2 trained and committed, its reply never aggregated
+    again = rounds(UAV(scn, 0, 2, tmp_path / "run", seed=1), 2, 3)  # restarted, resumed at 2
+    for a, b in zip(again, ref[1:], strict=True):
+        assert a.train_loss == b.train_loss and a.num_examples == b.num_examples
+        assert all(np.array_equal(a.weights[k], b.weights[k]) for k in a.weights)
