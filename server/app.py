@@ -33,7 +33,7 @@ from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import Scenario, load_scenario
 from uavfl.server.calibrate import combine, evaluate_config, evaluate_messages
 from uavfl.server.evaluate import Evaluator
-from uavfl.server.exchange import Batch, exchange, typed, wait_for_nodes
+from uavfl.server.exchange import Batch, NodeSnapshot, exchange, typed, wait_for_nodes
 from uavfl.server.flower_pull import bound_reply_pulls, reply_pull_limit_s
 from uavfl.server.output import OutputFolder
 from uavfl.server.reliability import write_reliability
@@ -188,7 +188,7 @@ def main(grid: Grid, context: Context) -> None:
                 server_round,
                 ArrayRecord({FLAT_KEY: _array(flat)}),
                 ConfigRecord(cfg),  # configure_train adds "server-round"
-                grid,
+                cast(Grid, NodeSnapshot(grid, nodes)),  # one node list for the whole call
             )
         )
         t_send = time.monotonic()

@@ -21,6 +21,27 @@ POLL_MIN_S = 0.05
 POLL_MAX_S = 0.5
 
 
+class NodeSnapshot:
+    """A Grid whose get_node_ids answers one fixed list: what Strategy.configure_train samples.
+
+    Flower 1.42's FedAvg.configure_train reads get_node_ids twice: once for the sample size
+    (fraction-train x connected), then in sample_nodes, which waits, with no timeout, until that
+    many nodes are connected. A UAV that left between the two reads hung the ServerApp forever
+    (seen on this project's CI run: a UAV's executor killed as round 4 was being sampled). The
+    snapshot is taken after wait_for_nodes saw at least min-uavs; a node in it that has left
+    just does not answer, which the round's timeout and lost-UAV accounting already handle.
+    """
+
+    def __init__(self, grid: Grid, nodes: list[int]) -> None:
+        self._grid, self._nodes = grid, list(nodes)
+
+    def get_node_ids(self) -> list[int]:
+        return list(self._nodes)
+
+    def __getattr__(self, name: str) -> Any:  # everything else is the real Grid's
+        return getattr(self._grid, name)
+
+
 def wait_for_nodes(grid: Grid, wanted: int, minimum: int, timeout: float) -> list[int]:
     """Wait until `wanted` nodes are connected, or `timeout` with at least `minimum`."""
     deadline = time.monotonic() + timeout
