@@ -144,7 +144,7 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
     # shown equal to a deployment run by test_the_in_process_emulation_is_the_deployment_run;
     # a deployment run here gave the resumed MAE to 1.5e-6), round by round. A UAV that had
     # trained the round in hand before the kill trains it again on the same mini-batches
-    # (client/uav.py; on the CI run of 4a1d719 rounds 4-5 were 0.8% off before that).
+    # (client/uav.py; on the CI run of 2fc9e8a rounds 4-5 were 0.8% off before that).
     maes: list[float] = []
     ev = Evaluator(scn, rs.eval_grid, rs.eval_draws)
     ref = emulate.federated(
