@@ -154,6 +154,12 @@ class RunSettings:
     def to_run_config(self) -> dict[str, Any]:
         return {k.replace("_", "-"): v for k, v in asdict(self).items()}
 
+    def run_limit_s(self) -> float:
+        """How long a whole run may take before its launcher gives up on it: the wait for the
+        UAVs, the first round's start-up allowance (node-wait-timeout again, server/app.py),
+        every round's timeout, and 120 s for start and stop."""
+        return 2 * self.node_wait_timeout + 120.0 + self.num_server_rounds * self.round_timeout
+
     def learning_rate_at(self, server_round: int) -> float:
         """Learning rate for a round (1-based): constant, or cosine from lr to lr-final."""
         if self.lr_schedule == "constant" or self.num_server_rounds == 1:

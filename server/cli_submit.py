@@ -89,9 +89,7 @@ def run(args: argparse.Namespace) -> int:
     rc_path.write_text(tomli_w.dumps(rs.to_run_config()))
     run_id = home.submit(app_dir, rc_path)
     console.print(f"run {run_id} submitted to {args.superlink} ({rs.num_server_rounds} rounds)")
-    limit = args.timeout or (
-        2 * rs.node_wait_timeout + 120 + rs.num_server_rounds * rs.round_timeout
-    )
+    limit = args.timeout or rs.run_limit_s()
 
     def show(row: dict[str, Any]) -> None:
         console.print(

@@ -436,11 +436,7 @@ def train_local(
             fed.start_uavs(settings, keep_updates, executor=executor, zygote=zygote)
         if on_started:
             on_started(fed)
-        limit = timeout_s or (
-            2 * settings.node_wait_timeout
-            + 120.0
-            + settings.num_server_rounds * settings.round_timeout
-        )
+        limit = timeout_s or settings.run_limit_s()
         lost: list[int] = []
 
         def note_lost() -> None:

@@ -71,3 +71,10 @@ def test_one_table_of_defaults_nothing_drifts(tmp_path: Path) -> None:
     fab = write_app_dir(tmp_path / "app", rs)
     fab_table = tomllib.loads((fab / "pyproject.toml").read_text())["tool"]["flwr"]["app"]
     assert fab_table["config"] == table
+
+
+def test_a_run_may_take_the_node_wait_twice_and_every_round_timeout() -> None:
+    """The launcher's limit covers wait_for_nodes, round 1's start-up allowance (node-wait-
+    timeout again) and each round's timeout, plus 120 s for start and stop."""
+    rs = RunSettings(num_server_rounds=7, round_timeout=30.0, node_wait_timeout=50.0)
+    assert rs.run_limit_s() == 2 * 50.0 + 120.0 + 7 * 30.0
