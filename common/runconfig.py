@@ -97,6 +97,7 @@ class RunSettings:
     round_timeout: float = _D["round-timeout"]
     node_wait_timeout: float = _D["node-wait-timeout"]
     holdout_every: int = _D["holdout-every"]
+    calibrate_every: int = _D["calibrate-every"]
     calibration_cell: float = _D["calibration-cell"]
     calibration_bandwidth: float = _D["calibration-bandwidth"]
     ray_address: str = _D["ray-address"]
@@ -124,6 +125,7 @@ class RunSettings:
         need(self.eval_grid >= 2 and self.eval_draws >= 10, "eval-grid >= 2, eval-draws >= 10")
         need(self.round_timeout > 0 and self.node_wait_timeout > 0, "timeouts must be > 0")
         need(self.holdout_every >= 0, "holdout-every must be >= 0 (0: no held-out data)")
+        need(self.calibrate_every >= 0, "calibrate-every must be >= 0 (0: the last round only)")
         need(
             math.isfinite(self.calibration_cell) and self.calibration_cell > 0,
             "calibration-cell must be > 0",
@@ -159,6 +161,14 @@ class RunSettings:
         UAVs, the first round's start-up allowance (node-wait-timeout again, server/app.py),
         every round's timeout, and 120 s for start and stop."""
         return 2 * self.node_wait_timeout + 120.0 + self.num_server_rounds * self.round_timeout
+
+    def calibrates(self, server_round: int) -> bool:
+        """Whether round `server_round`'s model gets the UAVs' held-out sums (its calibration):
+        with held-out data, every calibrate-every-th round's and always the last one's."""
+        if self.holdout_every == 0:
+            return False
+        every = self.calibrate_every
+        return server_round == self.num_server_rounds or (every > 0 and server_round % every == 0)
 
     def learning_rate_at(self, server_round: int) -> float:
         """Learning rate for a round (1-based): constant, or cosine from lr to lr-final."""
@@ -289,6 +299,13 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
         "--holdout-every",
         "every k-th measurement position is also reported a second time, held out for the "
         "calibrated bound (0: none, the paper)",
+        "K",
+    ),
+    Option(
+        "calibrate-every",
+        "--calibrate-every",
+        "with held-out data: calibrate every k-th round's model and the last one's (0: the "
+        "last round's only; the other model files carry no calibration)",
         "K",
     ),
     Option("calibration-cell", "--calibration-cell", "calibration anchor grid cell (m)", "M"),

@@ -58,6 +58,13 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
     opt("--raster-m", "raster_m", float, "raster cell size of the search in metres")
     opt("--poll", "poll_s", float, "seconds between checks for a newer model file")
     opt(
+        "--torch-threads",
+        "torch_threads",
+        int,
+        "torch threads per server process (more build a model's raster faster on an idle "
+        "machine; 1 is best under load)",
+    )
+    opt(
         "--scenario",
         "scenario",
         str,

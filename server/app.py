@@ -80,14 +80,15 @@ class _Aggregated:
 def main(grid: Grid, context: Context) -> None:
     """Algorithm 1, GBS side, for num-server-rounds rounds (continuing a resumed run).
 
-    With held-out data (holdout-every > 0), every UAV is asked for its held-out sums of each
-    aggregated round's weights (server/calibrate.py): inside round r + 1's train messages,
-    which carry those weights anyway, and in EVALUATE messages to the UAVs round r + 1 does not
-    sample and after the last round. Round r's model file, written once, carries the
-    Calibration of exactly those weights; it and round r's metrics row are written once round
-    r + 1's replies are in (even if round r + 1 then fails). Round r's weights and row are
-    checkpointed before round r + 1's messages go out (OutputFolder.save_pending), so a run
-    resumed in between evaluates round r instead of training it again.
+    With held-out data (holdout-every > 0), every UAV is asked for its held-out sums of the
+    aggregated weights of each round that calibrate-every picks (every k-th and the last;
+    server/calibrate.py): inside round r + 1's train messages, which carry those weights
+    anyway, and in EVALUATE messages to the UAVs round r + 1 does not sample and after the last
+    round. Round r's model file, written once, carries the Calibration of exactly those
+    weights; it and round r's metrics row are written once round r + 1's replies are in (even
+    if round r + 1 then fails). Round r's weights and row are checkpointed before round r + 1's
+    messages go out (OutputFolder.save_pending), so a run resumed in between evaluates round r
+    instead of training it again. A round not picked is written at once, without calibration.
     """
     rs = RunSettings.from_mapping(context.run_config)
     bound_reply_pulls(reply_pull_limit_s(rs.round_timeout))  # a UAV killed mid-upload
@@ -286,7 +287,7 @@ def main(grid: Grid, context: Context) -> None:
             "pushed_at": t_push_unix,
         }
         agg = _Aggregated(server_round, new_weights, row)
-        if rs.holdout_every > 0:
+        if rs.calibrates(server_round):
             agg.evaluate_cfg = _evaluate_cfg(rs, first, server_round, anchors)
             agg.targets = sorted(grid.get_node_ids()) or nodes
             out.save_pending(agg.weights, _meta(agg, scn, first), row)

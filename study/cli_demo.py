@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -24,33 +25,37 @@ DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
 
 # Few rounds, each worth more: a round's wall time is mostly Flower's waits and messages, so
-# H = 60 local steps on 8,000 new measurements per UAV cost little more than H = 10 on 500.
-# Flower's FedAdam (server lr 0.02) on FedAvg's m_u-weighted mean. Measured in-process (the
+# H = 20 local steps on 8,000 new measurements per UAV cost little more than H = 10 on 500.
+# Flower's FedAdam (server lr 0.04) on FedAvg's m_u-weighted mean. Measured in-process (the
 # ServerApp's formulas: m_u-weighted mean, then Flower's FedAdam step; same seeds as the
 # federation), MAE vs the 40 x 40 truth after 20 rounds, 2026-12-21 on 2 cores:
-#   this default (H = 60, 8,000, 12,000 steps in all):  seed 0 0.0287, seed 1 0.0366
-#   the former one (H = 100, 4,000, 20,000 steps):       seed 0 0.0309, seed 1 0.0404
-#   H = 50, 10,000 (10,000 steps): seed 0 0.0310 (0.0280 at round 19)
-#   FedAdam, R = 10, H = 120, 8,000, server lr cosine 0.03 -> 0.003: 0.0721 (a decaying
-#   server lr slows FedAdam down)
-#   FedAvg (seed 0): H = 50, 10,000: 0.0325; H = 100, 4,000, batch 250: 0.0333; R = 10,
-#   H = 100, 4,000: 0.0511; H = 100, 4,000 with bf16 autocast on the UAVs: 0.111
-# Fewer, longer rounds (2026-12-21 evening; fewer rounds = fewer Flower round trips), FedAdam:
-#   R = 16, H = 75, 10,000, server lr 0.02: 0.0434; at 0.03: seed 0 0.0272, seed 1 0.0429
-#   R = 14, H = 86, 11,500, server lr 0.02: 0.0395; 0.03: 0.0440; 0.035: 0.0372
-#   so the default stays (mean of the two seeds 0.0327 against 0.0350 for R = 16 at 0.03).
+#   this default (H = 20, 8,000, server lr 0.04, 4,000 steps in all): seed 0 0.0261,
+#     seed 1 0.0284, seed 2 0.0301
+#   the former one (H = 60, 8,000, server lr 0.02, 12,000 steps):    seed 0 0.0287, seed 1 0.0366
+#   H = 30 at server lr 0.03: seed 0 0.0258, seed 1 0.0329 (R = 18: 0.0355); at 0.02: 0.0374
+#   H = 20 at 0.03: 0.0303; at 0.05: 0.0291; H = 15 at 0.04: 0.0311; H = 40 at 0.02: 0.0311;
+#   H = 30, FedAvg: 0.0333
+#   a server lr decaying with the UAVs' (cosine, to a tenth): H = 30, 0.02: 0.0459; 0.03:
+#   0.0352 (FedAdam's late progress comes from its full-size steps)
+#   R = 15, H = 60: FedAdam 0.0433, FedAvg 0.0386 (FedAvg at UAV lr 0.006: no better; Fourier
+#   scale 3: worse). Progress is per round, not per local step: a third of the steps, a
+#   larger server step, the same map
+#   earlier (seed 0): H = 100, 4,000 (20,000 steps): 0.0309; H = 50, 10,000: 0.0310; FedAdam,
+#   R = 10, H = 120, server lr cosine 0.03 -> 0.003: 0.0721; FedAvg: H = 50, 10,000: 0.0325;
+#   H = 100, 4,000, batch 250: 0.0333; R = 10, H = 100: 0.0511; bf16 autocast on the UAVs: 0.111;
+#   R = 16, H = 75, 10,000: 0.0434 (server lr 0.03: 0.0272, seed 1 0.0429); R = 14, H = 86,
+#   11,500: 0.0395 (0.03: 0.0440; 0.035: 0.0372)
 # More measurements per round help more than more steps: a UAV's steps draw from more distinct
-# fading draws. Earlier (2026-12-15, H = 100, 4,000): R = 24 0.0302; server lr 0.03 0.0305;
-# FedAdam 0.05, H = 50, 4,000: 0.0324 (oscillates 0.028-0.040 from round 13); FedAvg, H = 10,
-# 500 needs R = 40 for 0.0325; FedAvg at client lr 0.01, H = 100 diverges. Flower's FedAdam has
-# no server-lr schedule.
+# fading draws. Only the served (last) model is calibrated (calibrate-every 0): the held-out
+# evaluation of every round's model grew to ~2 CPU-s a round by round 20.
 DEMO_SETTINGS = RunSettings(
     num_uavs=10,
     num_server_rounds=20,
-    local_steps=60,
+    local_steps=20,
     measurements_per_round=8000,
     strategy="fedadam",
-    server_lr=0.02,
+    server_lr=0.04,
+    calibrate_every=0,
 )
 PAPER_SETTINGS = RunSettings(
     num_uavs=10,
@@ -136,6 +141,7 @@ def planning_service(
     timeout counts from its end): the service compiles its kernels while it waits for a model
     at `model_dir`, so `meanwhile` can be the training that writes it.
     """
+    from uavfl.common.processes import CAN_DIE_WITH_PARENT, die_with_parent
     from uavfl.planner.remote import wait_healthy
     from uavfl.server.launcher import free_port
 
@@ -154,9 +160,18 @@ def planning_service(
                 "127.0.0.1",
                 "--port",
                 str(port),
+                # the raster is built once training is over and the machine is idle: 3.1 s on
+                # 2 threads against 7.5 s on one (1,001 x 1,001 points, 2026-12-21)
+                "--torch-threads",
+                str(min(2, os.cpu_count() or 1)),
+                "--poll",  # the model file appears once: look for it often
+                "0.25",
             ],
             stdout=log,
             stderr=subprocess.STDOUT,
+            # a demo killed outright (SIGKILL, or SIGTERM, which skips the finally below)
+            # must not leave the service running: it gets SIGTERM when the demo dies
+            preexec_fn=die_with_parent if CAN_DIE_WITH_PARENT else None,
         )
         try:
             if meanwhile is not None:

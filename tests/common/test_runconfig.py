@@ -78,3 +78,15 @@ def test_a_run_may_take_the_node_wait_twice_and_every_round_timeout() -> None:
     timeout again) and each round's timeout, plus 120 s for start and stop."""
     rs = RunSettings(num_server_rounds=7, round_timeout=30.0, node_wait_timeout=50.0)
     assert rs.run_limit_s() == 2 * 50.0 + 120.0 + 7 * 30.0
+
+
+def test_calibrate_every_picks_each_kth_round_and_always_the_last() -> None:
+    every_2 = RunSettings(num_server_rounds=5, holdout_every=5, calibrate_every=2)
+    assert [r for r in range(1, 6) if every_2.calibrates(r)] == [2, 4, 5]
+    last_only = RunSettings(num_server_rounds=5, holdout_every=5, calibrate_every=0)
+    assert [r for r in range(1, 6) if last_only.calibrates(r)] == [5]
+    assert all(RunSettings(num_server_rounds=3, holdout_every=5).calibrates(r) for r in (1, 2, 3))
+    # without held-out data there is nothing to calibrate from
+    assert not any(RunSettings(num_server_rounds=3, holdout_every=0).calibrates(r) for r in (1, 3))
+    with pytest.raises(ValueError, match="calibrate-every must be >= 0"):
+        RunSettings(calibrate_every=-1)

@@ -9,6 +9,9 @@ from typing import Any
 
 import pytest
 
+from uavfl.common.modelfile import load_model
+from uavfl.server.output import read_metrics
+
 pytestmark = pytest.mark.federation
 
 
@@ -53,6 +56,15 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
         assert needle in text, needle
     png = out / "demo_map.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The demo calibrates only the model it serves (calibrate-every 0): round 1's row and model
+    # file carry no held-out sums, round 2's do, over both rounds' held-out rows.
+    rows = read_metrics(out)
+    assert [r["round"] for r in rows] == [1, 2]
+    assert "holdout_count" not in rows[0] and rows[1]["holdout_count"] == 2 * 2 * 200 // 5
+    _, first = load_model(out / "models" / "round-0001.safetensors")
+    _, served = load_model(out / "demo_model.safetensors")
+    assert first.calibration is None
+    assert served.round == 2 and served.calibration is not None and served.calibration.round == 2
     assert leftover_processes(str(out)) == []
 
 

@@ -1,0 +1,60 @@
+"""`uavfl demo`'s planning service: stopped with the demo, also when the demo is killed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from uavfl.common.processes import CAN_DIE_WITH_PARENT
+
+
+@pytest.mark.skipif(not CAN_DIE_WITH_PARENT, reason="needs Linux prctl(PR_SET_PDEATHSIG)")
+def test_a_killed_demo_leaves_no_planning_service(tmp_path: Path, leftover_processes: Any) -> None:
+    # A process that runs the demo's planning_service with a `meanwhile` (the training) that
+    # never ends; SIGKILL skips every finally: the service must stop on its own.
+    model = tmp_path / "never" / "demo_model.safetensors"
+    script = textwrap.dedent(
+        f"""
+        import time
+        from pathlib import Path
+        from uavfl.study.cli_demo import planning_service
+
+        def train():
+            print("training", flush=True)
+            time.sleep(600)
+
+        with planning_service(Path({str(model)!r}), Path({str(tmp_path / "p.log")!r}), 60, train):
+            pass
+        """
+    )
+    demo = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+
+    def service() -> list[tuple[int, bytes]]:  # `uavfl serve --model .../never/...`
+        return [p for p in leftover_processes(str(model)) if p[0] != demo.pid]
+
+    try:
+        assert demo.stdout is not None and demo.stdout.readline().strip() == "training"
+        deadline = time.monotonic() + 60
+        while not service() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(service()) == 1, service()
+        os.kill(demo.pid, signal.SIGKILL)
+        demo.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while service() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert service() == []
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait(timeout=10)
+        for pid, _ in service():
+            os.kill(pid, signal.SIGKILL)
