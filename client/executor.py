@@ -35,6 +35,15 @@ from uavfl.common.errors import UnsupportedFlowerError
 
 _LOG = logging.getLogger("uavfl.executor")
 
+# An idle executor asks its SuperNode for a task at most this often. Each ask is an HTTP request
+# the SuperNode serves (uvicorn + FastAPI + protobuf): at 0.25 s, 10 idle executors kept the
+# SuperNodes busier than the UAVs' training. `python -m bench.fl_scale --demo --rounds 6`
+# (H = 20), back to back on 2026-12-21 (a slow hour): 0.25 s 17.5 / 20.8 s a round (SuperNodes
+# 51 / 61 CPU-s, executors 20 / 23), 0.5 s 16.0, 1.0 s 11.3 / 12.7 (SuperNodes 33 / 38,
+# executors 12.5 / 14.4), 2.0 s 12.8. A task waits for its SuperNode's own pull anyway (~1 s
+# when idle, client/flower_internals.py).
+POLL_MAX_S = 1.0
+
 
 class WarmExecutor:
     """Acquire ClientApp tasks from a SuperNode's Runtime API and run them in this process."""
@@ -45,7 +54,7 @@ class WarmExecutor:
         *,
         root_certificates: Path | None = None,
         poll_min_s: float = 0.02,
-        poll_max_s: float = 0.25,
+        poll_max_s: float = POLL_MAX_S,
     ) -> None:
         if not 0 < poll_min_s <= poll_max_s:
             raise ValueError("need 0 < poll_min_s <= poll_max_s")
@@ -194,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
         help="CA certificate of a TLS Runtime API (SuperNode started with --ssl-certfile)",
     )
     ap.add_argument("--poll-min", type=float, default=0.02, help="first poll delay after a task, s")
-    ap.add_argument("--poll-max", type=float, default=0.25, help="longest poll delay when idle, s")
+    ap.add_argument(
+        "--poll-max", type=float, default=POLL_MAX_S, help="longest poll delay when idle, s"
+    )
     ap.add_argument("--parent-pid", type=int, default=None, help="exit when this process exits")
     args = ap.parse_args(argv)
     try:  # Flower internals: only under the Flower version they mirror
