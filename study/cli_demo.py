@@ -160,8 +160,9 @@ def planning_service(
                 "127.0.0.1",
                 "--port",
                 str(port),
-                # the raster is built once training is over and the machine is idle: 3.1 s on
-                # 2 threads against 7.5 s on one (1,001 x 1,001 points, 2026-12-21)
+                # the raster is built once training is over and the machine is idle: in the
+                # service 6.7 s on 2 threads against 7.6 s on one (1,001 x 1,001 points,
+                # 2026-12-21; the 2 vCPUs share a core's arithmetic, so 2 threads gain little)
                 "--torch-threads",
                 str(min(2, os.cpu_count() or 1)),
                 "--poll",  # the model file appears once: look for it often
