@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from uavfl.client import doorbell
 from uavfl.common.flower import EXECUTORS
 from uavfl.common.processes import ZYGOTE_SOCKET_ENV, die_with_parent
 
@@ -191,6 +192,10 @@ def run(args: argparse.Namespace) -> int:
                 return
             time.sleep(0.05)
         env = flower_env(FLWR_SUPEREXEC_TASK_POLL_INTERVAL=str(args.exec_poll_interval))
+        env.pop(doorbell.DOORBELL_ENV, None)  # a doorbell is this node's own, never inherited
+        if args.executor == "warm" and os.environ.get(ZYGOTE_SOCKET_ENV) and doorbell.AVAILABLE:
+            # both forked: the SuperNode (Flower's loop, paced) rings the executor per task
+            env[doorbell.DOORBELL_ENV] = doorbell.new_name()
         named = [("SuperNode", supernode_command(args, node_config))]
         if args.executor == "warm":
             named.append(("ClientApp executor", executor_command(args)))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -31,6 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from uavfl.client.doorbell import DOORBELL_ENV, Doorbell
 from uavfl.common.errors import UnsupportedFlowerError
 
 _LOG = logging.getLogger("uavfl.executor")
@@ -43,6 +45,10 @@ _LOG = logging.getLogger("uavfl.executor")
 # executors 12.5 / 14.4), 2.0 s 12.8. A task waits for its SuperNode's own pull anyway (~1 s
 # when idle, client/flower_internals.py).
 POLL_MAX_S = 1.0
+# With a doorbell (client/doorbell.py) the executor polls when its SuperNode rings, and on its
+# own only this often: the short polls after each task were ~13 requests a round per UAV, each
+# served by its SuperNode (measured 2026-12-22: ~90 acquire-task calls per UAV in 7 tasks).
+DOORBELL_FALLBACK_S = 5.0
 
 
 class WarmExecutor:
@@ -55,9 +61,17 @@ class WarmExecutor:
         root_certificates: Path | None = None,
         poll_min_s: float = 0.02,
         poll_max_s: float = POLL_MAX_S,
+        doorbell: str | None = None,
     ) -> None:
         if not 0 < poll_min_s <= poll_max_s:
             raise ValueError("need 0 < poll_min_s <= poll_max_s")
+        # bound before the first poll: a ring from then on is queued, none is missed
+        self.doorbell: Doorbell | None = None
+        if doorbell:
+            try:
+                self.doorbell = Doorbell(doorbell)
+            except OSError as err:  # polling alone still serves every task
+                _LOG.warning("doorbell %s unusable (%s): polling only", doorbell, err)
         self.address = runtime_api_address
         self._certs = root_certificates.read_bytes() if root_certificates else None
         self.poll_min_s = poll_min_s
@@ -97,6 +111,8 @@ class WarmExecutor:
         self.stop_event.set()
         for invoker in list(self._invokers):
             invoker.max_tries = 1
+        if self.doorbell is not None:
+            self.doorbell.interrupt()
 
     # -- main loop -----------------------------------------------------------------------
     def poll_once(self) -> bool:
@@ -112,17 +128,24 @@ class WarmExecutor:
         return True
 
     def serve(self) -> None:
-        """Poll until stopped; polls back off from poll_min to poll_max while nothing comes."""
+        """Poll until stopped. Without a doorbell, polls back off from poll_min to poll_max
+        while nothing comes; with one, the executor polls when it rings (the SuperNode has
+        stored a task), after each task, and every DOORBELL_FALLBACK_S in case a ring was lost."""
         delay = self.poll_min_s
         while not self.stop_event.is_set():
             if self.poll_once():
                 delay = self.poll_min_s
+                continue
+            if self.doorbell is not None:
+                self.doorbell.wait(max(self.poll_max_s, DOORBELL_FALLBACK_S))
                 continue
             self.stop_event.wait(delay)
             delay = min(self.poll_max_s, delay * 1.5)
 
     def close(self) -> None:
         self._control.close()
+        if self.doorbell is not None:
+            self.doorbell.close()
 
     # -- one task: the steps of flwr-clientapp ----------------------------------------------
     def run_task(self, token: str) -> None:
@@ -207,7 +230,15 @@ def main(argv: list[str] | None = None) -> int:
         "--poll-max", type=float, default=POLL_MAX_S, help="longest poll delay when idle, s"
     )
     ap.add_argument("--parent-pid", type=int, default=None, help="exit when this process exits")
+    ap.add_argument(
+        "--doorbell",
+        default=None,
+        help="name of the doorbell its SuperNode rings when it has a task (client/doorbell.py; "
+        f"default: ${DOORBELL_ENV}, else none: polling only)",
+    )
     args = ap.parse_args(argv)
+    if args.doorbell is None:
+        args.doorbell = os.environ.get(DOORBELL_ENV) or None
     try:  # Flower internals: only under the Flower version they mirror
         from uavfl.client import flower_internals
 
@@ -224,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             root_certificates=args.root_certificates,
             poll_min_s=args.poll_min,
             poll_max_s=args.poll_max,
+            doorbell=args.doorbell,
         )
     except (ValueError, OSError) as err:
         print(f"executor: {err}", file=sys.stderr)
@@ -255,8 +287,6 @@ def _watch_parent(pid: int, ex: WarmExecutor) -> None:
     first as a request (the task in hand finishes), then, after ORPHAN_GRACE_S, by `_exit`.
     It watches on after a stop request too: a node told to stop may die before it reaps us.
     Forked by the zygote (client/zygote.py), the node is not our parent: then it watches the PID."""
-    import os
-
     from uavfl.common.processes import alive, exit_once_gone
 
     forked = os.getppid() != pid

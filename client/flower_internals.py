@@ -24,7 +24,9 @@ Borrowed pieces (module in Flower 1.42.0 -> what the executor does with it):
 - `flwr.supernode.cli.flower_supernode`: the `flower-supernode` command's entry point, which
   client/zygote.py runs in a process it forks for a UAV node (`run_supernode`), with
   `flwr.supernode.start_client_internal`'s module attribute `time` replaced by `_PacedTime`:
-  its fixed waits of 3 s (idle pull) and 0.5 s (looking for the reply) become 1 s and 0.05 s.
+  its fixed waits of 3 s (idle pull) and 0.5 s (looking for the reply) become 1 s and 0.05 s;
+  and, given a doorbell name (client/doorbell.py), its `_push_messages` (called once per
+  stored message, before it waits for the reply) is wrapped to ring the executor first.
 - `flwr.supercore.heartbeat.HeartbeatSender` and `flwr.proto.runtime_pb2.SendTaskHeartbeatRequest`:
   the task heartbeat thread and its request. `task_heartbeat_fn` below is a copy of
   `flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in two places: a refused
@@ -159,14 +161,34 @@ class _PacedTime:
         self.real_sleep(seconds)
 
 
-def run_supernode(args: list[str]) -> None:
+def run_supernode(args: list[str], doorbell: str | None = None) -> None:
     """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does),
-    with the shorter waits above (the waits' module attribute `time` is replaced)."""
+    with the shorter waits above (the waits' module attribute `time` is replaced); with a
+    `doorbell` name, it rings the executor that waits on it for every message it stores."""
     import sys
 
     start_client_internal.time = _PacedTime()  # type: ignore[assignment]
+    if doorbell:
+        start_client_internal._push_messages = _ringing(  # type: ignore[attr-defined]
+            start_client_internal._push_messages, doorbell
+        )
     sys.argv = ["flower-supernode", *args]
     flower_supernode()
+
+
+def _ringing(push_messages: Callable[..., None], doorbell: str) -> Callable[..., None]:
+    """Flower's `_push_messages`, ringing the doorbell first: the SuperNode's loop calls it right
+    after a message and its objects are stored (the task can be acquired), and it then waits
+    for the ClientApp's reply."""
+    from uavfl.client.doorbell import Ringer
+
+    ringer = Ringer(doorbell)
+
+    def ringing_push_messages(*args: Any, **kwargs: Any) -> None:
+        ringer.ring()
+        push_messages(*args, **kwargs)
+
+    return ringing_push_messages
 
 
 def heartbeat_retry_invoker() -> Any:

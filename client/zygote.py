@@ -13,11 +13,11 @@ SIGTERM when the zygote dies; the zygote exits when the process that started it 
 
 A node forked so also asks the zygote for its two other processes (`supernode`: Flower's own
 `flower-supernode` entry point, its two fixed waits shortened (client/flower_internals.py);
-`executor`: client/executor.py), which import
-flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs ~25 CPU-s before round 1 on 2 cores)
-and hold ~180 MiB of private heap between them. The SuperNode follows its node (`follow_pid`):
-it is SIGTERMed once the node is gone and leaves ORPHAN_GRACE_S later at the latest; the
-executor watches its node itself (its --parent-pid).
+`executor`: client/executor.py, which that SuperNode rings when it has a task,
+client/doorbell.py), which import flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs
+~25 CPU-s before round 1 on 2 cores) and hold ~180 MiB of private heap between them. The
+SuperNode follows its node (`follow_pid`): it is SIGTERMed once the node is gone and leaves
+ORPHAN_GRACE_S later at the latest; the executor watches its node itself (its --parent-pid).
 
 Protocol (Unix socket in a private folder, same user only): a JSON line
 {"argv": ["node", ...], "env": {...}, "log": PATH}, answered by {"pid": N}; the connection stays
@@ -127,9 +127,10 @@ def _child(
         _follow(int(follow))
     try:
         if what == "supernode":
+            from uavfl.client.doorbell import DOORBELL_ENV
             from uavfl.client.flower_internals import run_supernode
 
-            run_supernode(args)
+            run_supernode(args, doorbell=os.environ.get(DOORBELL_ENV))
         elif what == "executor":
             from uavfl.client.executor import main as executor_main
 

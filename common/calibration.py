@@ -46,6 +46,8 @@ DEFAULT_CELL_M = 50.0
 MIN_EFFECTIVE = 30.0
 RELIABILITY_BINS = 20
 UNKNOWN_MARGIN = 1.0  # where no held-out data pools: the bound is 1
+# The confidence level a path is planned at unless a request says otherwise (service, demo).
+DEFAULT_CONFIDENCE = 0.95
 
 
 def z_value(confidence: float) -> float:

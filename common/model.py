@@ -10,40 +10,16 @@ paper's trainable layers. Class 0 is outage (label 0), class 1 is connected.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import torch
 from torch import nn
 
+# the spec lives in a torch-free module; re-exported here, where the network is
+from uavfl.common.modelspec import ENCODINGS as ENCODINGS
+from uavfl.common.modelspec import ModelSpec as ModelSpec
+
 HIDDEN = 256
 NUM_HIDDEN_LAYERS = 3
-ENCODINGS = ("none", "fourier")
-
-
-@dataclass(frozen=True)
-class ModelSpec:
-    """What is needed to rebuild the network: area normalisation and input encoding."""
-
-    width_m: float = 10_000.0
-    length_m: float = 10_000.0
-    encoding: str = "fourier"
-    fourier_features: int = 64
-    fourier_scale: float = 1.5
-    encoding_seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
-        if self.encoding == "fourier" and not (1 <= self.fourier_features <= 4096):
-            raise ValueError("fourier_features must be in [1, 4096]")
-
-    def to_dict(self) -> dict[str, float | int | str]:
-        return asdict(self)
-
-    @property
-    def input_dim(self) -> int:
-        return 2 if self.encoding == "none" else 2 * self.fourier_features
 
 
 class OutageNet(nn.Module):

@@ -67,6 +67,14 @@ def _digest(arrays: dict[str, np.ndarray], dtype: Any = None) -> str:
     return h.hexdigest()
 
 
+def function_digest(weights: dict[str, np.ndarray], spec: ModelSpec) -> str:
+    """A digest of what a model computes: its weights and its spec, not its round, metrics or
+    calibration. Two files with the same function digest give the same outage everywhere (a
+    round's uncalibrated checkpoint and its calibrated model, say), so one raster serves both."""
+    spec_json = json.dumps(spec.to_dict(), sort_keys=True)
+    return hashlib.sha256(f"{_weights_digest(weights)}|{spec_json}".encode()).hexdigest()
+
+
 def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes, ModelMeta]:
     """Serialise weights + metadata; returns the bytes and the metadata with its version."""
     for k, v in weights.items():

@@ -11,7 +11,7 @@ from importlib import resources
 from typing import Any
 
 from uavfl.common.errors import ConfigError
-from uavfl.common.model import ENCODINGS, ModelSpec
+from uavfl.common.modelspec import ENCODINGS, ModelSpec
 from uavfl.common.options import Option, add_config_flag, add_options, build, coerce, merged
 
 LR_SCHEDULES = ("constant", "cosine")

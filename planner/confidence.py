@@ -19,13 +19,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from uavfl.common.calibration import DEFAULT_CONFIDENCE as DEFAULT_CONFIDENCE
 from uavfl.common.calibration import Calibration
 from uavfl.common.errors import PlanFailure
 from uavfl.planner.bound import bound_map
 from uavfl.planner.core import Planner, PlanResult
 from uavfl.planner.outage_map import OutageMap
 
-DEFAULT_CONFIDENCE = 0.95
 BOUND_PLANNERS = 4  # bound planners kept per model (each ~40 MB on the 1000 x 1000 raster)
 # Reasons a refusal of the bound planner can carry, and whether the mean fails too.
 ON_BOUND = {"start_in_outage", "goal_in_outage", "infeasible"}

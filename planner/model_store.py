@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.common.errors import ConfigError
-from uavfl.common.modelfile import ModelFileError, ModelMeta, load_model
+from uavfl.common.model import get_weights
+from uavfl.common.modelfile import ModelFileError, ModelMeta, function_digest, load_model
 from uavfl.planner.bound import bound_fn, bound_map
 from uavfl.planner.confidence import BOUND_PLANNERS, DEFAULT_CONFIDENCE, PlannerSet
 from uavfl.planner.core import Planner, warm_up
@@ -157,9 +158,11 @@ class ModelStore:
                 self._admit(meta, cur)
                 fn = model_outage_fn(model)
                 t_map = time.perf_counter()
+                # keyed by what the model computes: a calibrated file reuses the raster its
+                # uncalibrated checkpoint (same weights) already paid for
                 omap, conn, hit = cached_map(
                     self.cache_dir,
-                    file_sha256(p),
+                    function_digest(get_weights(model), meta.spec),
                     self.raster_m,
                     self.step_m,
                     fn,

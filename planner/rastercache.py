@@ -1,9 +1,12 @@
 """On-disk cache of what a model file costs to turn into a planner: rasters and connectivity.
 
-Both depend only on the model file's bytes, the raster cell and the step bound, so a restart (or
+Both depend only on what the model computes, the raster cell and the step bound, so a restart (or
 every `--workers` process after the first) loads them in a fraction of a second instead of
-evaluating the model at a million raster corners. Entries are keyed by the file's sha256; a lock
-file makes concurrent workers wait for the one that computes; only the newest KEEP entries stay.
+evaluating the model at a million raster corners. The mean raster's entries are keyed by the
+model's weights and spec (common/modelfile.py, `function_digest`: the same weights in another
+file, e.g. a round's uncalibrated checkpoint and then its calibrated model, share one raster),
+a bound raster's by its file and confidence; a lock file makes concurrent workers wait for the
+one that computes; only the newest KEEP entries stay.
 """
 
 from __future__ import annotations

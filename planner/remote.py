@@ -32,6 +32,38 @@ def explain_refusal(detail: Any) -> str:
     return str(detail)
 
 
+def wait_model(
+    base_url: str, version: str, calibrated: bool, timeout_s: float = 120.0, poll_s: float = 0.1
+) -> float:
+    """Poll GET base_url/model until the service serves `version`, calibrated or not as asked
+    (a service following a file may still serve what was there before): the seconds that took.
+    UavflError when that does not happen within timeout_s; the polls are bounded in count too."""
+    import httpx
+
+    url = base_url.rstrip("/") + "/model"
+    t0 = time.perf_counter()
+    seen = "nothing"
+    for _ in range(int(timeout_s / poll_s) + 1):
+        try:
+            res = httpx.get(url, timeout=2.0)
+            if res.status_code == 200:
+                body = res.json()
+                now = (body.get("version"), bool(body.get("planner", {}).get("calibrated")))
+                if now == (version, calibrated):
+                    return time.perf_counter() - t0
+                seen = f"{now[0]} ({'calibrated' if now[1] else 'uncalibrated'})"
+        except (httpx.HTTPError, ValueError):
+            pass  # not serving yet
+        if time.perf_counter() - t0 > timeout_s:
+            break
+        time.sleep(poll_s)
+    want = "calibrated" if calibrated else "uncalibrated"
+    raise UavflError(
+        f"the planning service did not serve model {version} ({want}) within {timeout_s:.0f} s "
+        f"(it serves {seen}); see its log"
+    )
+
+
 def wait_healthy(
     base_url: str,
     proc: subprocess.Popen[bytes] | None = None,

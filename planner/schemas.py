@@ -7,11 +7,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 
+from uavfl.common.calibration import DEFAULT_CONFIDENCE
+
 Coord = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Point = Annotated[
     list[Coord], Field(min_length=2, max_length=2, description="[x, y] in metres, area coordinates")
 ]
-DEFAULT_CONFIDENCE = 0.95
 CONFIDENCE_DOC = (
     "confidence level c of the calibrated upper bound: every waypoint's bound (an upper "
     "confidence bound on the true outage, learned from held-out UAV measurements) must be "

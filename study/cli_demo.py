@@ -8,15 +8,16 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from uavfl.common.calibration import DEFAULT_CONFIDENCE
 from uavfl.common.runconfig import RunSettings, add_training_options, settings_from_args
 from uavfl.planner.cli_plan import confidence_arg
-from uavfl.planner.confidence import DEFAULT_CONFIDENCE
 
 # A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along
 # the southern chain of cells to GBS 14 (7.0, 1.0 km), ~7 km apart.
@@ -188,6 +189,28 @@ def planning_service(
                 proc.wait(timeout=5)
 
 
+def serve_last_checkpoint(out: Path, served: Path, last_round: int, stop: threading.Event) -> None:
+    """Give the service the last round's model the moment it is aggregated, before the UAVs have
+    evaluated it on their held-out rows: the service builds that model's raster (its costliest
+    step, ~7 s) while the UAVs evaluate, and the calibrated final model (the same weights, so
+    the same raster: planner/rastercache.py) then goes live from the raster cache. The
+    ServerApp writes that checkpoint (server/output.py) only for a round it calibrates."""
+    from uavfl.common.files import atomic_write_bytes
+    from uavfl.common.modelfile import ModelFileError, decode_model
+    from uavfl.server.output import PENDING_MODEL
+
+    path = out / PENDING_MODEL
+    while not stop.wait(0.2):
+        try:
+            data = path.read_bytes()
+            meta = decode_model(data, str(path))[1]
+        except (OSError, ModelFileError):  # not there (yet), or an earlier round's being replaced
+            continue
+        if meta.round == last_round:
+            atomic_write_bytes(served, data)
+            return
+
+
 def run(args: argparse.Namespace) -> int:
     import httpx
     import numpy as np
@@ -195,10 +218,10 @@ def run(args: argparse.Namespace) -> int:
     from uavfl.common.errors import ConfigError, PlanFailure, UavflError
     from uavfl.common.files import atomic_write_bytes
     from uavfl.common.model import predict_outage
-    from uavfl.common.modelfile import load_model
+    from uavfl.common.modelfile import ModelMeta, decode_model, load_model
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
-    from uavfl.planner.remote import plan_table, request_plan
+    from uavfl.planner.remote import plan_table, request_plan, wait_model
     from uavfl.server.launcher import TrainResult, train_local
     from uavfl.server.progress import RoundProgress
     from uavfl.study.figures import save_map_with_path
@@ -222,20 +245,36 @@ def run(args: argparse.Namespace) -> int:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         trained: list[TrainResult] = []
 
+        final: list[ModelMeta] = []
+
         def train() -> None:
-            res = train_local(
-                rs,
-                engine=args.engine,
-                on_round=progress.round,
-                on_event=progress.event,
-                zygote=args.zygote,
+            stop = threading.Event()
+            early = threading.Thread(
+                target=serve_last_checkpoint,
+                args=(out, served, rs.num_server_rounds, stop),
+                name="demo-checkpoint",
+                daemon=True,
             )
+            early.start()
+            try:
+                res = train_local(
+                    rs,
+                    engine=args.engine,
+                    on_round=progress.round,
+                    on_event=progress.event,
+                    zygote=args.zygote,
+                )
+            finally:
+                stop.set()
+                early.join()
             last = res.rows[-1]
             progress.event(
                 f"trained: MAE vs ground truth {last['mae']:.4f} after "
                 f"{len(res.rows)} rounds ({res.elapsed_s:.0f} s)"
             )
-            atomic_write_bytes(served, (out / "global_model.safetensors").read_bytes())
+            data = (out / "global_model.safetensors").read_bytes()
+            final.append(decode_model(data, str(out / "global_model.safetensors"))[1])
+            atomic_write_bytes(served, data)
             trained.append(res)
 
         body = {
@@ -249,6 +288,8 @@ def run(args: argparse.Namespace) -> int:
         unsure: PlanFailure | None = None  # refused on the bound only, planned without it
         try:
             with planning_service(served, out / "logs" / "planner.log", meanwhile=train) as url:
+                # up already with the last round's checkpoint, perhaps: wait for the final model
+                wait_model(url, final[0].version, final[0].calibration is not None)
                 progress.event(f"planning API up at {url} (docs: {url}/docs)")
                 try:
                     plan = request_plan(url, body)

@@ -3,7 +3,9 @@
 A purpose-built Flower app sends three messages to one node; the second makes the ClientApp
 raise. The executor must answer it with Flower's Error reply and go on serving in the same
 process, with the ClientApp module loaded once; also over a TLS Runtime API (the SuperNode's
-`--ssl-certfile`, the executor's `--root-certificates`).
+`--ssl-certfile`, the executor's `--root-certificates`). Over plain HTTP the SuperNode runs as
+the zygote runs it (client/flower_internals.py `run_supernode`) and rings the executor's
+doorbell, and the executor polls only every 300 s: the rings alone must bring it each task.
 
 The executor is built on Flower 1.42.0 internals (client/flower_internals.py): under any other
 Flower version it must refuse to start with one line that names `--executor flower`, and no
@@ -26,6 +28,7 @@ from typing import Any
 
 import pytest
 
+from uavfl.client import doorbell
 from uavfl.common.errors import UnsupportedFlowerError
 from uavfl.server.flwrctl import FlwrHome
 from uavfl.server.launcher import LocalFederation, free_port
@@ -128,14 +131,22 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
             str(certs / "ca.crt"),
         ]
         exec_tls = ["--root-certificates", str(certs / "ca.crt")]
+    supernode = [str(Path(sys.executable).with_name("flower-supernode"))]
+    polls: list[str] = []
     try:
         fed.start_superlink()
         port = free_port()
         env = fed._env("node")
+        if runtime_api == "insecure" and doorbell.AVAILABLE:
+            # Flower's SuperNode as the zygote runs it (paced, ringing the executor's doorbell);
+            # the executor polls only every 300 s, so only the rings can serve the three tasks
+            supernode = [sys.executable, "-c", _RINGING_SUPERNODE]
+            env[doorbell.DOORBELL_ENV] = doorbell.new_name()
+            polls = ["--poll-min", "300", "--poll-max", "300"]
         fed._spawn(
             "supernode",
             [
-                str(Path(sys.executable).with_name("flower-supernode")),
+                *supernode,
                 "--insecure",
                 "--superlink",
                 fed.address,
@@ -159,6 +170,7 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
                 "--runtime-api-address",
                 f"127.0.0.1:{port}",
                 *exec_tls,
+                *polls,
             ],
             env,
             uav_id=0,
@@ -189,6 +201,13 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
         fed.close()
     assert leftover_processes(str(out)) == []
 
+
+_RINGING_SUPERNODE = """
+import os, sys
+from uavfl.client.doorbell import DOORBELL_ENV
+from uavfl.client.flower_internals import run_supernode
+run_supernode(sys.argv[1:], doorbell=os.environ[DOORBELL_ENV])
+"""
 
 _HEARTBEAT_PROBE = """
 import sys
