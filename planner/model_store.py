@@ -69,8 +69,8 @@ def _build(fn: Any, meta: ModelMeta, raster_m: float) -> Any:
     """The raster, on the service's torch threads (one by default): in 4,096-point blocks an
     extra thread saves little wall time on an idle machine, and on a busy one its spinning at
     every layer's barrier cost 3x the CPU (a 10 m raster: 33 CPU s to ready instead of ~10).
-    `uavfl demo` asks for 2 (`--torch-threads`): it builds the raster once the federation has
-    stopped, 6.7 s instead of 7.6 s here."""
+    `uavfl demo` keeps one: its raster is built while the UAVs evaluate the last model, and
+    2 threads gained nothing there (2026-12-22)."""
     return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
 
 

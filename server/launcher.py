@@ -18,7 +18,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
@@ -411,7 +410,6 @@ def train_local(
     emit = on_event or (lambda _m: None)
     fed = LocalFederation(out_dir, emit)
     t0 = time.monotonic()
-    submitting: Future[int] | None = None
     try:
         zygote = zygote and engine == "deployment" and CAN_DIE_WITH_PARENT
         if zygote:
@@ -428,24 +426,14 @@ def train_local(
         app_dir = write_app_dir(out_dir / ".app", settings)
         rc_path = out_dir / ".app" / "run-config.toml"
         rc_path.write_text(tomli_w.dumps(settings.to_run_config()))
-        if engine == "deployment":
-            # The run is submitted while the UAVs start (the flwr CLI takes seconds, the
-            # zygote's imports too); its ServerApp waits for them to connect. The UAVs are
-            # started from this thread: PR_SET_PDEATHSIG follows the thread that forks a
-            # child, so a child of a short-lived thread would get SIGTERM when it ends.
-            pool = ThreadPoolExecutor(1, "uavfl-submit")
-            submitting = pool.submit(home.submit, app_dir, rc_path)
-            pool.shutdown(wait=False)  # its one thread ends with the task
-            fed.start_uavs(settings, keep_updates, executor=executor, wait=False, zygote=zygote)
-            run_id = submitting.result()
-        else:
-            run_id = home.submit(app_dir, rc_path)
+        run_id = home.submit(app_dir, rc_path)
         emit(
             f"run {run_id} submitted ({engine} engine, {settings.num_uavs} UAVs, "
             f"{settings.num_server_rounds} rounds)"
         )
         if engine == "deployment":
-            fed.wait_uavs_ready(settings.num_uavs)
+            # Submitted first, the run's ServerApp waits for the UAVs while they start.
+            fed.start_uavs(settings, keep_updates, executor=executor, zygote=zygote)
         if on_started:
             on_started(fed)
         limit = timeout_s or settings.run_limit_s()
@@ -494,8 +482,5 @@ def train_local(
         note_lost()  # the last rows may have come in before a check saw a UAV go
         return TrainResult(out_dir, rows, run_id, lost, time.monotonic() - t0)
     finally:
-        if submitting is not None:  # the UAVs failed to start: the submit's flwr CLI ends first
-            with contextlib.suppress(Exception):
-                submitting.result()
         fed.close()
         emit("all federation processes stopped")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -161,11 +160,9 @@ def planning_service(
                 "127.0.0.1",
                 "--port",
                 str(port),
-                # the raster is built once training is over and the machine is idle: in the
-                # service 6.7 s on 2 threads against 7.6 s on one (1,001 x 1,001 points,
-                # 2026-12-21; the 2 vCPUs share a core's arithmetic, so 2 threads gain little)
-                "--torch-threads",
-                str(min(2, os.cpu_count() or 1)),
+                # one torch thread (the service's default): the raster is built while the
+                # UAVs evaluate the last model on the other core; 2 threads took 9-13 CPU-s
+                # for what one does in 6-8 (the 2 vCPUs share a core's arithmetic)
                 "--poll",  # the model file appears once: look for it often
                 "0.25",
             ],
