@@ -197,11 +197,17 @@ def serve_last_checkpoint(out: Path, served: Path, last_round: int, stop: thread
     from uavfl.server.output import PENDING_MODEL
 
     path = out / PENDING_MODEL
+    seen: tuple[int, int, int] | None = None
     while not stop.wait(0.2):
         try:
+            st = path.stat()
+            if (st.st_ino, st.st_size, st.st_mtime_ns) == seen:
+                continue  # the same checkpoint as last time (one per calibrated round)
+            seen = (st.st_ino, st.st_size, st.st_mtime_ns)
             data = path.read_bytes()
             meta = decode_model(data, str(path))[1]
         except (OSError, ModelFileError):  # not there (yet), or an earlier round's being replaced
+            seen = None
             continue
         if meta.round == last_round:
             atomic_write_bytes(served, data)

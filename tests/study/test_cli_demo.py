@@ -58,3 +58,40 @@ def test_a_killed_demo_leaves_no_planning_service(tmp_path: Path, leftover_proce
             demo.wait(timeout=10)
         for pid, _ in service():
             os.kill(pid, signal.SIGKILL)
+
+
+def test_the_last_rounds_checkpoint_is_handed_to_the_service_once_and_no_other(
+    tmp_path: Path,
+) -> None:
+    """serve_last_checkpoint: an earlier round's checkpoint is not served; the last round's is,
+    byte for byte, as soon as it appears; then the watcher is done."""
+    import threading
+
+    from uavfl.common.model import build_model, get_weights
+    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.common.modelspec import ModelSpec
+    from uavfl.server.output import PENDING_MODEL
+    from uavfl.study.cli_demo import serve_last_checkpoint
+
+    spec = ModelSpec()
+    weights = get_weights(build_model(spec))
+    pending, served = tmp_path / PENDING_MODEL, tmp_path / "demo_model.safetensors"
+
+    def checkpoint(round_: int) -> None:
+        meta = ModelMeta(round=round_, scenario_name="s", scenario_sha256="x", spec=spec)
+        save_model(pending, weights, meta)
+
+    stop = threading.Event()
+    watcher = threading.Thread(target=serve_last_checkpoint, args=(tmp_path, served, 3, stop))
+    checkpoint(2)
+    watcher.start()
+    try:
+        time.sleep(1.0)  # five looks at round 2's checkpoint
+        assert not served.exists()
+        checkpoint(3)
+        watcher.join(30.0)
+        assert not watcher.is_alive()  # done once it has handed over the last round's
+        assert served.read_bytes() == pending.read_bytes()
+    finally:
+        stop.set()
+        watcher.join(5.0)
