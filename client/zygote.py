@@ -75,8 +75,13 @@ def preload() -> None:
     with contextlib.suppress(UnsupportedFlowerError):
         importlib.import_module("uavfl.client.flower_internals")
     from uavfl.client.trainer import Trainer
+    from uavfl.common.flight import Flight
     from uavfl.common.model import ModelSpec, build_model, get_weights
     from uavfl.common.runconfig import TrainConfig
+    from uavfl.common.scenario import load_scenario
+
+    # the flight's kernel compiled (or loaded from numba's cache) once, not in every UAV
+    Flight.start(load_scenario(None), 0, 1, 0).fly(2)
 
     spec = ModelSpec()
     xy = np.random.default_rng(0).uniform(0, 1000, size=(64, 2))

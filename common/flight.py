@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.jit import njit
 from uavfl.common.scenario import Scenario
 
 
@@ -76,17 +77,16 @@ class Flight:
 
     def fly(self, n: int) -> np.ndarray:
         """The next n measurement positions, shape (n, 2)."""
-        step = self.scn.step_m
+        step = float(self.scn.step_m)
         out = np.empty((n, 2))
-        for i in range(n):
-            out[i] = self.pos
-            d = self.target - self.pos
-            dist = float(np.hypot(d[0], d[1]))
-            if dist <= step:
+        i = 0
+        while i < n:  # one leg (towards one target) per call of the kernel
+            i, x, y, reached = _walk(out, i, self.pos, self.target, step)
+            if reached:
                 self.pos = self.target
                 self.target = self._random_point()
             else:
-                self.pos = self.pos + d * (step / dist)
+                self.pos = np.array([x, y])
         self.count += n
         return out
 
@@ -112,3 +112,28 @@ class Flight:
         obj.target = np.array(state["target"], dtype=np.float64)
         obj.count = int(state["count"])
         return obj
+
+
+@njit
+def _walk(
+    out: np.ndarray, i: int, pos: np.ndarray, target: np.ndarray, step: float
+) -> tuple[int, float, float, bool]:
+    """Record positions into out[i:] from `pos` towards `target`, one `step` at a time, until
+    the step that reaches the target (True) or out is full (False); returns the next index and
+    the position after the last step. The same float operations, in the same order, as the
+    Python loop it replaced (pos + d * (step / |d|)), so flights are bit for bit unchanged;
+    compiled, 8,000 positions cost well under a millisecond instead of 27-57 ms per UAV a round."""
+    px, py = pos[0], pos[1]
+    tx, ty = target[0], target[1]
+    n = out.shape[0]
+    while i < n:
+        out[i, 0] = px
+        out[i, 1] = py
+        i += 1
+        dx, dy = tx - px, ty - py
+        dist = np.hypot(dx, dy)
+        if dist <= step:
+            return i, tx, ty, True
+        f = step / dist
+        px, py = px + dx * f, py + dy * f
+    return i, px, py, False

@@ -48,3 +48,30 @@ def test_flight_is_deterministic_and_resumable() -> None:
 def test_bad_uav_id() -> None:
     with pytest.raises(ValueError):
         Flight.start(load_scenario(), 10, 10, seed=0)
+
+
+def _reference_fly(f: Flight, n: int) -> np.ndarray:
+    """The flight as a plain Python loop (what the compiled kernel replaced)."""
+    step = f.scn.step_m
+    out = np.empty((n, 2))
+    for i in range(n):
+        out[i] = f.pos
+        d = f.target - f.pos
+        dist = float(np.hypot(d[0], d[1]))
+        if dist <= step:
+            f.pos = f.target
+            f.target = f._random_point()
+        else:
+            f.pos = f.pos + d * (step / dist)
+    f.count += n
+    return out
+
+
+@pytest.mark.parametrize("scenario", [None, "city-18"])
+def test_the_compiled_flight_is_the_python_loop_bit_for_bit(scenario: str | None) -> None:
+    scn = load_scenario(scenario)
+    for uav in (0, 7):
+        fast, slow = Flight.start(scn, uav, 10, 3), Flight.start(scn, uav, 10, 3)
+        for n in (1, 2, 499, 8000, 5):  # legs cut at every kind of boundary
+            assert np.array_equal(fast.fly(n), _reference_fly(slow, n))
+        assert json.dumps(fast.state()) == json.dumps(slow.state())
