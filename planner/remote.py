@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,36 +33,76 @@ def explain_refusal(detail: Any) -> str:
     return str(detail)
 
 
-def wait_model(
-    base_url: str, version: str, calibrated: bool, timeout_s: float = 120.0, poll_s: float = 0.1
-) -> float:
-    """Poll GET base_url/model until the service serves `version`, calibrated or not as asked
-    (a service following a file may still serve what was there before): the seconds that took.
-    UavflError when that does not happen within timeout_s; the polls are bounded in count too."""
+def _poll_get(
+    url: str,
+    ok: Callable[[Any], bool],
+    timeout_s: float,
+    poll_s: float,
+    check: Callable[[], None] | None = None,
+) -> float | None:
+    """GET url every poll_s until ok(response): the seconds that took, or None after timeout_s
+    (bounded in count too). `check` runs before each look and may raise (the service died)."""
     import httpx
 
-    url = base_url.rstrip("/") + "/model"
     t0 = time.perf_counter()
-    seen = "nothing"
     for _ in range(int(timeout_s / poll_s) + 1):
+        if check is not None:
+            check()
         try:
-            res = httpx.get(url, timeout=2.0)
-            if res.status_code == 200:
-                body = res.json()
-                now = (body.get("version"), bool(body.get("planner", {}).get("calibrated")))
-                if now == (version, calibrated):
-                    return time.perf_counter() - t0
-                seen = f"{now[0]} ({'calibrated' if now[1] else 'uncalibrated'})"
+            if ok(httpx.get(url, timeout=2.0)):
+                return time.perf_counter() - t0
         except (httpx.HTTPError, ValueError):
-            pass  # not serving yet
+            pass  # not listening, or not serving yet
         if time.perf_counter() - t0 > timeout_s:
             break
         time.sleep(poll_s)
-    want = "calibrated" if calibrated else "uncalibrated"
-    raise UavflError(
-        f"the planning service did not serve model {version} ({want}) within {timeout_s:.0f} s "
-        f"(it serves {seen}); see its log"
+    return None
+
+
+def _exited(
+    proc: subprocess.Popen[bytes] | None, fail: Callable[[str], UavflError]
+) -> Callable[[], None]:
+    """A `check` for _poll_get: raises fail(...) once the launched service has exited."""
+
+    def check() -> None:
+        if proc is not None and proc.poll() is not None:
+            raise fail(f"the planning service exited with code {proc.returncode}")
+
+    return check
+
+
+def wait_model(
+    base_url: str,
+    version: str,
+    calibrated: bool,
+    timeout_s: float = 120.0,
+    poll_s: float = 0.1,
+    proc: subprocess.Popen[bytes] | None = None,
+) -> float:
+    """Poll GET base_url/model until the service serves `version`, calibrated or not as asked
+    (a service following a file may still serve what was there before): the seconds that took.
+    UavflError when `proc` (the service launched) exits first or that does not happen within
+    timeout_s."""
+    seen = ["nothing"]
+
+    def ok(res: Any) -> bool:
+        if res.status_code != 200:
+            return False
+        body = res.json()
+        now = (body.get("version"), bool(body.get("planner", {}).get("calibrated")))
+        seen[0] = f"{now[0]} ({'calibrated' if now[1] else 'uncalibrated'})"
+        return now == (version, calibrated)
+
+    took = _poll_get(
+        base_url.rstrip("/") + "/model", ok, timeout_s, poll_s, _exited(proc, UavflError)
     )
+    if took is None:
+        want = "calibrated" if calibrated else "uncalibrated"
+        raise UavflError(
+            f"the planning service did not serve model {version} ({want}) within "
+            f"{timeout_s:.0f} s (it serves {seen[0]}); see its log"
+        )
+    return took
 
 
 def wait_healthy(
@@ -76,7 +117,6 @@ def wait_healthy(
 
     UavflError naming `log` (and, with tail_chars, quoting its end) when `proc` (the service
     launched) exits first or no 200 comes within timeout_s; the polls are bounded in count too."""
-    import httpx
 
     def fail(why: str) -> UavflError:
         if log is None:
@@ -85,19 +125,10 @@ def wait_healthy(
         return UavflError(f"{why} (log: {log})" + (f"\n{tail}" if tail else ""))
 
     url = base_url.rstrip("/") + "/healthz"
-    t0 = time.perf_counter()
-    for _ in range(int(timeout_s / poll_s) + 1):
-        if proc is not None and proc.poll() is not None:
-            raise fail(f"the planning service exited with code {proc.returncode}")
-        try:
-            if httpx.get(url, timeout=2.0).status_code == 200:
-                return time.perf_counter() - t0
-        except httpx.HTTPError:
-            pass  # not listening yet
-        if time.perf_counter() - t0 > timeout_s:
-            break
-        time.sleep(poll_s)
-    raise fail(f"no /healthz 200 from {base_url} within {timeout_s:g} s")
+    took = _poll_get(url, lambda r: r.status_code == 200, timeout_s, poll_s, _exited(proc, fail))
+    if took is None:
+        raise fail(f"no /healthz 200 from {base_url} within {timeout_s:g} s")
+    return took
 
 
 def request_plan(

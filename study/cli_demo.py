@@ -134,15 +134,18 @@ def planning_service(
     log_path: Path,
     timeout: float = 300.0,  # the final model's raster: 63 s at load ~20, >120 s once
     meanwhile: Callable[[], None] | None = None,
+    serving: Callable[[], tuple[str, bool]] | None = None,
 ) -> Iterator[str]:
     """Run `uavfl serve` for a model path on a free 127.0.0.1 port; stop it by PID.
 
     `meanwhile` runs once the service process is started and before it must be healthy (the
     timeout counts from its end): the service compiles its kernels while it waits for a model
-    at `model_dir`, so `meanwhile` can be the training that writes it.
+    at `model_dir`, so `meanwhile` can be the training that writes it. `serving`, called after
+    `meanwhile`, names the (version, calibrated) to wait for: a service following a file may
+    be serving an earlier one (the demo hands it the last round's checkpoint first).
     """
     from uavfl.common.processes import CAN_DIE_WITH_PARENT, die_with_parent
-    from uavfl.planner.remote import wait_healthy
+    from uavfl.planner.remote import wait_healthy, wait_model
     from uavfl.server.launcher import free_port
 
     port = free_port()
@@ -176,6 +179,8 @@ def planning_service(
             if meanwhile is not None:
                 meanwhile()
             wait_healthy(url, proc, timeout, Path(log_path), poll_s=0.2)
+            if serving is not None:
+                wait_model(url, *serving(), timeout_s=timeout, proc=proc)
             yield url
         finally:
             proc.terminate()
@@ -224,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     from uavfl.common.modelfile import ModelMeta, decode_model, load_model
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
-    from uavfl.planner.remote import plan_table, request_plan, wait_model
+    from uavfl.planner.remote import plan_table, request_plan
     from uavfl.server.launcher import TrainResult, train_local
     from uavfl.server.progress import RoundProgress
     from uavfl.study.figures import save_map_with_path
@@ -290,9 +295,12 @@ def run(args: argparse.Namespace) -> int:
         refusal: PlanFailure | None = None
         unsure: PlanFailure | None = None  # refused on the bound only, planned without it
         try:
-            with planning_service(served, out / "logs" / "planner.log", meanwhile=train) as url:
-                # up already with the last round's checkpoint, perhaps: wait for the final model
-                wait_model(url, final[0].version, final[0].calibration is not None)
+            with planning_service(
+                served,
+                out / "logs" / "planner.log",
+                meanwhile=train,
+                serving=lambda: (final[0].version, final[0].calibration is not None),
+            ) as url:
                 progress.event(f"planning API up at {url} (docs: {url}/docs)")
                 try:
                     plan = request_plan(url, body)

@@ -1,4 +1,4 @@
-"""planner.remote.wait_healthy: the one wait-for-/healthz loop of the benches and the demo."""
+"""planner.remote.wait_healthy and wait_model: the loops that wait for a launched service."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from uavfl.common.errors import UavflError
-from uavfl.planner.remote import wait_healthy
+from uavfl.planner.remote import wait_healthy, wait_model
 from uavfl.server.launcher import free_port
 
 # A real HTTP server on 127.0.0.1 whose /healthz says 503 twice, then 200.
@@ -49,3 +49,10 @@ def test_an_exited_service_and_a_timeout_are_one_clear_error(tmp_path: Path) -> 
         wait_healthy(f"http://127.0.0.1:{free_port()}", proc, 30.0, log, tail_chars=100)
     with pytest.raises(UavflError, match=r"no /healthz 200 from .* within 0.3 s$"):
         wait_healthy(f"http://127.0.0.1:{free_port()}", None, 0.3, poll_s=0.05)
+
+
+def test_wait_model_stops_at_once_when_the_service_has_exited() -> None:
+    proc = subprocess.Popen([sys.executable, "-c", "raise SystemExit(4)"])
+    proc.wait(timeout=30)
+    with pytest.raises(UavflError, match=r"exited with code 4$"):
+        wait_model(f"http://127.0.0.1:{free_port()}", "r0001-x", True, 60.0, proc=proc)
