@@ -35,7 +35,8 @@ x-uav-tls: &uav-tls
 
 services:
   superlink:
-    command: [flower-superlink, --disable-runtime-dependency-installation,
+    command: [python, -m, uavfl.server.superlink,
+              --disable-runtime-dependency-installation,
               --database, /state/superlink.db, --host, 0.0.0.0, --port, "8000",
               --ssl-ca-certfile, /run/uavfl/certs/ca.crt,
               --ssl-certfile, /run/uavfl/certs/server.pem,

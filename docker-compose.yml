@@ -47,7 +47,10 @@ services:
     <<: *image
     # --database: the run survives a SuperLink restart. The ServerApp runs in this container
     # (Flower starts it here) and writes the training output to /runs/latest (run config out-dir).
-    command: [flower-superlink, --insecure, --disable-runtime-dependency-installation,
+    # uavfl.server.superlink is flower-superlink with the same flags (its one-API middlewares
+    # kept to their API's paths: server/superlink.py).
+    command: [python, -m, uavfl.server.superlink,
+              --insecure, --disable-runtime-dependency-installation,
               --database, /state/superlink.db, --host, 0.0.0.0, --port, "8000"]
     environment:
       <<: *env

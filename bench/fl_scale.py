@@ -24,6 +24,7 @@ from pathlib import Path
 
 KINDS = (
     ("uavfl.client.zygote", "zygote (torch preloaded)"),
+    ("uavfl.server.superlink", "SuperLink"),
     ("flower-superlink", "SuperLink"),
     ("flower-superexec", "SuperExec (ServerApp side)"),
     ("flwr-serverapp", "ServerApp"),

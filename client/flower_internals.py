@@ -48,22 +48,12 @@ from __future__ import annotations
 import logging
 import time as _time
 from collections.abc import Callable
-from importlib import metadata
 from typing import Any
 
 from uavfl.common.errors import UnsupportedFlowerError
-
-MIRRORED_FLOWER_VERSION = "1.42.0"
+from uavfl.common.flower import MIRRORED_FLOWER_VERSION, installed_flower_version
 
 _LOG = logging.getLogger("uavfl.executor")
-
-
-def installed_flower_version() -> str:
-    """The installed `flwr` distribution's version ('' if it is not installed)."""
-    try:
-        return metadata.version("flwr")
-    except metadata.PackageNotFoundError:
-        return ""
 
 
 def require_supported_flower() -> None:

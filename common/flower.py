@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+from importlib import metadata
 from pathlib import Path
 
 from uavfl.common.errors import LaunchError
@@ -12,6 +13,18 @@ from uavfl.common.errors import LaunchError
 # Who runs a UAV's ClientApp: uavfl's warm executor (one long-lived process per UAV) or
 # Flower's own SuperExec (a new flwr-clientapp process per message).
 EXECUTORS = ("warm", "flower")
+
+# The one Flower release whose internals uavfl borrows (client/flower_internals.py, the
+# SuperLink's middleware in server/superlink.py); under any other those are left alone.
+MIRRORED_FLOWER_VERSION = "1.42.0"
+
+
+def installed_flower_version() -> str:
+    """The installed `flwr` distribution's version ('' if it is not installed)."""
+    try:
+        return metadata.version("flwr")
+    except metadata.PackageNotFoundError:
+        return ""
 
 
 def flower_bin(name: str) -> str:

@@ -7,7 +7,7 @@ import json
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from safetensors import SafetensorError
@@ -17,7 +17,10 @@ from safetensors.numpy import save as st_save
 from uavfl.common.calibration import Calibration
 from uavfl.common.errors import ModelFileError
 from uavfl.common.files import atomic_write_bytes
-from uavfl.common.model import ModelSpec, OutageNet, build_model, set_weights
+from uavfl.common.modelspec import ModelSpec
+
+if TYPE_CHECKING:
+    from uavfl.common.model import OutageNet
 
 FORMAT = "uavfl-outage-model"
 FORMAT_VERSION = "2"  # 2: optional calibration block (common/calibration.py)
@@ -186,6 +189,11 @@ def load_model(path: str | Path) -> tuple[OutageNet, ModelMeta]:
     if p.stat().st_size > MAX_FILE_BYTES:
         raise ModelFileError(f"{p}: larger than {MAX_FILE_BYTES} bytes, not a uavfl model")
     weights, meta = decode_model(p.read_bytes(), source=str(p))
+    # torch only here: reading, writing and checking a model file need numpy alone, so a
+    # process that never runs the model (the launcher, `uavfl demo` until its map) never
+    # imports torch (~2 s of one core at start-up)
+    from uavfl.common.model import build_model, set_weights
+
     model = build_model(meta.spec)
     try:
         set_weights(model, weights)

@@ -61,8 +61,15 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> None:
         "--torch-threads",
         "torch_threads",
         int,
-        "torch threads per server process (more build a model's raster faster on an idle "
-        "machine; 1 is best under load)",
+        "torch threads per server process for requests (1 is best under load; a model's "
+        "raster has its own: --raster-threads)",
+    )
+    opt(
+        "--raster-threads",
+        "raster_threads",
+        int,
+        "torch threads for a model's raster (0 = the cores other processes leave idle, "
+        "re-decided every 0.25 s; the default)",
     )
     opt(
         "--scenario",

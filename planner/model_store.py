@@ -65,13 +65,37 @@ def resolve_target(source: str | Path) -> Path:
     return p
 
 
-def _build(fn: Any, meta: ModelMeta, raster_m: float) -> Any:
-    """The raster, on the service's torch threads (one by default): in 4,096-point blocks an
-    extra thread saves little wall time on an idle machine, and on a busy one its spinning at
-    every layer's barrier cost 3x the CPU (a 10 m raster: 33 CPU s to ready instead of ~10).
-    `uavfl demo` keeps one: its raster is built while the UAVs evaluate the last model, and
-    2 threads gained nothing there (2026-12-22)."""
-    return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
+def _build(fn: Any, meta: ModelMeta, raster_m: float, raster_threads: int) -> Any:
+    """The raster. `raster_threads` 0: on as many torch threads as the cores the other processes
+    leave idle, re-decided every 0.25 s (planner/idle_cores.py): on an idle 2-core machine a
+    10 m raster takes 3.1 s instead of 6.0, while beside a busy one a second thread's spinning
+    at every layer's barrier cost 3x the CPU (33 CPU s to ready instead of ~10). N > 0: N
+    threads throughout. The service's own thread count (torch_threads, for requests) is put
+    back afterwards; requests that arrive during a build share its threads."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        if raster_threads > 0:
+            torch.set_num_threads(raster_threads)
+            return build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m)
+        from uavfl.planner.idle_cores import WINDOW_S, IdleThreads
+
+        pace = IdleThreads()
+        omap = build_map(fn, meta.spec.width_m, meta.spec.length_m, raster_m, pace)
+        if pace.used:
+            log.info(
+                "raster built over %d windows of %.2f s: %s",
+                len(pace.used),
+                WINDOW_S,
+                ", ".join(
+                    f"{pace.used.count(n)} on {n} torch thread{'s' * (n > 1)}"
+                    for n in sorted(set(pace.used))
+                ),
+            )
+        return omap
+    finally:
+        torch.set_num_threads(before)
 
 
 def check_source(source: str | Path) -> str | None:
@@ -103,8 +127,10 @@ class ModelStore:
         cache_dir: Path | None = None,
         bound_planners: int = BOUND_PLANNERS,
         default_confidence: float | None = DEFAULT_CONFIDENCE,
+        raster_threads: int = 1,
     ) -> None:
         self.source = Path(source)
+        self.raster_threads = raster_threads
         self.bound_planners = bound_planners
         self.default_confidence = default_confidence
         self.cache_dir = cache_dir
@@ -166,7 +192,7 @@ class ModelStore:
                     self.raster_m,
                     self.step_m,
                     fn,
-                    lambda: _build(fn, meta, self.raster_m),
+                    lambda: _build(fn, meta, self.raster_m, self.raster_threads),
                 )
                 planner = Planner(omap, self.step_m, conn=conn)
                 t_map = time.perf_counter() - t_map

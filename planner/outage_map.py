@@ -86,8 +86,15 @@ class OutageMap:
         return self.upper <= p0
 
 
-def build_map(fn: OutageFn, width_m: float, length_m: float, cell_m: float) -> OutageMap:
-    """Evaluate fn at the corners of square-ish cells of about cell_m over the area."""
+def build_map(
+    fn: OutageFn,
+    width_m: float,
+    length_m: float,
+    cell_m: float,
+    before_block: Callable[[], None] | None = None,
+) -> OutageMap:
+    """Evaluate fn at the corners of square-ish cells of about cell_m over the area
+    (`before_block`, if given, is called before each block of points: planner/idle_cores.py)."""
     if not (cell_m > 0 and np.isfinite(cell_m)):
         raise ValueError(f"cell_m must be a positive number, got {cell_m}")
     nx = max(1, round(width_m / cell_m))
@@ -98,6 +105,8 @@ def build_map(fn: OutageFn, width_m: float, length_m: float, cell_m: float) -> O
     pts = np.column_stack([gx.ravel(), gy.ravel()])
     vals = np.empty(pts.shape[0])
     for lo in range(0, pts.shape[0], _BLOCK):
+        if before_block is not None:
+            before_block()
         vals[lo : lo + _BLOCK] = np.asarray(fn(pts[lo : lo + _BLOCK]), dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(vals)):
         raise ValueError("the outage function returned non-finite values")

@@ -45,17 +45,21 @@ def _poll_get(
     import httpx
 
     t0 = time.perf_counter()
-    for _ in range(int(timeout_s / poll_s) + 1):
-        if check is not None:
-            check()
-        try:
-            if ok(httpx.get(url, timeout=2.0)):
-                return time.perf_counter() - t0
-        except (httpx.HTTPError, ValueError):
-            pass  # not listening, or not serving yet
-        if time.perf_counter() - t0 > timeout_s:
-            break
-        time.sleep(poll_s)
+    # One client for every look: httpx.get builds a client (and its TLS context) per call,
+    # ~36 ms of CPU here, which at 5 looks a second took a fifth of a core from the service
+    # building its raster; a reused client's look costs ~0.3 ms.
+    with httpx.Client(timeout=2.0) as client:
+        for _ in range(int(timeout_s / poll_s) + 1):
+            if check is not None:
+                check()
+            try:
+                if ok(client.get(url)):
+                    return time.perf_counter() - t0
+            except (httpx.HTTPError, ValueError):
+                pass  # not listening, or not serving yet
+            if time.perf_counter() - t0 > timeout_s:
+                break
+            time.sleep(poll_s)
     return None
 
 
@@ -131,27 +135,27 @@ def wait_healthy(
     return took
 
 
-def request_plan(
+def _call(
+    method: str,
     base_url: str,
-    body: dict[str, Any],
-    timeout: float = 60.0,
-    api_key: str = "",
-    verify: Any = True,
-) -> dict[str, Any]:
-    """POST /plan; the answer on 200, else the one-line error that says what to do.
-
-    `api_key`: sent as `Authorization: Bearer KEY`; `verify`: a CA bundle file for HTTPS (True:
-    the system's)."""
+    path: str,
+    timeout: float,
+    api_key: str,
+    verify: Any,
+    **kwargs: Any,
+) -> tuple[int, Any, str]:
+    """One request to the service: (status, JSON body, url); a one-line error when there is no
+    answer or the answer is not JSON."""
     import httpx
 
-    url = base_url.rstrip("/") + "/plan"
+    url = base_url.rstrip("/") + path
     headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
     if isinstance(verify, str):
         import ssl
 
-        verify = ssl.create_default_context(cafile=verify)  # type: ignore[assignment]
+        verify = ssl.create_default_context(cafile=verify)
     try:
-        r = httpx.post(url, json=body, timeout=timeout, headers=headers, verify=verify)
+        r = httpx.request(method, url, timeout=timeout, headers=headers, verify=verify, **kwargs)
     except httpx.ConnectError:
         raise UavflError(
             f"cannot reach the planning service at {base_url}: is `uavfl serve` running there?"
@@ -168,28 +172,66 @@ def request_plan(
         raise UavflError(
             f"{url} answered {r.status_code} with non-JSON content: is this a uavfl service?"
         ) from None
+    return r.status_code, data, url
+
+
+def _refused(status: int, data: Any, url: str, base_url: str, api_key: str) -> UavflError:
+    """The one-line error for an answer other than 200 (and other than a plan's refusal)."""
     detail = data.get("detail") if isinstance(data, dict) else None
-    if r.status_code == 200:
+    if status == 422:
+        return ConfigError(explain_refusal(detail))
+    if status == 401:
+        return ConfigError(
+            f"{base_url} refused the request (401): "
+            + ("wrong API key" if api_key else "give the service's API key (--api-key-file)")
+        )
+    if status == 413:
+        return ConfigError(f"{url}: the request body is too large (413)")
+    if status == 503:
+        msg = detail.get("message", data) if isinstance(detail, dict) else data
+        return ModelUnavailable(f"the service has no model yet: {msg}")
+    return UavflError(f"{url} answered {status}: {str(data)[:300]}")
+
+
+def request_plan(
+    base_url: str,
+    body: dict[str, Any],
+    timeout: float = 60.0,
+    api_key: str = "",
+    verify: Any = True,
+) -> dict[str, Any]:
+    """POST /plan; the answer on 200, else the one-line error that says what to do.
+
+    `api_key`: sent as `Authorization: Bearer KEY`; `verify`: a CA bundle file for HTTPS (True:
+    the system's)."""
+    status, data, url = _call("POST", base_url, "/plan", timeout, api_key, verify, json=body)
+    detail = data.get("detail") if isinstance(data, dict) else None
+    if status == 200:
         return dict(data)
-    if r.status_code in (409, 422) and isinstance(detail, dict) and "reason" in detail:
+    if status in (409, 422) and isinstance(detail, dict) and "reason" in detail:
         refusal = PlanFailure(
             str(detail["reason"]), explain_refusal(detail), detail.get("min_feasible_p0")
         )
         refusal.detail = json.dumps(data, indent=2)
         raise refusal
-    if r.status_code == 422:
-        raise ConfigError(explain_refusal(detail))
-    if r.status_code == 401:
-        raise ConfigError(
-            f"{base_url} refused the request (401): "
-            + ("wrong API key" if api_key else "give the service's API key (--api-key-file)")
-        )
-    if r.status_code == 413:
-        raise ConfigError(f"{url}: the request body is too large (413)")
-    if r.status_code == 503:
-        msg = detail.get("message", data) if isinstance(detail, dict) else data
-        raise ModelUnavailable(f"the service has no model yet: {msg}")
-    raise UavflError(f"{url} answered {r.status_code}: {str(data)[:300]}")
+    raise _refused(status, data, url, base_url, api_key)
+
+
+def request_map(
+    base_url: str,
+    step_m: float,
+    timeout: float = 60.0,
+    api_key: str = "",
+    verify: Any = True,
+) -> dict[str, Any]:
+    """GET /map at step_m (JSON): the served model's predicted outage on the grid of cell
+    centres, as the service computes it; else the one-line error that says what to do."""
+    status, data, url = _call(
+        "GET", base_url, "/map", timeout, api_key, verify, params={"step_m": step_m}
+    )
+    if status == 200:
+        return dict(data)
+    raise _refused(status, data, url, base_url, api_key)
 
 
 def plan_table(data: dict[str, Any], title: str) -> Any:

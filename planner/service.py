@@ -77,7 +77,13 @@ def create_app(settings: Settings | None = None, store: ModelStore | None = None
     if store is None:
         cache = Path(settings.cache) if settings.cache else default_cache_dir()
         store = ModelStore(
-            settings.model, settings.raster_m, scn.step_m, scn.sha256, metrics, cache_dir=cache
+            settings.model,
+            settings.raster_m,
+            scn.step_m,
+            scn.sha256,
+            metrics,
+            cache_dir=cache,
+            raster_threads=settings.raster_threads,
         )
     elif store.metrics is None:
         store.metrics = metrics

@@ -53,6 +53,13 @@ class Settings(BaseSettings):
         le=64,
         description="torch threads per process; 1 keeps small per-request batches fast under load",
     )
+    raster_threads: int = Field(
+        default=0,
+        ge=0,
+        le=64,
+        description="torch threads for building a model's raster; 0 = as many as the cores other "
+        "processes leave idle, re-decided every 0.25 s (one beside a busy machine)",
+    )
     bound_planners: int = Field(
         default=4,
         ge=1,

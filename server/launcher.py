@@ -25,7 +25,7 @@ from typing import IO, Any
 import tomli_w
 
 from uavfl.common.errors import FederationError, LaunchError
-from uavfl.common.flower import EXECUTORS, flower_bin, flower_env
+from uavfl.common.flower import EXECUTORS, flower_env
 from uavfl.common.processes import (
     CAN_DIE_WITH_PARENT,
     ZYGOTE_SOCKET_ENV,
@@ -40,6 +40,7 @@ from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
 from uavfl.server.output import read_metrics
 from uavfl.server.ray_cluster import ray_address_env
+from uavfl.server.superlink import SUPERLINK_CMD
 from uavfl.server.watch import follow_run
 
 ENGINES = ("deployment", "simulation")
@@ -207,7 +208,8 @@ class LocalFederation:
             )
         port = port or free_port()
         cmd = [
-            flower_bin("flower-superlink"),
+            # Flower's flower-superlink, its one-API middlewares kept to their API's paths
+            *SUPERLINK_CMD,
             "--insecure",
             "--disable-runtime-dependency-installation",
             "--host",

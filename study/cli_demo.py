@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -23,6 +24,7 @@ from uavfl.planner.cli_plan import confidence_arg
 DEFAULT_START = (1000.0, 3400.0)
 DEFAULT_GOAL = (7000.0, 1000.0)
 DEFAULT_P0 = 0.4
+MAP_CELLS = 200  # the drawn map's cells along the area's longer side
 
 # Few rounds, each worth more: a round's wall time is mostly Flower's waits and messages, so
 # H = 20 local steps on 8,000 new measurements per UAV cost little more than H = 10 on 500.
@@ -144,7 +146,7 @@ def planning_service(
     `meanwhile`, names the (version, calibrated) to wait for: a service following a file may
     be serving an earlier one (the demo hands it the last round's checkpoint first).
     """
-    from uavfl.common.processes import CAN_DIE_WITH_PARENT, die_with_parent
+    from uavfl.common.processes import CAN_DIE_WITH_PARENT
     from uavfl.planner.remote import wait_healthy, wait_model
     from uavfl.server.launcher import free_port
 
@@ -163,9 +165,8 @@ def planning_service(
                 "127.0.0.1",
                 "--port",
                 str(port),
-                # one torch thread (the service's default): the raster is built while the
-                # UAVs evaluate the last model on the other core; 2 threads took 9-13 CPU-s
-                # for what one does in 6-8 (the 2 vCPUs share a core's arithmetic)
+                # the raster's torch threads follow the idle cores (--raster-threads 0, the
+                # default): one while the UAVs evaluate the last model, two once they stopped
                 "--poll",  # the model file appears once: look for it often
                 "0.25",
             ],
@@ -173,7 +174,7 @@ def planning_service(
             stderr=subprocess.STDOUT,
             # a demo killed outright (SIGKILL, or SIGTERM, which skips the finally below)
             # must not leave the service running: it gets SIGTERM when the demo dies
-            preexec_fn=die_with_parent if CAN_DIE_WITH_PARENT else None,
+            preexec_fn=_service_preexec if CAN_DIE_WITH_PARENT else None,
         )
         try:
             if meanwhile is not None:
@@ -189,6 +190,20 @@ def planning_service(
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
+
+
+# The demo's service starts with the training and is needed only after it: its start (imports,
+# kernels from the cache: ~3 CPU-s in its first 3 s) runs at the UAVs' training priority
+# (client/worker.py TRAIN_NICE), so the SuperLink, the run's submission and the first round's
+# messages go first.
+SERVICE_NICE = 10
+
+
+def _service_preexec() -> None:
+    from uavfl.common.processes import die_with_parent
+
+    die_with_parent()
+    os.nice(SERVICE_NICE)
 
 
 def serve_last_checkpoint(out: Path, served: Path, last_round: int, stop: threading.Event) -> None:
@@ -225,14 +240,11 @@ def run(args: argparse.Namespace) -> int:
 
     from uavfl.common.errors import ConfigError, PlanFailure, UavflError
     from uavfl.common.files import atomic_write_bytes
-    from uavfl.common.model import predict_outage
-    from uavfl.common.modelfile import ModelMeta, decode_model, load_model
+    from uavfl.common.modelfile import ModelMeta, decode_model
     from uavfl.common.scenario import load_scenario
-    from uavfl.common.truth import grid_axes
-    from uavfl.planner.remote import plan_table, request_plan
+    from uavfl.planner.remote import plan_table, request_map, request_plan
     from uavfl.server.launcher import TrainResult, train_local
     from uavfl.server.progress import RoundProgress
-    from uavfl.study.figures import save_map_with_path
 
     base = PAPER_SETTINGS if args.paper else DEMO_SETTINGS
     rs = settings_from_args(args, base=base)
@@ -312,18 +324,19 @@ def run(args: argparse.Namespace) -> int:
                             unsure, refusal = err, None
                         except PlanFailure as again:
                             refusal = again
+                # The map drawn is the service's own (GET /map, MAP_CELLS cells a side), so
+                # this process never loads torch: ~2 s of one core at its end, or its start.
+                grid = request_map(url, max(scn.width_m, scn.length_m) / MAP_CELLS)
         except (RuntimeError, httpx.HTTPError) as err:
             if not trained:  # the training failed (its own error), not the service
                 raise
             raise UavflError(f"the planning service failed: {err}") from None
         progress.event("planning API stopped")
+    from uavfl.study.figures import save_map_with_path
+
     console = progress.console
-    model, meta = load_model(out / "global_model.safetensors")
-    xs, ys = grid_axes(scn, 200)
-    gx, gy = np.meshgrid(xs, ys)
-    coverage = 1 - predict_outage(model, np.column_stack([gx.ravel(), gy.ravel()])).reshape(
-        gy.shape
-    )
+    meta = final[0]
+    coverage = 1 - np.asarray(grid["outage"], dtype=float)
     png = out / "demo_map.png"
     if plan is not None:
         title = f"POST /plan  start {tuple(args.start)}  goal {tuple(args.goal)}  P0 = {args.p0}"

@@ -292,12 +292,19 @@ def test_a_fresh_executor_process_exits_2_with_one_line_under_another_flower() -
 PUBLIC_FLOWER = {"flwr", "flwr.app", "flwr.clientapp", "flwr.serverapp", "flwr.serverapp.strategy"}
 
 
+BORROWERS = (
+    ROOT / "client" / "flower_internals.py",
+    ROOT / "server" / "flower_pull.py",
+    ROOT / "server" / "superlink.py",
+)
+
+
 def test_only_flower_internals_imports_non_public_flower_modules() -> None:
     folders = ["uavfl", "common", "client", "server", "planner", "study"]
     offenders = []
     for path in sorted(p for f in folders for p in (ROOT / f).rglob("*.py")):
-        # the two modules that borrow Flower 1.42.0 internals, each behind a version check
-        if path in (ROOT / "client" / "flower_internals.py", ROOT / "server" / "flower_pull.py"):
+        # the modules that borrow Flower 1.42.0 internals, each behind a version check
+        if path in BORROWERS:
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             names = []

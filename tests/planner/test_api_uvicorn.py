@@ -142,6 +142,22 @@ def test_outage_map_model_metrics_docs_over_http(server: Server, pair: dict[str,
     assert httpx.get(b + "/docs", timeout=10).status_code == 200
 
 
+def test_request_map_is_the_services_map_and_errors_are_one_line(
+    server: Server, pair: dict[str, Any]
+) -> None:
+    """`uavfl demo` draws the service's GET /map through request_map."""
+    from uavfl.common.errors import ConfigError, UavflError
+    from uavfl.planner.remote import request_map
+
+    grid = request_map(server.base, 1000.0)
+    assert grid == httpx.get(server.base + "/map", params={"step_m": 1000}, timeout=10).json()
+    assert np.asarray(grid["outage"]).shape == (10, 10) and grid["model"]["round"] == 1
+    with pytest.raises(ConfigError, match="step_m"):
+        request_map(server.base, 0.5)  # a grid far above the service's point limit: 422
+    with pytest.raises(UavflError, match="cannot reach the planning service"):
+        request_map(f"http://127.0.0.1:{free_port()}", 1000.0)
+
+
 @pytest.mark.parametrize(("body", "field"), BAD_PLAN)
 def test_bad_plan_bodies_over_http(
     server: Server, pair: dict[str, Any], body: dict[str, Any], field: str

@@ -21,6 +21,8 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
     # default pair feasible, so the whole chain runs through to a path.
     cmd = [
         sys.executable,
+        "-X",
+        "importtime",  # the demo process's own imports, on its stderr (children log elsewhere)
         "-m",
         "uavfl",
         "demo",
@@ -56,6 +58,9 @@ def test_demo_end_to_end(tmp_path: Path, leftover_processes: Any) -> None:
         assert needle in text, needle
     png = out / "demo_map.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The map is the service's (GET /map): the demo process itself never loads torch.
+    imported = [ln.rsplit("|", 1)[-1].strip() for ln in proc.stderr.splitlines() if "|" in ln]
+    assert "matplotlib" in imported and "torch" not in imported
     # The demo calibrates only the model it serves (calibrate-every 0): round 1's row and model
     # file carry no held-out sums, round 2's do, over both rounds' held-out rows.
     rows = read_metrics(out)

@@ -27,6 +27,7 @@ from uavfl.common.scenario import load_scenario
 from uavfl.server.evaluate import Evaluator
 from uavfl.server.launcher import LocalFederation, free_port, train_local
 from uavfl.server.output import read_metrics
+from uavfl.server.superlink import SUPERLINK_CMD
 from uavfl.study import emulate
 
 pytestmark = pytest.mark.federation
@@ -175,7 +176,8 @@ def test_superlink_killed_stops_train_in_seconds_naming_resume(
             superlink = [
                 p
                 for p in seen
-                if b"flower-superlink" in Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[1]
+                if SUPERLINK_CMD[-1].encode()
+                in Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")
             ]
             assert len(superlink) == 1
             os.kill(superlink[0], signal.SIGKILL)
