@@ -11,6 +11,11 @@ itself, or `..._at_confidence` only on the bound - and `min_feasible_p0` from wh
 `uncalibrated`: the model has no bound, send confidence null); 422 a request that does not match
 the schema (every limit is in the OpenAPI document); 401 no or wrong API key (when one is set);
 413 body too large; 503 no model yet.
+
+One module (~400 lines) because it is one thing, the app: `create_app` builds the routes as
+closures over one settings object, model store and metrics, and each route is a few lines over
+code that lives elsewhere (planner/core.py, model_store.py, render.py, schemas.py, the error
+handlers in http_errors.py); splitting the routes into modules would pass that state around.
 """
 
 from __future__ import annotations

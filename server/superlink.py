@@ -23,7 +23,6 @@ nothing is changed: the SuperLink is Flower's own.
 
 from __future__ import annotations
 
-import logging
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -34,8 +33,6 @@ from uavfl.common.flower import MIRRORED_FLOWER_VERSION, installed_flower_versio
 SUPERLINK_CMD = (sys.executable, "-m", "uavfl.server.superlink")
 CONTROL_PATHS = "/v1/control/"
 FLEET_PATHS = "/v1/fleet/"
-
-_LOG = logging.getLogger("uavfl.superlink")
 
 ASGIApp = Callable[..., Any]
 
@@ -55,7 +52,6 @@ class PathGate:
         self.app = app
         cls, args, kwargs = middleware
         self.gated = cls(app, *args, **kwargs)
-        self.name = cls.__name__
         self.prefix = prefix
         self.state_attr = state_attr
 
@@ -132,18 +128,25 @@ def scoped_middleware(middleware: list[Any]) -> list[Any]:
     return out
 
 
+def _scope(superlink_main: Any) -> Callable[[], list[Any]]:
+    """Make Flower's app factory (flwr/superlink/main.py) use the scoped list; returns the
+    original `_get_middleware`, to put back."""
+    flower_list: Callable[[], list[Any]] = superlink_main._get_middleware
+    superlink_main._get_middleware = lambda: scoped_middleware(flower_list())
+    return flower_list
+
+
 def flower_and_scoped_apps() -> tuple[Any, Any]:
     """The SuperLink's FastAPI app twice: as Flower builds it and as uavfl's SuperLink does
     (for the equivalence test and bench/superlink_http.py)."""
     import flwr.superlink.main as superlink_main
 
     flower = superlink_main.create_app()
-    own = superlink_main._get_middleware
-    superlink_main._get_middleware = lambda: scoped_middleware(own())
+    flower_list = _scope(superlink_main)
     try:
         scoped = superlink_main.create_app()
     finally:
-        superlink_main._get_middleware = own
+        superlink_main._get_middleware = flower_list
     return flower, scoped
 
 
@@ -152,8 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     if installed_flower_version() == MIRRORED_FLOWER_VERSION:
         import flwr.superlink.main as superlink_main
 
-        flower_list = superlink_main._get_middleware
-        superlink_main._get_middleware = lambda: scoped_middleware(flower_list())
+        _scope(superlink_main)
     from flwr.superlink.cli import flower_superlink
 
     sys.argv = ["flower-superlink", *(sys.argv[1:] if argv is None else argv)]

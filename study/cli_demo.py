@@ -193,9 +193,11 @@ def planning_service(
 
 
 # The demo's service starts with the training and is needed only after it: its start (imports,
-# kernels from the cache: ~3 CPU-s in its first 3 s) runs at the UAVs' training priority
-# (client/worker.py TRAIN_NICE), so the SuperLink, the run's submission and the first round's
-# messages go first.
+# kernels from the cache: ~3 CPU-s in its first 3 s) runs at nice 10, so the SuperLink, the
+# run's submission and the first round's messages go first. A nice value only ranks a process
+# within its scheduler autogroup (one per session, with kernel.sched_autogroup_enabled = 1, as
+# here), and the launcher's processes each have a session of their own: so the service gets
+# its own session too, and its autogroup the same nice value (/proc/self/autogroup).
 SERVICE_NICE = 10
 
 
@@ -203,7 +205,11 @@ def _service_preexec() -> None:
     from uavfl.common.processes import die_with_parent
 
     die_with_parent()
+    os.setsid()
     os.nice(SERVICE_NICE)
+    # no autogroups (the kernel option off, or not Linux): the nice value alone
+    with contextlib.suppress(OSError), open("/proc/self/autogroup", "w") as fh:
+        fh.write(str(SERVICE_NICE))
 
 
 def serve_last_checkpoint(out: Path, served: Path, last_round: int, stop: threading.Event) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from uavfl.common.processes import CAN_DIE_WITH_PARENT
+from uavfl.study.cli_demo import SERVICE_NICE
 
 
 @pytest.mark.skipif(not CAN_DIE_WITH_PARENT, reason="needs Linux prctl(PR_SET_PDEATHSIG)")
@@ -46,6 +47,13 @@ def test_a_killed_demo_leaves_no_planning_service(tmp_path: Path, leftover_proce
         while not service() and time.monotonic() < deadline:
             time.sleep(0.2)
         assert len(service()) == 1, service()
+        # niced in a session (so a scheduler autogroup) of its own: study/cli_demo.py SERVICE_NICE
+        pid = service()[0][0]
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        assert int(stat[3]) == pid and int(stat[16]) == SERVICE_NICE  # session id, nice
+        group = Path(f"/proc/{pid}/autogroup")
+        if group.exists():
+            assert group.read_text().split()[-1] == str(SERVICE_NICE), group.read_text()
         os.kill(demo.pid, signal.SIGKILL)
         demo.wait(timeout=10)
         deadline = time.monotonic() + 10
