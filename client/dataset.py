@@ -1,4 +1,8 @@
-"""A UAV's own measurement log D_u = {(x, y, l)}: append-only on its own storage."""
+"""A UAV's own measurement log D_u = {(x, y, l)}: append-only on its own storage.
+
+In the RSRP mode (common/rsrp.py) a row also carries the modem's report (K cell ids and their
+RSRP steps) and the outage that report implies; a link-mode log is byte for byte the paper's.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,26 @@ from uavfl.common.files import atomic_write_bytes
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
 
 
+def row_dtype(report_cells: int = 0) -> np.dtype:
+    """A row's layout: x, y, label, and with a K-cell RSRP report its outage, cells and steps."""
+    if report_cells <= 0:
+        return _ROW
+    k = int(report_cells)
+    return np.dtype(
+        [
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("label", "<f4"),
+            ("report_outage", "<f4"),
+            # held-out rows: the report outage of the training row at the same place (two
+            # reports of one place: their difference is the modem's noise); training rows: NaN
+            ("twin_outage", "<f4"),
+            ("cells", "<i2", (k,)),
+            ("rsrp", "<i2", (k,)),
+        ]
+    )
+
+
 class DataLog:
     """Rows in `measurements.bin` plus `state.json` (identity, flight state, committed count).
 
@@ -27,8 +51,10 @@ class DataLog:
     copies: a round's cost does not grow with the size of the log.
     """
 
-    def __init__(self, folder: str | Path, identity: dict[str, Any]) -> None:
+    def __init__(self, folder: str | Path, identity: dict[str, Any], report_cells: int = 0) -> None:
         self.folder = Path(folder)
+        self.dtype = row_dtype(report_cells)
+        self._report_outage = np.empty(0, dtype=np.float32)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.rows_path = self.folder / "measurements.bin"
         self.state_path = self.folder / "state.json"
@@ -57,12 +83,13 @@ class DataLog:
             )
         count = int(state["count"])
         size = self.rows_path.stat().st_size if self.rows_path.is_file() else 0
-        if size < count * _ROW.itemsize:
-            raise DataLogError(f"{self.rows_path}: {size // _ROW.itemsize} rows, {count} committed")
-        if size > count * _ROW.itemsize:  # an append that never committed
+        row = self.dtype.itemsize
+        if size < count * row:
+            raise DataLogError(f"{self.rows_path}: {size // row} rows, {count} committed")
+        if size > count * row:  # an append that never committed
             with open(self.rows_path, "r+b") as fh:
-                fh.truncate(count * _ROW.itemsize)
-        raw = np.fromfile(self.rows_path, dtype=_ROW, count=count) if count else None
+                fh.truncate(count * row)
+        raw = np.fromfile(self.rows_path, dtype=self.dtype, count=count) if count else None
         self.state = state
         if raw is not None:
             self._put(raw)
@@ -77,9 +104,15 @@ class DataLog:
             xy[: self._n] = self._xy[: self._n]
             labels[: self._n] = self._labels[: self._n]
             self._xy, self._labels = xy, labels
+            if "report_outage" in self.dtype.names:
+                ro = np.empty(cap, dtype=np.float32)
+                ro[: self._n] = self._report_outage[: self._n]
+                self._report_outage = ro
         self._xy[self._n : need, 0] = rows["x"]
         self._xy[self._n : need, 1] = rows["y"]
         self._labels[self._n : need] = rows["label"]
+        if "report_outage" in self.dtype.names:
+            self._report_outage[self._n : need] = rows["report_outage"]
         self._n = need
 
     def __len__(self) -> int:
@@ -95,11 +128,33 @@ class DataLog:
         """Labels, int64 (n,): a view of the buffer (do not write to it)."""
         return self._labels[: self._n]
 
-    def append(self, xy: np.ndarray, labels: np.ndarray, extra_state: dict[str, Any]) -> None:
-        """Append measurements and commit them together with the flight's new state."""
+    @property
+    def report_outage(self) -> np.ndarray:
+        """The outage each row's RSRP report implies, float32 (n,): a view (RSRP logs only)."""
+        if "report_outage" not in self.dtype.names:
+            raise DataLogError(f"{self.folder}: a link-mode log has no RSRP reports")
+        return self._report_outage[: self._n]
+
+    def append(
+        self,
+        xy: np.ndarray,
+        labels: np.ndarray,
+        extra_state: dict[str, Any],
+        report: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        """Append measurements and commit them together with the flight's new state.
+
+        An RSRP log's rows need `report`: {"report_outage" (n,), "cells" (n, K), "rsrp" (n, K)}.
+        """
         if len(labels):
-            rows = np.empty(len(labels), dtype=_ROW)
+            rows = np.empty(len(labels), dtype=self.dtype)
             rows["x"], rows["y"], rows["label"] = xy[:, 0], xy[:, 1], labels
+            if "report_outage" in self.dtype.names:
+                if report is None:
+                    raise DataLogError(f"{self.folder}: an RSRP log's rows need their reports")
+                for k in ("report_outage", "cells", "rsrp"):
+                    rows[k] = report[k]
+                rows["twin_outage"] = report.get("twin_outage", np.nan)
             with open(self.rows_path, "ab") as fh:
                 fh.write(rows.tobytes())
                 fh.flush()
@@ -107,6 +162,25 @@ class DataLog:
             self._put(rows)
         self.state = {**self.state, **extra_state, "count": self._n}
         atomic_write_bytes(self.state_path, json.dumps(self.state).encode())
+
+
+def read_committed_reports(folder: str | Path, report_cells: int) -> np.ndarray:
+    """The committed rows of an RSRP log as structured records (row_dtype(report_cells))."""
+    path = Path(folder)
+    try:
+        state = json.loads((path / "state.json").read_text())
+    except FileNotFoundError:
+        return np.empty(0, dtype=row_dtype(report_cells))
+    except (OSError, json.JSONDecodeError) as err:
+        raise DataLogError(f"{path / 'state.json'}: unreadable ({err})") from err
+    count = int(state.get("count", 0))
+    dt = row_dtype(report_cells)
+    raw = np.fromfile(path / "measurements.bin", dtype=dt, count=count) if count else None
+    if raw is None:
+        return np.empty(0, dtype=dt)
+    if len(raw) < count:
+        raise DataLogError(f"{path / 'measurements.bin'}: {len(raw)} rows, {count} committed")
+    return raw
 
 
 def read_committed(folder: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:

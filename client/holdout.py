@@ -12,6 +12,11 @@ true outage at their positions, which is what common/calibration.py needs.
 The evaluate step (`evaluate_holdout`) predicts with a given global model on the held-out rows
 committed up to a given round and returns only sums: the kernel sums W, R, V, Q on the anchor
 grid, the reliability histogram, the squared-error sum and the count. No row leaves the UAV.
+
+In the RSRP mode the second report carries the modem's RSRP report too (its own error stream),
+and the evaluate step adds the conformal residual histogram of common/conformal.py: target
+minus prediction per prediction bin, the target being the report's outage corrected for
+censoring with the UAV's *training* rows (common/rsrp.py `targets`), never its held-out bits.
 """
 
 from __future__ import annotations
@@ -21,7 +26,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from uavfl.client.dataset import DataLog, read_committed
+from uavfl.client.dataset import DataLog, read_committed, read_committed_reports
+from uavfl.common import conformal, rsrp
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.channel import sample_labels
 from uavfl.common.scenario import Scenario
@@ -44,15 +50,37 @@ class Holdout:
     """The UAV's held-out log and its own fading stream (state kept in the log's state.json)."""
 
     def __init__(
-        self, scn: Scenario, data_dir: str | Path, identity: dict[str, Any], seed: int, uav_id: int
+        self,
+        scn: Scenario,
+        data_dir: str | Path,
+        identity: dict[str, Any],
+        seed: int,
+        uav_id: int,
+        modem: rsrp.RsrpSpec | None = None,
     ) -> None:
         self.scn = scn
-        self.log = DataLog(Path(data_dir) / HOLDOUT_DIR, {**identity, "log": "holdout"})
+        self.modem = modem
+        self.log = DataLog(
+            Path(data_dir) / HOLDOUT_DIR,
+            {**identity, "log": "holdout"},
+            modem.cells if modem is not None else 0,
+        )
         self.fading = np.random.default_rng([seed, uav_id, STREAM])
         if "fading" in self.log.state:
             self.fading.bit_generator.state = self.log.state["fading"]
+        self.modem_rng = np.random.default_rng([seed, uav_id, rsrp.HOLDOUT_MODEM_STREAM])
+        if "modem" in self.log.state:
+            self.modem_rng.bit_generator.state = self.log.state["modem"]
+        self.modem_bias_db = rsrp.uav_bias_db(modem, seed, uav_id) if modem is not None else 0.0
 
-    def record(self, xy: np.ndarray, first_index: int, every: int, server_round: int | None) -> int:
+    def record(
+        self,
+        xy: np.ndarray,
+        first_index: int,
+        every: int,
+        server_round: int | None,
+        twins: np.ndarray | None = None,
+    ) -> int:
         """Second reports at the every-th positions among xy (training rows first_index...).
 
         Idempotent per round like the training log: a round already recorded is skipped, so a
@@ -62,15 +90,32 @@ class Holdout:
         """
         if server_round is not None and self.log.state.get("measured_round") == server_round:
             return 0
-        pts = np.asarray(xy)[holdout_positions(first_index, len(xy), every)]
+        picked = holdout_positions(first_index, len(xy), every)
+        pts = np.asarray(xy)[picked]
         labels = sample_labels(self.scn, pts, self.fading) if len(pts) else np.empty(0, np.int64)
+        report = None
+        if self.modem is not None:
+            from uavfl.client.uav import modem_rows
+
+            report = modem_rows(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
+            if twins is not None:
+                report["twin_outage"] = np.asarray(twins, dtype=np.float32)[picked]
         extra: dict[str, Any] = {"fading": self.fading.bit_generator.state}
+        if self.modem is not None:
+            extra["modem"] = self.modem_rng.bit_generator.state
         if server_round is not None:
             ends = dict(self.log.state.get("round_ends", {}))
             ends[str(server_round)] = len(self.log) + len(pts)
             extra.update(measured_round=server_round, round_ends=ends)
-        self.log.append(pts, labels, extra)
+        self.log.append(pts, labels, extra, report)
         return len(pts)
+
+
+def _round_end(state: dict[str, Any], up_to_round: int | None, count: int) -> int:
+    if up_to_round is None:
+        return count
+    ends = [n for r, n in state.get("round_ends", {}).items() if int(r) <= up_to_round]
+    return max(ends, default=0)
 
 
 def committed_holdout(
@@ -78,11 +123,52 @@ def committed_holdout(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The held-out rows committed by the end of round `up_to_round` (None: all), read only."""
     xy, labels, state = read_committed(Path(data_dir) / HOLDOUT_DIR)
-    if up_to_round is None:
-        return xy, labels
-    ends = [n for r, n in state.get("round_ends", {}).items() if int(r) <= up_to_round]
-    n = max(ends, default=0)
+    n = _round_end(state, up_to_round, len(xy))
     return xy[:n], labels[:n]
+
+
+def committed_holdout_targets(
+    scn_width: float,
+    scn_length: float,
+    data_dir: str | Path,
+    up_to_round: int | None,
+    modem: rsrp.RsrpSpec,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """RSRP mode: (positions, labels, soft targets, uniform weights, report differences) of the
+    held-out rows up to the round; the targets' censoring bias and the weights' flight density
+    come from the UAV's committed training rows (read only); the differences are the held-out
+    report's outage minus the training report's at the same place (NaN where there is none)."""
+    import json
+
+    folder = Path(data_dir)
+    rows = read_committed_reports(folder / HOLDOUT_DIR, modem.cells)
+    try:
+        state = json.loads((folder / HOLDOUT_DIR / "state.json").read_text())
+    except FileNotFoundError:
+        state = {}
+    rows = rows[: _round_end(state, up_to_round, len(rows))]
+    train = read_committed_reports(folder, modem.cells)
+    xy = np.column_stack([rows["x"], rows["y"]]).astype(np.float64)
+    labels = rows["label"].astype(np.int64)
+    if not len(rows) or not len(train):
+        return xy, labels, np.empty(0), np.empty(0), np.empty(0)
+    train_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
+    # the held-out target: the mean of the place's two reports (the held-out one and the
+    # training row's), which halves the modem noise's variance in the residuals; one training
+    # row among ~10^5 moves a smooth network by nothing measurable
+    twin = rows["twin_outage"].astype(np.float64)
+    both = np.where(np.isfinite(twin), 0.5 * (rows["report_outage"] + twin), rows["report_outage"])
+    t = rsrp.targets(
+        scn_width,
+        scn_length,
+        train_xy,
+        train["label"],
+        train["report_outage"],
+        at_xy=xy,
+        at_report=both,
+    )
+    noise = (rows["report_outage"] - rows["twin_outage"]).astype(np.float64)
+    return xy, labels, t, conformal.uniform_weights(scn_width, scn_length, train_xy, xy), noise
 
 
 def evaluate_holdout(
@@ -98,9 +184,17 @@ def evaluate_holdout(
 
     Returns ({"count", "sq_err"}, {"calibration": W/R/V/Q, "reliability": histogram}).
     """
+    from uavfl.client.uav import modem_of
     from uavfl.common.model import predict_outage, set_weights  # torch: the trainer has it
 
-    xy, labels = committed_holdout(data_dir, server_round)
+    modem = modem_of(spec)
+    target = weight = noise = None
+    if modem is None:
+        xy, labels = committed_holdout(data_dir, server_round)
+    else:
+        xy, labels, target, weight, noise = committed_holdout_targets(
+            spec.width_m, spec.length_m, data_dir, server_round, modem
+        )
     outage = 1.0 - labels.astype(np.float64)  # label 1 = connected
     if len(xy):
         model = trainer.model(spec)
@@ -111,7 +205,12 @@ def evaluate_holdout(
     sums = residual_sums(xy, outage, pred, grid, bandwidth_m)
     rel = reliability_sums(outage, pred)
     sq_err = float(np.sum((np.clip(pred, 0.0, 1.0) - outage) ** 2))
-    return {"count": len(xy), "sq_err": sq_err}, {"calibration": sums, "reliability": rel}
+    out: dict[str, dict[str, np.ndarray]] = {"calibration": sums, "reliability": rel}
+    if modem is not None:
+        if target is None or len(target) != len(pred):
+            target = weight = noise = pred = np.empty(0)
+        out["conformal"] = conformal.residual_histogram(pred, target, weight, noise)
+    return {"count": len(xy), "sq_err": sq_err}, out
 
 
 def evaluate_request(
@@ -133,4 +232,4 @@ def evaluate_request(
         grid,
         float(cfg[BANDWIDTH_KEY]),
     )
-    return header, pack_sums(sums["calibration"], sums["reliability"])
+    return header, pack_sums(sums["calibration"], sums["reliability"], sums.get("conformal"))

@@ -1,4 +1,9 @@
-"""Local training: H mini-batch steps of the outage model on a UAV's own data."""
+"""Local training: H mini-batch steps of the outage model on a UAV's own data.
+
+The link mode trains on the paper's labels (cross-entropy against one fading draw's bit); the
+RSRP mode on soft targets, the outage each measurement's report implies (common/rsrp.py), with
+the same cross-entropy against the probability pair (t, 1 - t). Same network, same batches.
+"""
 
 from __future__ import annotations
 
@@ -31,8 +36,12 @@ class Trainer:
         labels: np.ndarray,
         cfg: TrainConfig,
         rng: np.random.Generator,
+        targets: np.ndarray | None = None,
     ) -> tuple[dict[str, np.ndarray], float]:
-        """Start from the global weights, run H steps; returns the new weights and mean loss."""
+        """Start from the global weights, run H steps; returns the new weights and mean loss.
+
+        `targets` (n,): soft outage targets (the RSRP mode) instead of the labels' bits.
+        """
         model = self.model(spec)
         set_weights(model, weights)
         model.train()
@@ -44,7 +53,12 @@ class Trainer:
             momentum = cfg.momentum if cfg.optimizer == "momentum" else 0.0
             opt = torch.optim.SGD(params, lr=cfg.learning_rate, momentum=momentum)
         x_all = torch.from_numpy(np.asarray(xy, dtype=np.float32))
-        y_all = torch.from_numpy(np.asarray(labels, dtype=np.int64))
+        y_all: torch.Tensor
+        if targets is None:
+            y_all = torch.from_numpy(np.asarray(labels, dtype=np.int64))
+        else:  # class 0 is outage: the pair (P(outage), P(connected))
+            t = np.clip(np.asarray(targets, dtype=np.float32), 0.0, 1.0)
+            y_all = torch.from_numpy(np.column_stack([t, 1.0 - t]))
         n = x_all.shape[0]
         losses = []
         for _ in range(cfg.local_steps):

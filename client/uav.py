@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -10,13 +11,58 @@ import numpy as np
 
 from uavfl.client.dataset import DataLog
 from uavfl.client.holdout import Holdout
+from uavfl.common import rsrp
 from uavfl.common.channel import sample_labels
+from uavfl.common.errors import DataLogError
 from uavfl.common.flight import Flight
 from uavfl.common.scenario import Scenario
 
 if TYPE_CHECKING:  # torch is imported on first training, not to open a UAV
     from uavfl.client.trainer import TrainConfig, Trainer
     from uavfl.common.model import ModelSpec
+
+
+def dataclass_dict(obj: Any) -> dict[str, Any]:
+    return asdict(obj)
+
+
+def _logged_modem(folder: Path) -> rsrp.RsrpSpec | None:
+    """The modem an existing log was written with (None: a link log, or no log yet)."""
+    try:
+        ident = json.loads((folder / "state.json").read_text()).get("identity", {})
+    except (OSError, ValueError, AttributeError):
+        return None  # no log yet, or one DataLog itself will report as unreadable
+    got = ident.get("modem") if isinstance(ident, dict) else None
+    if not isinstance(got, dict):
+        return None
+    try:
+        return rsrp.RsrpSpec(**got)
+    except (TypeError, ValueError) as err:
+        raise DataLogError(f"{folder}: its log names a modem uavfl cannot read ({err})") from None
+
+
+def modem_rows(
+    scn: Scenario, xy: np.ndarray, modem: rsrp.RsrpSpec, rng: np.random.Generator, bias_db: float
+) -> dict[str, np.ndarray]:
+    """The modem's reports at xy as log columns: report outage, cell ids, RSRP steps."""
+    rep = rsrp.measure(scn, xy, modem, rng, bias_db)
+    return {
+        "report_outage": rsrp.report_outage(scn, rep, modem).astype(np.float32),
+        "cells": rep.cells,
+        "rsrp": rep.rsrp_dbm.astype(np.int16),
+    }
+
+
+def modem_of(spec: ModelSpec) -> rsrp.RsrpSpec | None:
+    """The RSRP report a model spec's measurement mode asks for (None: the link mode)."""
+    if spec.measurement != "rsrp":
+        return None
+    return rsrp.RsrpSpec(
+        cells=spec.rsrp_cells,
+        error_db=spec.rsrp_error_db,
+        bias_db=spec.rsrp_bias_db,
+        floor_dbm=spec.rsrp_floor_dbm,
+    )
 
 
 @dataclass(frozen=True)
@@ -38,17 +84,24 @@ class UAV:
         data_dir: str | Path,
         seed: int = 0,
         trainer: Trainer | None = None,
+        modem: rsrp.RsrpSpec | None = None,
     ) -> None:
+        """`modem`: the RSRP mode's report (common/rsrp.py); None: the paper's link bit only."""
         self.scn = scn
         self.uav_id = uav_id
         self.seed = seed
-        identity = {
+        identity: dict[str, Any] = {
             "uav_id": uav_id,
             "num_uavs": num_uavs,
             "seed": seed,
             "scenario_sha256": scn.sha256,
         }
-        self.log = DataLog(data_dir, identity)
+        if modem is None:  # a log written in the RSRP mode says so: reopen it as it is
+            modem = _logged_modem(Path(data_dir))
+        self._base_identity = identity
+        self.modem = modem
+        self.log = self._open_log(data_dir, modem)
+        identity = self.log.identity
         self._identity = identity
         self._holdout: Holdout | None = None
         st = self.log.state
@@ -62,7 +115,39 @@ class UAV:
             self.flight = Flight.start(scn, uav_id, num_uavs, seed)
             self.fading = np.random.default_rng([seed, uav_id, 0xFAD])
             self.sampler = np.random.default_rng([seed, uav_id, 0x5A3])
+        # The modem's errors have a stream of their own: the link bits stay the paper's draws.
+        self.modem_rng = np.random.default_rng([seed, uav_id, rsrp.MODEM_STREAM])
+        if "modem" in st:
+            self.modem_rng.bit_generator.state = st["modem"]
+        self.modem_bias_db = rsrp.uav_bias_db(modem, seed, uav_id) if modem is not None else 0.0
         self._trainer = trainer
+
+    def _open_log(self, data_dir: str | Path, modem: rsrp.RsrpSpec | None) -> DataLog:
+        identity = dict(self._base_identity)
+        if modem is not None:  # a link log's identity is the paper's, unchanged
+            identity["modem"] = dataclass_dict(modem)
+        return DataLog(data_dir, identity, modem.cells if modem is not None else 0)
+
+    def use_modem(self, modem: rsrp.RsrpSpec | None) -> None:
+        """Measure in this mode from now on: a UAV learns its mode from its first round's spec.
+
+        A log that already holds rows of another mode is refused (its rows have no reports, or
+        reports of another modem): the UAV needs an empty data folder for a run in a new mode.
+        """
+        if modem == self.modem:
+            return
+        if len(self.log):
+            have = "link" if self.modem is None else f"rsrp {self.modem}"
+            want = "link" if modem is None else f"rsrp {modem}"
+            raise DataLogError(
+                f"{self.log.folder} holds {have} measurements, this run measures {want}: "
+                "give this UAV an empty --data-dir (or delete the folder to start over)"
+            )
+        self.modem = modem
+        self.log = self._open_log(self.log.folder, modem)
+        self._identity = self.log.identity
+        self._holdout = None
+        self.modem_bias_db = rsrp.uav_bias_db(modem, self.seed, self.uav_id) if modem else 0.0
 
     @property
     def trainer(self) -> Trainer:
@@ -78,7 +163,7 @@ class UAV:
         """The held-out log (client/holdout.py), opened on first use."""
         if self._holdout is None:
             self._holdout = Holdout(
-                self.scn, self.log.folder, self._identity, self.seed, self.uav_id
+                self.scn, self.log.folder, self._identity, self.seed, self.uav_id, self.modem
             )
         return self._holdout
 
@@ -101,22 +186,42 @@ class UAV:
             return 0
         xy = self.flight.fly(n)
         labels = sample_labels(self.scn, xy, self.fading)
+        report = None
+        if self.modem is not None:
+            report = modem_rows(self.scn, xy, self.modem, self.modem_rng, self.modem_bias_db)
         if holdout_every > 0:
-            self.holdout.record(xy, len(self.log), holdout_every, server_round)
+            twins = None if report is None else report["report_outage"]
+            self.holdout.record(xy, len(self.log), holdout_every, server_round, twins)
         extra = self._rng_state()
         if server_round is not None:
             extra["measured_round"] = server_round
             # the mini-batch stream as this round's training starts (see train_round)
             extra["round_sampler"] = extra["sampler"]
-        self.log.append(xy, labels, extra)
+        self.log.append(xy, labels, extra, report)
         return n
 
+    def targets(self) -> np.ndarray | None:
+        """The RSRP mode's soft outage targets of every logged row (None in the link mode):
+        each report's outage plus the local censoring bias from this UAV's own link bits."""
+        if self.modem is None:
+            return None
+        return rsrp.targets(
+            self.scn.width_m,
+            self.scn.length_m,
+            self.log.xy,
+            self.log.labels,
+            self.log.report_outage,
+        )
+
     def _rng_state(self) -> dict[str, Any]:
-        return {
+        out = {
             "flight": self.flight.state(),
             "fading": self.fading.bit_generator.state,
             "sampler": self.sampler.bit_generator.state,
         }
+        if self.modem is not None:
+            out["modem"] = self.modem_rng.bit_generator.state
+        return out
 
     def train_round(
         self,
@@ -132,6 +237,7 @@ class UAV:
         The cost is O(new measurements + H x batch): the log is appended in place and the
         trainer draws its mini-batches from views of it.
         """
+        self.use_modem(modem_of(spec))
         added = self.measure(new_measurements, server_round, holdout_every)
         start = self.log.state.get("round_sampler")
         if (
@@ -145,7 +251,7 @@ class UAV:
         if len(self.log) == 0:
             raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
         new_w, loss = self.trainer.train(
-            spec, weights, self.log.xy, self.log.labels, cfg, self.sampler
+            spec, weights, self.log.xy, self.log.labels, cfg, self.sampler, self.targets()
         )
         # Persist the sampler too, so a restarted UAV continues the same random stream.
         self.log.append(np.empty((0, 2)), np.empty(0), self._rng_state())

@@ -290,6 +290,15 @@ def _lerp(centres: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return i0, i0 + 1, f - i0
 
 
+def bilinear(grid: AnchorGrid, values: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Values on the anchors of `grid` (ny, nx) at points (n, 2): bilinear, clamped at the edge."""
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    (i0, i1, ty), (j0, j1, tx) = _lerp(grid.ys, pts[:, 1]), _lerp(grid.xs, pts[:, 0])
+    top = values[i0, j0] * (1 - tx) + values[i0, j1] * tx
+    bot = values[i1, j0] * (1 - tx) + values[i1, j1] * tx
+    return np.asarray(top * (1 - ty) + bot * ty)
+
+
 def calibration_from_sums(
     sums: dict[str, np.ndarray],
     grid: AnchorGrid,

@@ -15,7 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from uavfl.common.calibration import RELIABILITY_BINS, SUM_KEYS
+from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS
 from uavfl.common.errors import PackingError
+
+# the RSRP mode's residual histogram and its noise sums, appended
+CONFORMAL_KEYS = ("counts", "noise_sq", "noise_n")
+CONFORMAL_SIZE = PRED_BINS * RESIDUAL_BINS + 2 * PRED_BINS
 
 SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
 # A train message may carry the evaluate step of the round that made its weights: its config
@@ -29,11 +34,37 @@ BANDWIDTH_KEY = "calibration.bandwidth-m"
 RELIABILITY_KEYS = ("count", "pred_sum", "outage_sum")
 
 
-def pack_sums(calibration: dict[str, np.ndarray], reliability: dict[str, np.ndarray]) -> np.ndarray:
-    """SUM_KEYS grids, then RELIABILITY_KEYS histograms, raveled in that order (float32)."""
+def pack_sums(
+    calibration: dict[str, np.ndarray],
+    reliability: dict[str, np.ndarray],
+    conformal: dict[str, np.ndarray] | None = None,
+) -> np.ndarray:
+    """SUM_KEYS grids, then RELIABILITY_KEYS histograms, then (RSRP mode) the conformal
+    residual counts, raveled in that order (float32: counts up to 2^24 stay exact)."""
     parts = [np.asarray(calibration[k], np.float64).ravel() for k in SUM_KEYS]
     parts += [np.asarray(reliability[k], np.float64).ravel() for k in RELIABILITY_KEYS]
+    if conformal is not None:
+        parts += [np.asarray(conformal[k], np.float64).ravel() for k in CONFORMAL_KEYS]
     return np.concatenate(parts).astype(np.float32)
+
+
+def split_conformal(
+    flat: np.ndarray, grid_shape: tuple[int, int], bins: int = RELIABILITY_BINS
+) -> tuple[np.ndarray, dict[str, np.ndarray] | None]:
+    """(the link-mode part of a packed vector, the conformal counts or None if it has none)."""
+    vec = np.asarray(flat).ravel()
+    base = len(SUM_KEYS) * int(grid_shape[0]) * int(grid_shape[1]) + len(RELIABILITY_KEYS) * bins
+    if vec.size == base + CONFORMAL_SIZE:
+        tail = np.asarray(vec[base:], dtype=np.float64)
+        if not np.all(np.isfinite(tail)) or np.any(tail < 0):
+            raise PackingError("evaluate sums: bad conformal counts")
+        n = PRED_BINS * RESIDUAL_BINS
+        return vec[:base], {
+            "counts": tail[:n].reshape(PRED_BINS, RESIDUAL_BINS),
+            "noise_sq": tail[n : n + PRED_BINS],
+            "noise_n": tail[n + PRED_BINS :],
+        }
+    return vec, None
 
 
 def unpack_sums(

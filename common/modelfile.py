@@ -15,6 +15,8 @@ from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
 from uavfl.common.calibration import Calibration
+from uavfl.common.conformal import KIND as CONFORMAL_KIND
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.errors import ModelFileError
 from uavfl.common.files import atomic_write_bytes
 from uavfl.common.modelspec import ModelSpec
@@ -24,7 +26,11 @@ if TYPE_CHECKING:
 
 FORMAT = "uavfl-outage-model"
 FORMAT_VERSION = "2"  # 2: optional calibration block (common/calibration.py)
-READABLE_VERSIONS = ("1", "2")
+# 3: the calibration block may be the RSRP mode's conformal one (common/conformal.py); a file
+# is written as 3 only when it is, so a link-mode file stays readable by older uavfl
+CONFORMAL_FORMAT_VERSION = "3"
+READABLE_VERSIONS = ("1", "2", "3")
+AnyCalibration = Calibration | ConformalCalibration
 CALIBRATION_PREFIX = "calibration."
 MAX_FILE_BYTES = 64 * 1024 * 1024
 
@@ -41,7 +47,7 @@ class ModelMeta:
     metrics: dict[str, float] = field(default_factory=dict)
     version: str = ""  # filled in from the weights when saved
     # the upper confidence bound learned from held-out measurements; None: the model has none
-    calibration: Calibration | None = None
+    calibration: AnyCalibration | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -98,7 +104,11 @@ def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes
     )
     header = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": (
+            CONFORMAL_FORMAT_VERSION
+            if isinstance(meta.calibration, ConformalCalibration)
+            else FORMAT_VERSION
+        ),
         "weights_sha256": digest,
         "meta": json.dumps(meta.to_dict(), sort_keys=True),
     }
@@ -161,7 +171,11 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.nda
         if raw.get("calibration") is not None:
             if _digest(cal_tensors) != header.get("calibration_sha256"):
                 raise ModelFileError("calibration does not match its sha256: the file is corrupt")
-            calibration = Calibration.from_parts(raw["calibration"], cal_tensors)
+            cal_header = raw["calibration"]
+            if isinstance(cal_header, dict) and cal_header.get("kind") == CONFORMAL_KIND:
+                calibration = ConformalCalibration.from_parts(cal_header, cal_tensors)
+            else:
+                calibration = Calibration.from_parts(cal_header, cal_tensors)
         elif cal_tensors:
             raise ModelFileError("calibration tensors without their header: the file is corrupt")
         meta = ModelMeta(

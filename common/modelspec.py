@@ -10,6 +10,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 ENCODINGS = ("none", "fourier")
+# What a UAV learns from: the paper's link bit (one fading draw), or its modem's RSRP report
+# (common/rsrp.py). The network is the same; the mode says what its targets were and which
+# confidence bound the model file carries.
+MEASUREMENTS = ("link", "rsrp")
+
+
+RSRP_FIELDS = ("rsrp_cells", "rsrp_error_db", "rsrp_bias_db", "rsrp_floor_dbm")
 
 
 @dataclass(frozen=True)
@@ -22,15 +29,29 @@ class ModelSpec:
     fourier_features: int = 64
     fourier_scale: float = 1.5
     encoding_seed: int = 0
+    measurement: str = "link"
+    # the modem's report (common/rsrp.py RsrpSpec); read only in the rsrp mode
+    rsrp_cells: int = 8
+    rsrp_error_db: float = 1.0
+    rsrp_bias_db: float = 3.0
+    rsrp_floor_dbm: float = -140.0
 
     def __post_init__(self) -> None:
+        if self.measurement not in MEASUREMENTS:
+            raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {self.measurement!r}")
         if self.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
         if self.encoding == "fourier" and not (1 <= self.fourier_features <= 4096):
             raise ValueError("fourier_features must be in [1, 4096]")
 
     def to_dict(self) -> dict[str, float | int | str]:
-        return asdict(self)
+        """The spec's fields; a link-mode spec leaves out the rsrp ones (it never reads them), so
+        its dict, its model files and its function digest are exactly those of before the mode."""
+        out = asdict(self)
+        if self.measurement == "link":
+            for k in ("measurement", *RSRP_FIELDS):
+                out.pop(k)
+        return out
 
     @property
     def input_dim(self) -> int:

@@ -11,7 +11,7 @@ from importlib import resources
 from typing import Any
 
 from uavfl.common.errors import ConfigError
-from uavfl.common.modelspec import ENCODINGS, ModelSpec
+from uavfl.common.modelspec import ENCODINGS, MEASUREMENTS, ModelSpec
 from uavfl.common.options import Option, add_config_flag, add_options, build, coerce, merged
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -88,6 +88,11 @@ class RunSettings:
     fourier_features: int = _D["fourier-features"]
     fourier_scale: float = _D["fourier-scale"]
     measurements_per_round: int = _D["measurements-per-round"]
+    measurement: str = _D["measurement"]
+    rsrp_cells: int = _D["rsrp-cells"]
+    rsrp_error_db: float = _D["rsrp-error-db"]
+    rsrp_bias_db: float = _D["rsrp-bias-db"]
+    rsrp_floor_dbm: float = _D["rsrp-floor-dbm"]
     seed: int = _D["seed"]
     scenario: str = _D["scenario"]
     out_dir: str = _D["out-dir"]
@@ -121,6 +126,16 @@ class RunSettings:
         need(math.isfinite(self.server_lr) and self.server_lr > 0, "server-lr must be > 0")
         need(self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}")
         need(self.measurements_per_round >= 1, "measurements-per-round must be >= 1")
+        need(self.measurement in MEASUREMENTS, f"measurement must be one of {MEASUREMENTS}")
+        need(1 <= self.rsrp_cells <= 64, "rsrp-cells must be in [1, 64]")
+        need(
+            all(math.isfinite(v) and 0 <= v <= 20 for v in (self.rsrp_error_db, self.rsrp_bias_db)),
+            "rsrp-error-db and rsrp-bias-db must be in [0, 20] dB",
+        )
+        need(
+            math.isfinite(self.rsrp_floor_dbm) and -200 <= self.rsrp_floor_dbm <= 0,
+            "rsrp-floor-dbm must be in [-200, 0] dBm",
+        )
         need(self.save_every >= 1, "save-every must be >= 1")
         need(self.eval_grid >= 2 and self.eval_draws >= 10, "eval-grid >= 2, eval-draws >= 10")
         need(self.round_timeout > 0 and self.node_wait_timeout > 0, "timeouts must be > 0")
@@ -204,6 +219,11 @@ class RoundConfig:
             fourier_features=rs.fourier_features,
             fourier_scale=rs.fourier_scale,
             encoding_seed=rs.seed,
+            measurement=rs.measurement,
+            rsrp_cells=rs.rsrp_cells,
+            rsrp_error_db=rs.rsrp_error_db,
+            rsrp_bias_db=rs.rsrp_bias_db,
+            rsrp_floor_dbm=rs.rsrp_floor_dbm,
         )
         train = TrainConfig(
             local_steps=rs.local_steps,
@@ -275,6 +295,32 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
     Option("fourier-features", "--fourier-features", "number of Fourier frequencies", "N"),
     Option("fourier-scale", "--fourier-scale", "std of the Fourier frequencies (per area/2)", "S"),
     Option("measurements-per-round", "--measurements", "new measurements per UAV per round", "N"),
+    Option(
+        "measurement",
+        "--measurement",
+        "what a UAV learns from: link (the paper's link bit, one fading draw) | rsrp (its "
+        "modem's RSRP report of the strongest cells, TS 36.133 accuracy; common/rsrp.py)",
+        "MODE",
+    ),
+    Option("rsrp-cells", "--rsrp-cells", "rsrp mode: cells per report K (LTE: 8)", "K"),
+    Option(
+        "rsrp-error-db",
+        "--rsrp-error-db",
+        "rsrp mode: per-measurement RSRP error sigma, dB (relative accuracy +/-2 dB as 2 sigma)",
+        "DB",
+    ),
+    Option(
+        "rsrp-bias-db",
+        "--rsrp-bias-db",
+        "rsrp mode: per-UAV RSRP offset sigma, dB (absolute accuracy +/-6 dB as 2 sigma)",
+        "DB",
+    ),
+    Option(
+        "rsrp-floor-dbm",
+        "--rsrp-floor-dbm",
+        "rsrp mode: lowest reported RSRP, dBm (cells below are not reported; LTE: -140)",
+        "DBM",
+    ),
     Option("seed", "--seed", "seed of model init, flights and fading", "N"),
     Option(
         "scenario",

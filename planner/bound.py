@@ -1,14 +1,23 @@
-"""The outage map of the calibrated upper bound: the mean map plus the calibration's margin."""
+"""The outage map of the calibrated upper bound: the mean map plus the calibration's margin.
+
+Two kinds of calibration: the link mode's kernel margin, a function of position added to the
+mean (common/calibration.py), and the RSRP mode's conformal bound, a nondecreasing function of
+the prediction itself (common/conformal.py). For the second the rasters are mapped through it:
+`upper` stays >= the bound anywhere in a cell because the bound is monotone in the mean.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from uavfl.common.calibration import Calibration
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.planner.outage_map import OutageFn, OutageMap
 
+AnyCalibration = Calibration | ConformalCalibration
 
-def bound_fn(fn: OutageFn, calibration: Calibration, confidence: float) -> OutageFn:
+
+def bound_fn(fn: OutageFn, calibration: AnyCalibration, confidence: float) -> OutageFn:
     """The exact bound at points: min(1, fn(q) + margin(q))."""
 
     def bound(xy: np.ndarray) -> np.ndarray:
@@ -18,13 +27,21 @@ def bound_fn(fn: OutageFn, calibration: Calibration, confidence: float) -> Outag
     return bound
 
 
-def bound_map(omap: OutageMap, calibration: Calibration, confidence: float) -> OutageMap:
+def bound_map(omap: OutageMap, calibration: AnyCalibration, confidence: float) -> OutageMap:
     """The OutageMap a planner at `confidence` works on, built from the mean map's rasters.
 
     The margin is evaluated at the raster's cell corners: `values` gains the corners' mean
     margin, `upper` their largest, so `upper` stays >= the bound anywhere in the cell whenever
     the mean's `upper` is >= the mean there (max(a + b) <= max a + max b). No model call.
     """
+    if isinstance(calibration, ConformalCalibration):
+        return OutageMap(
+            omap.width_m,
+            omap.length_m,
+            calibration.bound_of(omap.values, confidence),
+            calibration.bound_of(omap.upper, confidence),
+            bound_fn(omap.fn, calibration, confidence),
+        )
     ny, nx = omap.shape
     edges_x = np.linspace(0.0, omap.width_m, nx + 1)
     edges_y = np.linspace(0.0, omap.length_m, ny + 1)

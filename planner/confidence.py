@@ -21,6 +21,7 @@ import numpy as np
 
 from uavfl.common.calibration import DEFAULT_CONFIDENCE as DEFAULT_CONFIDENCE
 from uavfl.common.calibration import Calibration
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.errors import PlanFailure
 from uavfl.planner.bound import bound_map
 from uavfl.planner.core import Planner, PlanResult
@@ -86,7 +87,7 @@ class PlannerSet:
     def __init__(
         self,
         mean: Planner,
-        calibration: Calibration | None,
+        calibration: Calibration | ConformalCalibration | None,
         version: str = "",
         size: int = BOUND_PLANNERS,
         bound_maps: BoundMaps | None = None,

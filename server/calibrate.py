@@ -26,6 +26,7 @@ from uavfl.common.calibration import (
     add_sums,
     calibration_from_sums,
 )
+from uavfl.common.conformal import ConformalCalibration, conformal_from_parts
 from uavfl.common.errors import PackingError
 from uavfl.common.evalsums import (
     BANDWIDTH_KEY,
@@ -34,6 +35,7 @@ from uavfl.common.evalsums import (
     GRID_KEYS,
     RELIABILITY_KEYS,
     SUMS_KEY,
+    split_conformal,
     unpack_sums,
 )
 from uavfl.common.model import ModelSpec
@@ -95,9 +97,15 @@ def held_out_records(m: Message) -> tuple[Any, Any]:
 
 def combine(
     replies: list[Message], grid: AnchorGrid, bandwidth_m: float, model_round: int
-) -> tuple[Calibration, dict[str, Any], dict[str, Any]]:
-    """(the round's Calibration, metrics-row fields, reliability summary) from the replies."""
+) -> tuple[Calibration | ConformalCalibration, dict[str, Any], dict[str, Any]]:
+    """(the round's calibration, metrics-row fields, reliability summary) from the replies.
+
+    RSRP-mode replies carry conformal residual counts (common/conformal.py) after the link
+    sums: then the calibration is the conformal one, and a round where some UAVs sent them
+    and others not is refused (two versions of uavfl in one run).
+    """
     cal_parts: list[dict[str, np.ndarray]] = []
+    conf_parts: list[dict[str, np.ndarray]] = []
     rel_parts: list[dict[str, np.ndarray]] = []
     count, sq_err, uav_s, uavs = 0, 0.0, [], []
     for m in replies:
@@ -106,13 +114,16 @@ def combine(
             continue
         try:
             metrics, arrays = held_out_records(m)
-            cal, rel = unpack_sums(arrays[SUMS_KEY].numpy(), grid.shape)
+            base, conf = split_conformal(arrays[SUMS_KEY].numpy(), grid.shape)
+            cal, rel = unpack_sums(base, grid.shape)
             n, sq = int(_num(metrics["holdout-count"])), _num(metrics["holdout-sq-err"])
         except (PackingError, KeyError, TypeError, ValueError) as err:
             log.warning("round %d: an evaluate reply is unusable: %s", model_round, err)
             continue
         cal_parts.append(cal)
         rel_parts.append(rel)
+        if conf is not None:
+            conf_parts.append(conf)
         count += n
         sq_err += sq
         uavs.append(int(_num(metrics["uav-id"])))
@@ -127,7 +138,18 @@ def combine(
     else:  # nobody answered: no evidence anywhere, so the bound is 1 everywhere
         sums = {k: np.zeros(grid.shape) for k in SUM_KEYS}
         hist = {k: np.zeros(RELIABILITY_BINS) for k in RELIABILITY_KEYS}
-    calibration = calibration_from_sums(sums, grid, bandwidth_m, count, model_round)
+    calibration: Calibration | ConformalCalibration
+    if conf_parts and len(conf_parts) != len(cal_parts):
+        log.warning(
+            "round %d: %d of %d UAVs sent RSRP residuals; the bound uses theirs only",
+            model_round,
+            len(conf_parts),
+            len(cal_parts),
+        )
+    if conf_parts:
+        calibration = conformal_from_parts(conf_parts, count, model_round)
+    else:
+        calibration = calibration_from_sums(sums, grid, bandwidth_m, count, model_round)
     summary = reliability_summary(hist, count, sq_err, model_round)
     fields = {
         "holdout_count": count,

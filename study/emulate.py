@@ -12,6 +12,7 @@ import numpy as np
 from uavfl.client.trainer import Trainer
 from uavfl.client.uav import UAV
 from uavfl.common.calibration import AnchorGrid, Calibration, add_sums, calibration_from_sums
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.model import ModelSpec, build_model, get_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings
 from uavfl.common.scenario import Scenario
@@ -26,7 +27,7 @@ class Trained:
     spec: ModelSpec
     weights: Weights
     losses: list[float]
-    calibration: Calibration | None = None
+    calibration: Calibration | ConformalCalibration | None = None
     round_s: list[float] = field(default_factory=list)  # measured wall time of each round
     steps: int = 0  # gradient steps (of batch `batch_size`) on one model, in all
 
@@ -193,26 +194,31 @@ def calibrate(
     data_dirs: list[Path],
     model_round: int,
     trainer: Trainer | None = None,
-) -> Calibration:
+) -> Calibration | ConformalCalibration:
     """The global model's Calibration as the federation computes it: every UAV's evaluate step
     (client/holdout.py, on its own held-out log up to `model_round`), the sums added over UAVs."""
     from uavfl.client.holdout import evaluate_holdout
+    from uavfl.common.conformal import conformal_from_parts
     from uavfl.common.errors import DataLogError
 
     trainer = trainer or Trainer()
     grid = AnchorGrid(scn.width_m, scn.length_m, rs.calibration_cell)
-    parts, count = [], 0
+    parts, conf_parts, count = [], [], 0
     for d in data_dirs:
         header, sums = evaluate_holdout(
             trainer, spec, weights, d, model_round, grid, rs.calibration_bandwidth
         )
         parts.append(sums["calibration"])
+        if "conformal" in sums:  # the RSRP mode (client/holdout.py)
+            conf_parts.append(sums["conformal"])
         count += int(header["count"])
     if count == 0:
         raise DataLogError(
             f"no held-out measurements in {data_dirs[0].parent if data_dirs else 'the run'}: "
             "train with the run-config holdout-every > 0"
         )
+    if conf_parts:
+        return conformal_from_parts(conf_parts, count, model_round)
     return calibration_from_sums(
         add_sums(parts), grid, rs.calibration_bandwidth, count, model_round
     )

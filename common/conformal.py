@@ -1,0 +1,264 @@
+"""A point-by-point upper bound on the outage from held-out RSRP residuals (split conformal).
+
+In the RSRP mode every held-out measurement i carries a target t_i, the outage its modem's
+report implies (common/rsrp.py): up to the modem's error it *is* the true outage P(q_i), not a
+one-draw bit whose mean it is. So the residual d_i = t_i - p(q_i) of the global model p is a
+draw of the model's own pointwise error at a random place of the flights, and the quantile of
+those residuals bounds that error at a new random place (split conformal prediction, Vovk,
+Gammerman & Shafer 2005; Lei et al., JASA 2018): with n residuals exchangeable with the new
+point's, the ceil((n + 1) c)-th smallest d, m_c, gives P(P(q) <= p(q) + m_c) >= c.
+
+The model's error is not the same everywhere (it is small where p is near 0 or 1), so the
+residuals are split by the prediction (a Mondrian conformal predictor, Vovk et al. 2005 ch. 4):
+B bins of p, a quantile per bin, pooled with neighbouring bins only until a bin has enough
+residuals for the rank to exist (ceil((n + 1) c) <= n). The bound is
+
+    U_c(q) = max(min(1, p(q) + max(0, m_c(bin(p(q))))), E_c(bin(p(q))))
+
+with E_c(b) = the largest bound of any lower bin (at its upper edge), so U_c is nondecreasing
+in p: a raster cell whose largest prediction is p_max has U_c(p_max) >= U_c anywhere in it,
+which keeps the planner's cell test safe (planner/bound.py). Coverage holds per bin, so also
+over all points and over the points whose bound is in any range (the planned band).
+
+What is approximate: t_i is the truth plus the modem's error (1 dB per cell: ~0.04-0.05 of
+outage per report). That noise is independent of the model's error and widens the residuals'
+spread, so the bound errs on the safe side of nominal. To keep that small the held-out target
+is the mean of two reports of the same place (the held-out one and the training row's), which
+halves the noise's variance (measured on paper-18, 20 rounds: coverage 0.957 / 0.987 / 0.998 at
+0.9 / 0.95 / 0.99 with one report, 0.909 / 0.962 / 0.995 with two; deflating the quantile by
+the measured noise variance instead under-covered, 0.81 / 0.88 / 0.96, and is not used).
+
+The held-out places are where the UAVs flew, not uniformly random places: a random-waypoint
+flight spends more time in the middle of its mission area, where its map is best. Each residual
+is weighted by 1 / (the UAV's flight density there) (`uniform_weights`), so the quantile is the
+one of uniformly random places (weighted conformal prediction under covariate shift).
+
+Only sums leave a UAV: per bin of p, a weighted histogram of its held-out residuals on a fixed
+grid of [-1, 1] (`residual_histogram`), which the server adds up over UAVs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uavfl.common.errors import ModelFileError
+
+KIND = "conformal"
+PRED_BINS = 20
+RESIDUAL_BINS = 400  # residual steps of 0.005 over [-1, 1]: the bound rounds up by < 0.005
+COUNTS_KEY = "calibration.residual_counts"
+NOISE_SQ_KEY = "calibration.noise_sq"
+NOISE_N_KEY = "calibration.noise_n"
+
+
+def residual_histogram(
+    pred: np.ndarray,
+    target: np.ndarray,
+    weights: np.ndarray | None = None,
+    noise: np.ndarray | None = None,
+    bins: int = PRED_BINS,
+    steps: int = RESIDUAL_BINS,
+) -> dict[str, np.ndarray]:
+    """One UAV's sums: counts (bins, steps) of residuals target - pred, by bin of pred, and
+    the sum and count of squared report differences (two reports of one place) per bin.
+
+    `weights` (mean 1): each residual's weight, e.g. `uniform_weights` (covariate shift).
+    `noise`: per residual, the difference of two independent reports' outages at its place
+    (NaN: none); half its mean square is the variance the modem's error adds to a target.
+    """
+    p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 0.0, 1.0)
+    t = np.clip(np.asarray(target, dtype=np.float64).ravel(), 0.0, 1.0)
+    if p.shape != t.shape:
+        raise ValueError("pred and target must have the same length")
+    w = np.ones_like(p) if weights is None else np.asarray(weights, dtype=np.float64).ravel()
+    if w.shape != p.shape or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be finite, non-negative, one per residual")
+    b = np.minimum((p * bins).astype(np.int64), bins - 1)
+    # step k holds residuals in (edge_k, edge_k+1]; counting a residual at its step's upper
+    # edge makes every quantile read off the histogram an upper bound of the exact one
+    d = t - p
+    k = np.clip(np.ceil((d + 1.0) / 2.0 * steps).astype(np.int64) - 1, 0, steps - 1)
+    counts = np.bincount(b * steps + k, weights=w, minlength=bins * steps)
+    nz = np.full_like(p, np.nan) if noise is None else np.asarray(noise, np.float64).ravel()
+    have = np.isfinite(nz)
+    return {
+        "counts": counts.reshape(bins, steps),
+        "noise_sq": np.bincount(b[have], weights=nz[have] ** 2, minlength=bins),
+        "noise_n": np.bincount(b[have], minlength=bins).astype(np.float64),
+    }
+
+
+DENSITY_CELL_M = 50.0
+DENSITY_BANDWIDTH_M = 100.0
+MAX_WEIGHT = 10.0
+
+
+def uniform_weights(
+    width_m: float, length_m: float, flight_xy: np.ndarray, at: np.ndarray
+) -> np.ndarray:
+    """Weights that make residuals at `at` (a UAV's held-out positions) stand for uniformly
+    random places of its flight's area (weighted conformal prediction under covariate shift,
+    Tibshirani, Foygel Barber, Candes & Ramdas, NeurIPS 2019): w ~ 1 / f(q), f the density of
+    the UAV's own flight (a 100 m kernel estimate from its positions), capped at MAX_WEIGHT x
+    the mean and normalised to mean 1. A random-waypoint flight lingers in its area's middle;
+    without this the bound is calibrated where the UAV flew most, where the map is best."""
+    from uavfl.common.calibration import AnchorGrid, bilinear, residual_sums
+
+    pts = np.asarray(at, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.empty(0)
+    fxy = np.asarray(flight_xy, dtype=np.float64).reshape(-1, 2)
+    grid = AnchorGrid(width_m, length_m, DENSITY_CELL_M)
+    zeros = np.zeros(len(fxy))
+    dens = residual_sums(fxy, zeros, zeros, grid, DENSITY_BANDWIDTH_M)["weight"]
+    f = bilinear(grid, dens, pts)
+    f = np.maximum(f, 1e-12 + f.max() / MAX_WEIGHT / 10.0)
+    w = 1.0 / f
+    w = np.minimum(w / w.mean(), MAX_WEIGHT)
+    return w / w.mean()
+
+
+@dataclass(frozen=True, eq=False)
+class ConformalCalibration:
+    """The summed residual histograms of one global model, and the bound they give."""
+
+    counts: np.ndarray  # (PRED_BINS, RESIDUAL_BINS)
+    count: int  # held-out measurements behind it
+    round: int  # the model round whose residuals these are
+    noise_sq: np.ndarray | None = None  # (PRED_BINS,) sums of squared report differences
+    noise_n: np.ndarray | None = None  # (PRED_BINS,) their counts
+    _margins: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
+
+    kind = KIND
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.counts)
+        if c.ndim != 2 or c.shape[1] < 2 or not np.all(np.isfinite(c)) or np.any(c < 0):
+            raise ValueError("residual counts must be a finite non-negative (bins, steps) array")
+
+    @property
+    def bins(self) -> int:
+        return int(self.counts.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.counts.shape[1])
+
+    def tables(self, confidence: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per prediction bin: the margin m_c (>= 0; 1 where no quantile exists) and the
+        envelope E_c of the lower bins (cached per confidence)."""
+        key = float(confidence)
+        hit = self._margins.get(key)
+        if hit is not None:
+            return hit
+        if not (0.0 < key < 1.0) or not math.isfinite(key):
+            raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+        nb, steps = self.counts.shape
+        edges = -1.0 + 2.0 * np.arange(1, steps + 1) / steps  # upper edge of each step
+        per_bin = self.counts.sum(axis=1)
+        margin = np.ones(nb)
+        for b in range(nb):
+            lo = hi = b
+            while True:
+                n = per_bin[lo : hi + 1].sum()
+                rank = math.ceil((n + 1) * key)
+                if rank <= n or (lo == 0 and hi == nb - 1):
+                    break
+                # widen towards the side with more residuals next to it (both when tied)
+                left = per_bin[lo - 1] if lo > 0 else -1.0
+                right = per_bin[hi + 1] if hi < nb - 1 else -1.0
+                if left >= right:
+                    lo -= 1
+                if right >= left and hi < nb - 1:
+                    hi += 1
+            if rank <= n and n > 0:
+                h = self.counts[lo : hi + 1].sum(axis=0)
+                cum = np.cumsum(h)
+                q = float(edges[int(np.searchsorted(cum, rank))])
+                margin[b] = max(0.0, q)
+        upper_edge = np.arange(1, nb + 1) / nb
+        top = np.minimum(1.0, upper_edge + margin)
+        envelope = np.concatenate([[0.0], np.maximum.accumulate(top)[:-1]])
+        margin.setflags(write=False)
+        envelope.setflags(write=False)
+        self._margins[key] = (margin, envelope)
+        return margin, envelope
+
+    @property
+    def noise_std(self) -> float:
+        """The modem noise's standard deviation in one report's outage (from pairs of reports
+        of one place: sqrt(mean square difference / 2)); nan without pairs. A diagnostic: the
+        held-out target averages two reports, so its noise is this / sqrt(2)."""
+        if self.noise_sq is None or self.noise_n is None or self.noise_n.sum() == 0:
+            return float("nan")
+        return math.sqrt(float(self.noise_sq.sum()) / float(self.noise_n.sum()) / 2.0)
+
+    def bound_of(self, pred: np.ndarray, confidence: float) -> np.ndarray:
+        """U_c at predictions `pred` (any shape): nondecreasing in pred, >= pred."""
+        p = np.clip(np.asarray(pred, dtype=np.float64), 0.0, 1.0)
+        margin, envelope = self.tables(confidence)
+        b = np.minimum((p * self.bins).astype(np.int64), self.bins - 1)
+        return np.maximum(np.minimum(1.0, p + margin[b]), envelope[b])
+
+    def bound(self, xy: np.ndarray, pred: np.ndarray, confidence: float) -> np.ndarray:
+        """The bound at points (the same interface as common/calibration.Calibration)."""
+        return self.bound_of(np.asarray(pred, dtype=np.float64).reshape(-1), confidence)
+
+    def margin(self, xy: np.ndarray, pred: np.ndarray, confidence: float) -> np.ndarray:
+        p = np.asarray(pred, dtype=np.float64).reshape(-1)
+        return self.bound_of(p, confidence) - np.clip(p, 0.0, 1.0)
+
+    # --- the model file carries it -------------------------------------------------------
+    def to_tensors(self) -> dict[str, np.ndarray]:
+        out = {COUNTS_KEY: np.ascontiguousarray(self.counts, dtype=np.float64)}
+        if self.noise_sq is not None and self.noise_n is not None:
+            out[NOISE_SQ_KEY] = np.ascontiguousarray(self.noise_sq, dtype=np.float64)
+            out[NOISE_N_KEY] = np.ascontiguousarray(self.noise_n, dtype=np.float64)
+        return out
+
+    def header(self) -> dict[str, Any]:
+        return {"kind": KIND, "count": self.count, "round": self.round}
+
+    @classmethod
+    def from_parts(
+        cls, header: dict[str, Any], tensors: dict[str, np.ndarray]
+    ) -> ConformalCalibration:
+        try:
+            noise = NOISE_SQ_KEY in tensors
+            return cls(
+                counts=np.asarray(tensors[COUNTS_KEY], dtype=np.float64),
+                count=int(header["count"]),
+                round=int(header["round"]),
+                noise_sq=np.asarray(tensors[NOISE_SQ_KEY], dtype=np.float64) if noise else None,
+                noise_n=np.asarray(tensors[NOISE_N_KEY], dtype=np.float64) if noise else None,
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelFileError(
+                f"bad conformal calibration ({type(err).__name__}: {err})"
+            ) from None
+
+
+def conformal_from_parts(
+    parts: list[dict[str, np.ndarray]], count: int, model_round: int
+) -> ConformalCalibration:
+    """The ConformalCalibration of summed per-UAV histograms."""
+    if not parts:
+        z = np.zeros(PRED_BINS)
+        return ConformalCalibration(
+            np.zeros((PRED_BINS, RESIDUAL_BINS)), int(count), int(model_round), z, z.copy()
+        )
+
+    def total(key: str) -> np.ndarray:
+        return np.asarray(np.sum([np.asarray(p[key], dtype=np.float64) for p in parts], axis=0))
+
+    return ConformalCalibration(
+        counts=total("counts"),
+        count=int(count),
+        round=int(model_round),
+        noise_sq=total("noise_sq"),
+        noise_n=total("noise_n"),
+    )

@@ -1,0 +1,201 @@
+"""The modem's measurement: an RSRP report of the strongest cells, and the outage it implies.
+
+A cellular modem measures each detectable cell's reference signal received power (RSRP): the
+power of one resource element of the cell's reference signal, averaged over fast fading by its
+layer-3 filter (3GPP TS 36.214 Sec. 5.1.1; TS 38.215 Sec. 5.1.1 for NR SS-RSRP). So a report
+sees the large-scale gain, not the fading draw: in this simulator RSRP_j = S_j / N_sc, the
+cell's mean received power S_j (common/channel.py `mean_rx_power`) spread over the N_sc
+subcarriers of the carrier (600 for 10 MHz LTE), in dBm. What the modem gets wrong:
+
+- a per-UAV offset, N(0, bias_db), drawn once per UAV: TS 36.133 Sec. 9.1.2.1 gives the
+  intra-frequency *absolute* accuracy as +/-6 dB (normal conditions), read here as a 2-sigma
+  limit, so bias_db = 3;
+- a per-measurement error, N(0, error_db), independent per cell: the *relative* accuracy between
+  cells on one carrier, +/-2 dB (TS 36.133 Sec. 9.1.2.2), read as 2 sigma, so error_db = 1;
+- the report's 1 dB steps (RSRP_00 .. RSRP_97 cover -140 .. -44 dBm: a value in [v, v + 1) is
+  reported as v); what is reported is read back at the step's middle, v + 0.5;
+- only the `cells` strongest measured cells at or above the floor (-140 dBm, the bottom of the
+  LTE reporting range) are reported; a cell below it has no value at all: censored, not zero.
+
+From a report the UAV computes the outage its measured gains imply through the channel's own
+fading model (common/outage_exact.py, exact for Rayleigh fading): the reported cells at their
+measured powers, the unreported ones at half the censoring level (each is below both the floor
+and the weakest reported value; half of it in linear terms is the midpoint of what is possible,
+and tests/common/test_rsrp.py measures what censoring costs). That number, not one fading draw's
+bit, is what the RSRP mode learns from: it has the fading averaged out exactly.
+
+What censoring costs, and how the UAV takes it out. Only K of the 18 or 54 cells are reported,
+so the interference of the rest is unknown. Put at zero it makes the report's outage too low
+(paper-18: by 0.16-0.19 on average at K = 8, uma-av-18 0.05, city-18 0.09: the tail of many weak
+cells is ~5-12 dB below the best cell); put at its censoring level, too high. The tail is the sum
+of many far cells and varies slowly over the area, so its effect is estimated where it pools:
+the UAV's own link bits are unbiased draws of the true outage, and the kernel mean of
+(bit - report outage) over its log at 250 m (the calibration's binned kernel,
+common/calibration.py `residual_sums`) is the local bias of the report's outage. The UAV's
+target is the report's outage (tail at zero) plus that local bias: measured on 40,000 positions
+per world, its error is unbiased (|mean| < 0.002) with a per-measurement MAE of 0.039 / 0.053 /
+0.054 (paper / uma-av / city, 1 dB error, K = 8), against 0.4-0.5 for one link bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uavfl.common.calibration import AnchorGrid, bilinear, residual_sums
+from uavfl.common.channel import mean_rx_power
+from uavfl.common.outage_exact import outage_from_powers
+from uavfl.common.scenario import Scenario
+
+MEASUREMENTS = ("link", "rsrp")
+NO_CELL = -1  # cell id of an empty report slot (fewer cells above the floor than slots)
+MODEM_STREAM = 0x5125  # a UAV's modem errors: np.random.default_rng([seed, uav_id, MODEM_STREAM])
+HOLDOUT_MODEM_STREAM = 0x5126  # the held-out reports' errors
+
+
+@dataclass(frozen=True)
+class RsrpSpec:
+    """What a modem reports and how well (defaults: LTE, TS 36.133 / TS 36.214 / TS 36.331)."""
+
+    cells: int = 8  # K: strongest cells per report (serving + up to 7 neighbours)
+    error_db: float = 1.0  # per-measurement error sigma (relative accuracy +/-2 dB as 2 sigma)
+    bias_db: float = 3.0  # per-UAV offset sigma (absolute accuracy +/-6 dB as 2 sigma)
+    floor_dbm: float = -140.0  # lowest reportable RSRP (RSRP_00)
+    subcarriers: int = 600  # N_sc: RSRP is per resource element (10 MHz LTE: 50 RB x 12)
+
+    def __post_init__(self) -> None:
+        if not 1 <= int(self.cells) <= 64:
+            raise ValueError(f"rsrp cells must be in [1, 64], got {self.cells}")
+        for name in ("error_db", "bias_db"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and 0.0 <= v <= 20.0):
+                raise ValueError(f"rsrp {name} must be in [0, 20] dB, got {v}")
+        if not (np.isfinite(self.floor_dbm) and -200.0 <= self.floor_dbm <= 0.0):
+            raise ValueError(f"rsrp floor_dbm must be in [-200, 0], got {self.floor_dbm}")
+        if not 1 <= int(self.subcarriers) <= 10_000:
+            raise ValueError(f"rsrp subcarriers must be in [1, 10000], got {self.subcarriers}")
+
+    @property
+    def offset_db(self) -> float:
+        """dBm of RSRP minus dBW of the cell's total mean power: +30 (W -> mW), - 10 log10 N_sc."""
+        return 30.0 - 10.0 * float(np.log10(self.subcarriers))
+
+
+@dataclass(frozen=True)
+class Report:
+    """K-slot RSRP reports: cell ids (n, K) int16 (NO_CELL: empty slot), values (n, K) dBm.
+
+    Values are the reported 1 dB steps (integers); empty slots hold the floor.
+    """
+
+    cells: np.ndarray
+    rsrp_dbm: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.cells.shape[0])
+
+
+def true_rsrp_dbm(scn: Scenario, xy: np.ndarray, spec: RsrpSpec) -> np.ndarray:
+    """The noise-free RSRP of every cell at every point, (n, n_cells) dBm."""
+    with np.errstate(divide="ignore"):
+        return 10.0 * np.log10(mean_rx_power(scn, xy)) + spec.offset_db
+
+
+def uav_bias_db(spec: RsrpSpec, seed: int, uav_id: int) -> float:
+    """The UAV's own modem offset, fixed for its life (a pure function of seed and id)."""
+    return float(spec.bias_db * np.random.default_rng([seed, uav_id, 0xB1A5]).standard_normal())
+
+
+def measure(
+    scn: Scenario, xy: np.ndarray, spec: RsrpSpec, rng: np.random.Generator, bias_db: float
+) -> Report:
+    """The modem's reports at points xy (n, 2): errors drawn from rng, then 1 dB steps, floor, K."""
+    true = true_rsrp_dbm(scn, xy, spec)
+    n, j = true.shape
+    measured = true + bias_db + spec.error_db * rng.standard_normal((n, j))
+    steps = np.floor(measured)
+    k = min(spec.cells, j)
+    order = np.argsort(-steps, axis=1, kind="stable")[:, :k]
+    vals = np.take_along_axis(steps, order, axis=1)
+    empty = ~(vals >= spec.floor_dbm)  # below the floor, or -inf (no signal at all)
+    cells = np.where(empty, NO_CELL, order).astype(np.int16)
+    vals = np.where(empty, spec.floor_dbm, vals).astype(np.float32)
+    if k < spec.cells:  # fewer cells in the world than slots: pad
+        pad = spec.cells - k
+        cells = np.pad(cells, ((0, 0), (0, pad)), constant_values=NO_CELL)
+        vals = np.pad(vals, ((0, 0), (0, pad)), constant_values=spec.floor_dbm)
+    return Report(cells, vals)
+
+
+def report_powers(
+    report: Report, n_cells: int, spec: RsrpSpec, tail_fraction: float = 0.0
+) -> np.ndarray:
+    """Mean powers (n, n_cells) in W a report implies: reported cells at their step's middle,
+    unreported cells at `tail_fraction` of their censoring level (below the floor and the
+    weakest reported value; 0: no interference from them, what `report_outage` uses)."""
+    cells = np.asarray(report.cells, dtype=np.int64)
+    vals = np.asarray(report.rsrp_dbm, dtype=np.float64) + 0.5
+    have = cells >= 0
+    weakest = np.where(have, vals, np.inf).min(axis=1)
+    full = np.all(have, axis=1)
+    # the censoring level of an unreported cell: the weakest reported step if all K slots were
+    # taken (it measured below that cell), else the floor (it was below the floor)
+    level = np.where(full, weakest - 0.5, spec.floor_dbm)
+    unreported_w = tail_fraction * 10.0 ** ((level - spec.offset_db) / 10.0)
+    s = np.repeat(unreported_w[:, None], n_cells, axis=1)
+    rows = np.nonzero(have)
+    s[rows[0], cells[rows]] = 10.0 ** ((vals[rows] - spec.offset_db) / 10.0)
+    return s
+
+
+def report_outage(scn: Scenario, report: Report, spec: RsrpSpec) -> np.ndarray:
+    """The outage (n,) each report implies, through the scenario's fading model (exact), with
+    the unreported cells' interference left out (see `censoring_bias`)."""
+    if len(report) == 0:
+        return np.empty(0)
+    return outage_from_powers(report_powers(report, scn.n_cells, spec), scn.noise_w, scn.gamma_th)
+
+
+CENSORING_CELL_M = 50.0
+CENSORING_BANDWIDTH_M = 250.0
+CENSORING_PRIOR = 10.0  # pseudo-measurements of zero bias: few bits move the estimate little
+
+
+def censoring_bias(
+    width_m: float,
+    length_m: float,
+    xy: np.ndarray,
+    outage_bits: np.ndarray,
+    report_outage_: np.ndarray,
+    at: np.ndarray,
+) -> np.ndarray:
+    """The local bias of the report's outage at points `at`, from one UAV's own rows.
+
+    Kernel mean of (link bit's outage - report's outage) around each point, shrunk towards 0
+    by CENSORING_PRIOR pseudo-rows: sum w (y - r) / (sum w + prior), on the calibration's anchor
+    grid (50 m cells, 250 m Gaussian kernel), bilinear between anchors.
+    """
+    grid = AnchorGrid(width_m, length_m, CENSORING_CELL_M)
+    sums = residual_sums(xy, outage_bits, report_outage_, grid, CENSORING_BANDWIDTH_M)
+    bias = sums["residual"] / (sums["weight"] + CENSORING_PRIOR)
+    return bilinear(grid, bias, np.asarray(at, dtype=np.float64).reshape(-1, 2))
+
+
+def targets(
+    width_m: float,
+    length_m: float,
+    xy: np.ndarray,
+    labels: np.ndarray,
+    report_outage_: np.ndarray,
+    at_xy: np.ndarray | None = None,
+    at_report: np.ndarray | None = None,
+) -> np.ndarray:
+    """The soft outage targets of rows (default: the same rows the bias is estimated on):
+    report outage + the local censoring bias, clipped to [0, 1]. labels: 1 = connected."""
+    bits = 1.0 - np.asarray(labels, dtype=np.float64)
+    r = np.asarray(report_outage_, dtype=np.float64)
+    pts = xy if at_xy is None else at_xy
+    base = r if at_report is None else np.asarray(at_report, dtype=np.float64)
+    b = censoring_bias(width_m, length_m, xy, bits, r, pts)
+    return np.clip(base + b, 0.0, 1.0)
