@@ -5,11 +5,17 @@ The scenario's `model` chooses the large-scale part. "paper" (default) follows K
 3-D distance d. "uma-av" and "city" use 3GPP TR 36.777 UMa-AV path loss and frozen shadowing
 (uavfl.common.largescale). With a sectorised `[antenna]` every sector is a cell j with the gain of
 uavfl.common.antenna towards the UAV; the serving cell is the best one (max_j SINR_j).
-Fading: Rayleigh (unit-mean exponential power) on every link, independent per cell and per draw,
-SINR_j = p_j G_j h_j / (sum_{k != j} p_k G_k h_k + sigma). Deviation kept on purpose for the
-3GPP worlds: TR 36.777 / SNARM would use Rician fading on LoS links (SNARM: K = 15 dB); Rayleigh
-is kept everywhere so that the worlds differ from the paper's only in their large-scale effects and
-the exact closed form (Dhillon et al. 2012, Rayleigh only) stays available to check the truth.
+Fading: unit-mean power h_j, independent per cell and per draw,
+SINR_j = p_j G_j h_j / (sum_{k != j} p_k G_k h_k + sigma). `[channel] fading` chooses it:
+"rayleigh" (the default, and the paper's: exponential h on every link; the embedded worlds use it,
+and the exact closed form of Dhillon et al. 2012 holds for it only) or "rician" on LoS links:
+h = |sqrt(K/(K+1)) + sqrt(1/(K+1)) CN(0,1)|^2, so 2 (K+1) h is noncentral chi-square with 2
+degrees of freedom and noncentrality 2K (TR 38.901 Sec. 7.7: a LoS ray of power K/(K+1) beside
+the scattered ones). K is TR 38.901 Table 7.5-6 UMa LOS: log-normal, mu_K = 9 dB, sigma_K =
+3.5 dB, frozen per site and place (uavfl.common.largescale.k_factor_db); NLoS links stay Rayleigh
+(K = 0). In the 3GPP worlds a link is LoS in its frozen state; in the paper's world (los_model =
+"los", every link LoS) every link has K = mu_K (that world has no frozen maps to spread it).
+The mean powers (mean_rx_power) do not depend on the fading: both laws have unit mean.
 """
 
 from __future__ import annotations
@@ -80,6 +86,48 @@ def mean_rx_power(scn: Scenario, xy: np.ndarray) -> np.ndarray:
     return scn.cell_power[None] * antenna_gain(scn, pts) / pl[:, scn.cell_site]
 
 
+def k_factor(scn: Scenario, xy: np.ndarray) -> np.ndarray:
+    """Linear Rician K factor of every (point, cell) link, shape (n, n_cells); 0 = Rayleigh.
+
+    All zero for fading = "rayleigh" and on NLoS links; cells of a site share its LoS state and
+    K (large-scale parameters are per site in TR 38.901).
+    """
+    pts = _as_points(xy)
+    if scn.fading == "rayleigh":
+        return np.zeros((pts.shape[0], scn.n_cells))
+    if scn.model == "paper":  # los_model = "los" (the scenario refuses "elevation" with Rician)
+        return np.full((pts.shape[0], scn.n_cells), 10.0 ** (scn.rician_k_db / 10.0))
+    los = largescale.los_state(scn, pts)
+    k = np.where(los, 10.0 ** (largescale.k_factor_db(scn, pts) / 10.0), 0.0)
+    return k[:, scn.cell_site]
+
+
+def draw_fading(k: np.ndarray, rng: np.random.Generator, draws: int | None = None) -> np.ndarray:
+    """Unit-mean fading powers for links of Rician factor k (n, c): shape (n, c), or (n, draws, c).
+
+    k all zero (Rayleigh) is one rng.exponential call of that shape, so the draws are the ones
+    the code has always made (bit-for-bit labels and truth). Otherwise two standard normals X, Y
+    per element, h = (sqrt(K/(K+1)) + X / sqrt(2(K+1)))^2 + (Y / sqrt(2(K+1)))^2 (K = 0 there is
+    Rayleigh in law, not in the numbers drawn).
+    """
+    shape = k.shape if draws is None else (k.shape[0], draws, k.shape[1])
+    if not np.any(k):
+        return rng.exponential(1.0, size=shape)
+    kk = k if draws is None else k[:, None, :]
+    los = np.sqrt(kk / (kk + 1.0))
+    scatter = np.sqrt(0.5 / (kk + 1.0))
+    z = rng.standard_normal(size=(2, *shape))
+    return (los + scatter * z[0]) ** 2 + (scatter * z[1]) ** 2
+
+
+def fading_power(
+    scn: Scenario, xy: np.ndarray, rng: np.random.Generator, draws: int | None = None
+) -> np.ndarray:
+    """The scenario's fading powers of every (point, cell) link: shape (n, n_cells), or (n, draws,
+    n_cells) with draws; what sample_labels and outage_monte_carlo multiply the mean powers by."""
+    return draw_fading(k_factor(scn, xy), rng, draws)
+
+
 def sinr(rx_power: np.ndarray, noise_w: float) -> np.ndarray:
     """SINR of every GBS given instantaneous received powers (..., J)."""
     total = rx_power.sum(axis=-1, keepdims=True)
@@ -98,7 +146,7 @@ def sample_labels(scn: Scenario, xy: np.ndarray, rng: np.random.Generator) -> np
     j runs over all cells (the best cell serves); the large-scale powers are the frozen world's.
     """
     s = mean_rx_power(scn, xy)
-    rx = s * rng.exponential(1.0, size=s.shape)
+    rx = s * draw_fading(k_factor(scn, xy), rng)
     return _connected(rx, scn.noise_w, scn.gamma_th).astype(np.int64)
 
 
@@ -115,12 +163,13 @@ def outage_monte_carlo(
     rng = rng if rng is not None else np.random.default_rng(0)
     t = scn.gamma_th if gamma_th is None else gamma_th
     s = mean_rx_power(scn, xy)
+    k = k_factor(scn, xy)
     n, j = s.shape
     out = np.empty(n)
     per_chunk = max(1, _CHUNK_ELEMENTS // (draws * j))
     for lo in range(0, n, per_chunk):
         blk = s[lo : lo + per_chunk]
-        rx = blk[:, None, :] * rng.exponential(1.0, size=(blk.shape[0], draws, j))
+        rx = blk[:, None, :] * draw_fading(k[lo : lo + per_chunk], rng, draws)
         out[lo : lo + per_chunk] = 1.0 - _connected(rx, scn.noise_w, t).mean(axis=1)
     stderr = np.sqrt(out * (1.0 - out) / draws)
     return out, stderr
@@ -135,6 +184,8 @@ def outage_closed_form(scn: Scenario, xy: np.ndarray, gamma_th: float | None = N
     t = scn.gamma_th if gamma_th is None else gamma_th
     if t < 1.0:
         raise ValueError(f"the closed form is exact only for gamma_th >= 1, got {t}")
+    if scn.fading != "rayleigh":
+        raise ValueError(f"the closed form holds for Rayleigh fading only, not '{scn.fading}'")
     s = mean_rx_power(scn, xy)
     ratio = s[:, None, :] / s[:, :, None]  # [n, j, k] = S_k / S_j
     factors = 1.0 / (1.0 + t * ratio)

@@ -1,4 +1,4 @@
-"""A statistical city (ITU-R P.1410 buildings), its height raster and LoS by ray tracing.
+"""A statistical city (ITU-R P.1410 buildings) and LoS by an exact ray test against it.
 
 ITU-R P.1410-5 Sec. 2.1.1 describes built-up areas by three parameters: alpha = ratio of land
 area covered by buildings to total land area, beta = mean number of buildings per km^2, gamma =
@@ -10,13 +10,15 @@ defaults are SNARM's (Zeng, Xu, Jin, Zhang, "Simultaneous navigation and radio m
 cellular-connected UAV with deep reinforcement learning", IEEE TWC 2021, and its public code):
 alpha = 0.3, beta = 300 /km^2, gamma = 50 m, heights clipped at 90 m (MAXHeight = 90 there) for a
 UAV at 100 m: with gamma = 50 m about 20% of the buildings would otherwise be taller than 90 m and
-a UAV position inside such a footprint would be impossible. Clipping at `max_height_m` (< UAV
-altitude) is applied to generated and user-supplied buildings alike, so every point of the area
-is flyable and has a defined outage.
+a UAV position inside such a footprint would be impossible. The generated city is clipped at
+`max_height_m` (< UAV altitude) by design; a user's buildings file taller than it is refused, or
+clipped with a warning when `clip_tall_buildings = true`, so every point of the area is flyable.
 
-A link is LoS when the straight segment from the GBS antenna (x, y, h_GBS) to the UAV (x, y, h)
-passes above every building it crosses (sampled at half the raster resolution), as SNARM's
-`checkLoS` does on its height map.
+Buildings are boxes: footprint [x0, x1] x [y0, y1], from the ground to height_m. A link is LoS
+when the straight segment from the GBS antenna (x, y, h_GBS) to the UAV (x, y, h) passes above
+every building it crosses, decided exactly per building (slab test, exact_los) on candidates from
+a uniform grid index; SNARM's `checkLoS` (and this module before) sampled a height raster along
+the ray instead, which misses corners (los_by_raster, kept as the benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,7 +143,7 @@ def height_raster(
 
 
 @njit
-def _los_kernel(raster, res, hmax, sx, sy, sh, px, py, uav_h):  # type: ignore[no-untyped-def]
+def _raster_kernel(raster, res, hmax, sx, sy, sh, px, py, uav_h):  # type: ignore[no-untyped-def]
     ny, nx = raster.shape
     n = px.shape[0]
     m = sx.shape[0]
@@ -169,7 +172,7 @@ def _los_kernel(raster, res, hmax, sx, sy, sh, px, py, uav_h):  # type: ignore[n
     return out
 
 
-def los_by_ray(
+def los_by_raster(
     raster: np.ndarray,
     resolution_m: float,
     site_xy: np.ndarray,
@@ -177,12 +180,17 @@ def los_by_ray(
     xy: np.ndarray,
     uav_h: float,
 ) -> np.ndarray:
-    """True where the GBS-to-UAV segment clears every building, shape (n points, J sites)."""
+    """The former, approximate LoS test (kept as the benchmark's baseline, bench/los_ray.py).
+
+    It reads a height raster (height_raster) at half-cell steps along the ray, so it misses
+    corners and thin parts of buildings: on city-18 it disagrees with the exact test on ~1.8 % of
+    links, mostly calling them LoS. Shape (n points, J sites).
+    """
     pts = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
     s = np.ascontiguousarray(site_xy, dtype=np.float64).reshape(-1, 2)
     hmax = float(raster.max()) if raster.size else 0.0
     return np.asarray(
-        _los_kernel(
+        _raster_kernel(
             raster,
             float(resolution_m),
             hmax,
@@ -194,6 +202,237 @@ def los_by_ray(
             float(uav_h),
         )
     )
+
+
+@dataclass(frozen=True)
+class BuildingIndex:
+    """A uniform grid over the buildings: cell (iy, ix) lists (CSR: start, items) every building
+    whose footprint, grown by `eps` m, overlaps it, and `cell_max` holds their tallest roof."""
+
+    boxes: np.ndarray  # (B, 5) x0, y0, x1, y1, height_m, only buildings that can block
+    x0: float
+    y0: float
+    cell_m: float
+    nx: int
+    ny: int
+    start: np.ndarray  # (nx * ny + 1,) int64
+    items: np.ndarray  # building ids, int64
+    cell_max: np.ndarray  # (ny * nx,) float64
+    eps: float
+
+    @property
+    def hmax(self) -> float:
+        return float(self.boxes[:, 4].max()) if self.boxes.shape[0] else 0.0
+
+
+@njit
+def _index_cells(boxes, x0, y0, cell, nx, ny, eps):  # type: ignore[no-untyped-def]
+    b = boxes.shape[0]
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    span = np.empty((b, 4), dtype=np.int64)
+    for k in range(b):
+        i0 = max(0, min(nx - 1, int(math.floor((boxes[k, 0] - eps - x0) / cell))))
+        i1 = max(0, min(nx - 1, int(math.floor((boxes[k, 2] + eps - x0) / cell))))
+        j0 = max(0, min(ny - 1, int(math.floor((boxes[k, 1] - eps - y0) / cell))))
+        j1 = max(0, min(ny - 1, int(math.floor((boxes[k, 3] + eps - y0) / cell))))
+        span[k, 0], span[k, 1], span[k, 2], span[k, 3] = i0, i1, j0, j1
+        for jy in range(j0, j1 + 1):
+            for ix in range(i0, i1 + 1):
+                count[jy * nx + ix + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    cell_max = np.zeros(nx * ny, dtype=np.float64)
+    for k in range(b):
+        for jy in range(span[k, 2], span[k, 3] + 1):
+            for ix in range(span[k, 0], span[k, 1] + 1):
+                c = jy * nx + ix
+                items[fill[c]] = k
+                fill[c] += 1
+                cell_max[c] = max(cell_max[c], boxes[k, 4])
+    return start, items, cell_max
+
+
+def building_index(buildings: np.ndarray, cell_m: float | None = None) -> BuildingIndex:
+    """Index the buildings (rows x0, y0, x1, y1, height_m) for exact_los.
+
+    The cell defaults to the mean spacing of the buildings (sqrt(area / count), 57.7 m on a
+    P.1410 city of 300 /km^2), clipped to 5-500 m: about one building per cell.
+    """
+    b = np.asarray(buildings, dtype=np.float64).reshape(-1, 5)
+    b = np.ascontiguousarray(b[(b[:, 0] < b[:, 2]) & (b[:, 1] < b[:, 3]) & (b[:, 4] > 0.0)])
+    if b.shape[0] == 0:
+        z = np.zeros(1, dtype=np.int64)
+        return BuildingIndex(b, 0.0, 0.0, 1.0, 1, 1, np.zeros(2, np.int64), z[:0], z * 0.0, 0.0)
+    bx0, by0 = float(b[:, 0].min()), float(b[:, 1].min())
+    w = max(float(b[:, 2].max()) - bx0, 1e-9)
+    h = max(float(b[:, 3].max()) - by0, 1e-9)
+    if cell_m is None:
+        cell_m = float(np.clip(math.sqrt(w * h / b.shape[0]), 5.0, 500.0))
+    nx = max(1, int(math.ceil(w / cell_m)))
+    ny = max(1, int(math.ceil(h / cell_m)))
+    # Buildings are registered in every cell within eps of their footprint, so a ray that rounding
+    # puts in the neighbouring cell still meets them (eps is far above double rounding at 10 km).
+    eps = 1e-6 * max(w, h, 1.0)
+    start, items, cell_max = _index_cells(b, bx0, by0, float(cell_m), nx, ny, eps)
+    return BuildingIndex(b, bx0, by0, float(cell_m), nx, ny, start, items, cell_max, eps)
+
+
+@njit
+def _box_blocks(boxes, k, sx, sy, sz, dx, dy, dz):  # type: ignore[no-untyped-def]
+    # Slab test of the segment p(t) = s + t d, 0 <= t <= 1, against building k: it is blocked
+    # when it passes through the open footprint below the roof. In the footprint t runs over one
+    # interval (lo, hi); the height is linear in t, so its lowest value there is at lo or hi.
+    lo = 0.0
+    hi = 1.0
+    if dx != 0.0:
+        ta = (boxes[k, 0] - sx) / dx
+        tb = (boxes[k, 2] - sx) / dx
+        lo = max(lo, min(ta, tb))
+        hi = min(hi, max(ta, tb))
+    elif not (boxes[k, 0] < sx < boxes[k, 2]):
+        return False
+    if dy != 0.0:
+        ta = (boxes[k, 1] - sy) / dy
+        tb = (boxes[k, 3] - sy) / dy
+        lo = max(lo, min(ta, tb))
+        hi = min(hi, max(ta, tb))
+    elif not (boxes[k, 1] < sy < boxes[k, 3]):
+        return False
+    if not lo < hi:
+        return False
+    return min(sz + lo * dz, sz + hi * dz) < boxes[k, 4]
+
+
+@njit
+def _exact_kernel(  # type: ignore[no-untyped-def]
+    boxes, gx0, gy0, cell, nx, ny, start, items, cell_max, eps, hmax, sx, sy, sh, px, py, uav_h
+):
+    n = px.shape[0]
+    m = sx.shape[0]
+    out = np.ones((n, m), dtype=np.bool_)
+    gx1 = gx0 + nx * cell
+    gy1 = gy0 + ny * cell
+    for i in range(n):
+        for j in range(m):
+            dx = px[i] - sx[j]
+            dy = py[i] - sy[j]
+            dz = uav_h - sh[j]
+            # Above the tallest roof nothing blocks: march only the part of the ray below it
+            # (a little beyond, so rounding never cuts a building off).
+            t0 = 0.0
+            t1 = 1.0 if dz <= 0.0 else min(1.0, (hmax - sh[j]) / dz + 1e-9)
+            # ... and inside the grid (grown by eps)
+            if dx != 0.0:
+                ta = (gx0 - eps - sx[j]) / dx
+                tb = (gx1 + eps - sx[j]) / dx
+                t0 = max(t0, min(ta, tb))
+                t1 = min(t1, max(ta, tb))
+            elif not (gx0 - eps <= sx[j] <= gx1 + eps):
+                continue
+            if dy != 0.0:
+                ta = (gy0 - eps - sy[j]) / dy
+                tb = (gy1 + eps - sy[j]) / dy
+                t0 = max(t0, min(ta, tb))
+                t1 = min(t1, max(ta, tb))
+            elif not (gy0 - eps <= sy[j] <= gy1 + eps):
+                continue
+            if t0 > t1:
+                continue
+            # Columns of cells along x, in the ray's direction; in each the ray spans a t interval
+            # [ca, cb] (adjacent columns share their boundary's t exactly) and a y range, whose
+            # cells (grown by eps) are checked: a superset of the cells the ray crosses.
+            ia = min(nx - 1, max(0, int(math.floor((sx[j] + t0 * dx - gx0) / cell))))
+            ib = min(nx - 1, max(0, int(math.floor((sx[j] + t1 * dx - gx0) / cell))))
+            step = 1 if ib >= ia else -1
+            blocked = False
+            ix = ia
+            while True:
+                ca = t0
+                cb = t1
+                if dx != 0.0:
+                    ta = (gx0 + ix * cell - sx[j]) / dx
+                    tb = (gx0 + (ix + 1) * cell - sx[j]) / dx
+                    ca = max(ca, min(ta, tb))
+                    cb = min(cb, max(ta, tb))
+                if ca <= cb:
+                    ya = sy[j] + ca * dy
+                    yb = sy[j] + cb * dy
+                    ja = int(math.floor((min(ya, yb) - eps - gy0) / cell))
+                    jb = int(math.floor((max(ya, yb) + eps - gy0) / cell))
+                    ja = min(ny - 1, max(0, ja))
+                    jb = min(ny - 1, max(0, jb))
+                    # the lowest point of the ray in this column: nothing lower than it blocks
+                    zlow = sh[j] + (ca if dz > 0.0 else cb) * dz
+                    for jj in range(jb - ja + 1):
+                        jy = ja + jj if dy >= 0.0 else jb - jj
+                        c = jy * nx + ix
+                        if cell_max[c] <= zlow:
+                            continue
+                        for q in range(start[c], start[c + 1]):
+                            if _box_blocks(boxes, items[q], sx[j], sy[j], sh[j], dx, dy, dz):
+                                blocked = True
+                                break
+                        if blocked:
+                            break
+                if blocked or ix == ib:
+                    break
+                ix += step
+            if blocked:
+                out[i, j] = False
+    return out
+
+
+def exact_los(
+    index: BuildingIndex,
+    site_xy: np.ndarray,
+    site_h: np.ndarray,
+    xy: np.ndarray,
+    uav_h: float,
+) -> np.ndarray:
+    """True where the GBS-to-UAV segment clears every building, shape (n points, J sites).
+
+    Exact against the boxes: a link is NLoS when the segment from (x, y, h_GBS) to (x, y, h_UAV)
+    passes through the open footprint of a building below its roof (slab test per building). A
+    ray that only touches a roof edge, a corner or runs along a wall is LoS. Candidates come from
+    the grid index, so a link costs the cells it crosses below the tallest roof, not the city.
+    """
+    pts = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+    s = np.ascontiguousarray(site_xy, dtype=np.float64).reshape(-1, 2)
+    if index.boxes.shape[0] == 0:
+        return np.ones((pts.shape[0], s.shape[0]), dtype=bool)
+    return np.asarray(
+        _exact_kernel(
+            index.boxes,
+            index.x0,
+            index.y0,
+            index.cell_m,
+            index.nx,
+            index.ny,
+            index.start,
+            index.items,
+            index.cell_max,
+            index.eps,
+            index.hmax,
+            s[:, 0].copy(),
+            s[:, 1].copy(),
+            np.ascontiguousarray(site_h, dtype=np.float64),
+            pts[:, 0].copy(),
+            pts[:, 1].copy(),
+            float(uav_h),
+        )
+    )
+
+
+def los_by_ray(
+    buildings: np.ndarray,
+    site_xy: np.ndarray,
+    site_h: np.ndarray,
+    xy: np.ndarray,
+    uav_h: float,
+) -> np.ndarray:
+    """exact_los on a building table (indexes it first; reuse a building_index for many calls)."""
+    return exact_los(building_index(buildings), site_xy, site_h, xy, uav_h)
 
 
 @dataclass(frozen=True)
@@ -211,6 +450,7 @@ class CitySpec:
     max_height_m: float = 90.0
     resolution_m: float = 5.0
     buildings_file: str = ""
+    clip_tall_buildings: bool = False
     buildings_path: str = field(default="", compare=False)
     buildings_sha256: str = ""
 
@@ -225,6 +465,32 @@ class CitySpec:
 _BY_SHA: dict[str, np.ndarray] = {}
 
 
+def _check_tall(raw: np.ndarray, spec: CitySpec) -> None:
+    """A user's buildings above max_height_m: refused, or (clip_tall_buildings) clipped aloud.
+
+    The UAV flies at one altitude above max_height_m, so a taller building cannot stand in its
+    world as it is; cutting it silently would change the user's city behind their back (the
+    generated P.1410 city clips by design: its Rayleigh heights have no upper bound).
+    """
+    tall = raw[:, 4] > spec.max_height_m
+    if not np.any(tall):
+        return
+    k = int(np.argmax(raw[:, 4]))
+    x0, y0, x1, y1, h = (float(v) for v in raw[k])
+    what = (
+        f"city.buildings_file: {int(tall.sum())} of {raw.shape[0]} buildings in "
+        f"{spec.buildings_file} are taller than city.max_height_m = {spec.max_height_m:g} m "
+        f"(the tallest {h:g} m at x {x0:g}-{x1:g}, y {y0:g}-{y1:g} m)"
+    )
+    if not spec.clip_tall_buildings:
+        raise ScenarioError(
+            f"{what}: the UAV flies above max_height_m, so it would fly through them; lower them "
+            "in the file, raise city.max_height_m (it must stay below uav.altitude_m), or set "
+            "city.clip_tall_buildings = true to cut them to max_height_m"
+        )
+    warnings.warn(f"{what}: cut to {spec.max_height_m:g} m (clip_tall_buildings)", stacklevel=3)
+
+
 def build_city(
     spec: CitySpec, width_m: float, length_m: float, site_xy: np.ndarray
 ) -> tuple[np.ndarray, str]:
@@ -233,6 +499,7 @@ def build_city(
         return _BY_SHA[spec.buildings_sha256], spec.buildings_sha256
     if spec.buildings_file:
         raw = read_buildings_csv(spec.buildings_path or spec.buildings_file, width_m, length_m)
+        _check_tall(raw, spec)
     else:
         raw = generate_buildings(
             width_m, length_m, spec.alpha, spec.beta_per_km2, spec.gamma_m, spec.seed, site_xy

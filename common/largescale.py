@@ -4,11 +4,13 @@ For `model = "uma-av"` the LoS state of the link to site j at q is frozen and sp
 consistent (TR 38.901 Sec. 7.6.3.3, procedure A): LoS iff Phi(Z_j(q)) < P_LOS(d2D, h_UT), with
 Z_j a unit Gaussian map of decorrelation distance 50 m (uavfl.common.shadowing) and P_LOS of
 TR 36.777 Table B-1; so P(LoS) = P_LOS over the map while a given place always has the same state.
-For `model = "city"` it is decided by the ray against the buildings (uavfl.common.city).
+For `model = "city"` it is decided by the exact ray test against the buildings (uavfl.common.city).
 Path loss is TR 36.777 Table B-2 in that state, plus frozen shadowing sigma_SF(state) X_j(q),
 with separate unit maps X for LoS and NLoS (decorrelation 37 m and 50 m). Sectors of one site
 share its maps (TR 38.901: large-scale parameters are per site); sites are independent.
-Heavy objects (maps, building raster) are built once per process, keyed by Scenario.sha256.
+With `fading = "rician"` a LoS link's K factor is a frozen log-normal map too (k_factor_db).
+Heavy objects (maps, building index) are built once per process, keyed by Scenario.sha256;
+world_code_version names the code that turns a scenario into its world (it keys the truth cache).
 """
 
 from __future__ import annotations
@@ -27,14 +29,25 @@ _STATE, _SF_LOS, _SF_NLOS = 0, 1, 2
 
 @dataclass(frozen=True)
 class World:
-    """What is frozen in a scenario's world, built lazily: the shadowing maps, the city raster."""
+    """What is frozen in a scenario's world, built lazily: the shadowing and LoS-state maps, the
+    Rician K-factor maps (fading = "rician" with shadowing on) and the city's building index."""
 
     waves: shadowing.WaveSet | None
-    raster: np.ndarray | None
-    resolution_m: float
+    k_waves: shadowing.WaveSet | None
+    index: city.BuildingIndex | None
 
+
+# The version of the code that turns a scenario into its world, per channel model: bump a model's
+# when the same scenario (same sha256) gives it a different world. city 2 = the exact LoS ray
+# test (its states changed on ~1.8 % of links against the 5 m raster of version 1).
+WORLD_CODE_VERSION = {"paper": 1, "uma-av": 1, "city": 2}
 
 _WORLDS: dict[str, World] = {}
+
+
+def world_code_version(scn: Scenario) -> int:
+    """Version of the world-building code for scn's model (caches of derived results key on it)."""
+    return WORLD_CODE_VERSION[scn.model]
 
 
 def world(scn: Scenario) -> World:
@@ -52,12 +65,14 @@ def world(scn: Scenario) -> World:
         sh = scn.shadowing
         per_site = [sh.los_state_decorrelation_m, 1.0, 1.0]
         waves = shadowing.make_waves(sh.seed, np.tile(per_site, len(scn.gbs)))
-    raster = None
-    res = 0.0
+    k_waves = None
+    if scn.model != "paper" and scn.fading == "rician" and scn.shadowing.enabled:
+        d = np.full(len(scn.gbs), uma_av.K_DECORRELATION_M)
+        k_waves = shadowing.make_waves(scn.shadowing.seed, d, stream=shadowing.K_FACTOR_STREAM)
+    index = None
     if scn.city is not None:
-        res = scn.city.resolution_m
-        raster = city.height_raster(city_buildings(scn), scn.width_m, scn.length_m, res)
-    out = World(waves, raster, res)
+        index = city.building_index(city_buildings(scn))
+    out = World(waves, k_waves, index)
     _WORLDS[key] = out
     return out
 
@@ -74,10 +89,8 @@ def los_state(scn: Scenario, pts: np.ndarray) -> np.ndarray:
     n, j = pts.shape[0], len(scn.gbs)
     w = world(scn)
     if scn.model == "city":
-        assert w.raster is not None
-        return city.los_by_ray(
-            w.raster, w.resolution_m, scn.gbs_xy, scn.gbs_height, pts, scn.altitude_m
-        )
+        assert w.index is not None
+        return city.exact_los(w.index, scn.gbs_xy, scn.gbs_height, pts, scn.altitude_m)
     if scn.model == "uma-av":
         assert w.waves is not None
         d2, _ = distances(scn, pts)
@@ -85,6 +98,21 @@ def los_state(scn: Scenario, pts: np.ndarray) -> np.ndarray:
         u = ndtr(shadowing.evaluate(w.waves, pts, idx))
         return np.asarray(u < uma_av.los_probability(d2, scn.altitude_m))
     raise ValueError(f"los_state is for the 3GPP worlds, not model '{scn.model}'")
+
+
+def k_factor_db(scn: Scenario, pts: np.ndarray) -> np.ndarray:
+    """Rician K factor (dB) a LoS link to every site would have at every point, shape (n, J).
+
+    mu_K + sigma_K Z_j(q): Z_j a frozen unit map per site of decorrelation 12 m (TR 38.901
+    Table 7.5-6, UMa LOS; SF and K uncorrelated there, so the maps are independent of the
+    shadowing's); with shadowing off (no frozen large-scale maps) it is mu_K everywhere.
+    """
+    n, j = pts.shape[0], len(scn.gbs)
+    w = world(scn)
+    if w.k_waves is None:
+        return np.full((n, j), scn.rician_k_db)
+    z = shadowing.evaluate(w.k_waves, pts, np.broadcast_to(np.arange(j), (n, j)))
+    return scn.rician_k_db + scn.rician_k_sigma_db * z
 
 
 def pathloss_db(scn: Scenario, pts: np.ndarray) -> np.ndarray:

@@ -42,6 +42,11 @@ DEFAULT_SCENARIO_NAME = "paper-18"
 # Embedded scenarios by name (package data in uavfl/common/scenarios/).
 EMBEDDED = {"paper-18": "paper18.toml", "uma-av-18": "uma_av18.toml", "city-18": "city18.toml"}
 CHANNEL_MODELS = ("paper", "uma-av", "city")
+FADING_MODELS = ("rayleigh", "rician")
+# Rician K factor of a LoS link: TR 38.901 V16.1.0 Table 7.5-6 Part-1, UMa LOS, K-factor
+# mu_K = 9 dB, sigma_K = 3.5 dB (log-normal in dB; its decorrelation distance is in uma_av).
+RICIAN_K_DB = 9.0
+RICIAN_K_SIGMA_DB = 3.5
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,9 @@ class Scenario:
     los_a: float = 5.0
     los_b: float = 0.5
     model: str = "paper"
+    fading: str = "rayleigh"
+    rician_k_db: float = RICIAN_K_DB
+    rician_k_sigma_db: float = RICIAN_K_SIGMA_DB
     antenna: Antenna = Antenna()
     shadowing: Shadowing = Shadowing()
     city: CitySpec | None = None
@@ -139,8 +147,9 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """Canonical, source-free dictionary (the sha256 is taken over it).
 
-        The world options (model, antenna, shadowing, city) enter only when they differ from the
-        paper's defaults, so the paper scenarios keep their hash (and their cached truth/models).
+        The world options (model, antenna, shadowing, city, fading) enter only when they differ
+        from the paper's defaults, so the paper scenarios keep their hash (and their cached
+        truth/models); every input the world is built from is in it (tests/common/test_hash.py).
         """
         d = asdict(self)
         d.pop("source")
@@ -149,8 +158,22 @@ class Scenario:
             d.pop("model")
         if self.antenna == Antenna():
             d.pop("antenna")
-        if self.model == "paper" or not self.shadowing.enabled:
+        if self.model == "paper":
             d.pop("shadowing")
+        elif not self.shadowing.enabled:
+            # Without shadowing the uma-av world still draws its frozen LoS-state maps, from the
+            # seed and their decorrelation distance; the city's state comes from its buildings.
+            d.pop("shadowing")
+            if self.model == "uma-av":
+                sh = self.shadowing
+                d["shadowing"] = {
+                    "enabled": False,
+                    "seed": sh.seed,
+                    "los_state_decorrelation_m": sh.los_state_decorrelation_m,
+                }
+        if self.fading == "rayleigh":  # the K factor is unused then
+            for key in ("fading", "rician_k_db", "rician_k_sigma_db"):
+                d.pop(key)
         d.pop("city")
         if self.city is not None:
             d["city"] = self.city.world_key()
@@ -187,6 +210,9 @@ _TABLES: dict[str, dict[str, str]] = {
         "los_model": "los_model",
         "los_a": "los_a",
         "los_b": "los_b",
+        "fading": "fading",
+        "rician_k_db": "rician_k_db",
+        "rician_k_sigma_db": "rician_k_sigma_db",
     },
 }
 
@@ -232,13 +258,30 @@ def scenario_from_dict(
                     raise ScenarioError(f"{where}: must be one of {', '.join(CHANNEL_MODELS)}")
                 kwargs[attr] = section[key]
                 continue
+            if attr == "fading":
+                if section[key] not in FADING_MODELS:
+                    raise ScenarioError(f"{where}: must be one of {', '.join(FADING_MODELS)}")
+                kwargs[attr] = section[key]
+                continue
             val = number(section[key], where)
             if attr in POSITIVE_KEYS and val <= 0:
                 raise ScenarioError(f"{where}: must be > 0, got {val}")
+            if attr == "rician_k_sigma_db" and val < 0:
+                raise ScenarioError(f"{where}: must be >= 0, got {val}")
             kwargs[attr] = val
     kwargs["antenna"] = antenna_from(data, source)
     kwargs["shadowing"] = Shadowing(**subtable(data, "shadowing", source))
     model = kwargs.get("model", "paper")
+    if (
+        kwargs.get("fading") == "rician"
+        and model == "paper"
+        and kwargs.get("los_model", "los") != "los"
+    ):
+        raise ScenarioError(
+            f"{source}: channel.fading = 'rician' with the paper's los_model = 'elevation': that "
+            "model averages LoS and NLoS into the path loss, so no link has a LoS state to make "
+            "Rician; use los_model = 'los' (every link LoS) or model = 'uma-av' or 'city'"
+        )
     if "city" in data and model != "city":
         raise ScenarioError(f"{source}: [city] needs channel.model = 'city'")
     if model == "city":

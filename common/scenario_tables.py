@@ -48,6 +48,7 @@ SUBTABLES: dict[str, dict[str, str]] = {
         "max_height_m": "pos",
         "resolution_m": "pos",
         "buildings_file": "str",
+        "clip_tall_buildings": "bool",
     },
 }
 

@@ -25,6 +25,9 @@ import numpy as np
 from uavfl.common.jit import CACHE
 
 N_WAVES = 256
+# Independent streams of maps from one seed: 0 = shadowing and LoS state (the original), then
+# the Rician K factor (a new stream, so adding it left the other maps as they were).
+K_FACTOR_STREAM = 1
 _TWO_PI = 2.0 * np.pi
 # Taylor coefficients of cos(r) = sum_k c_k r^(2k), k = 0..10: error < 1e-10 for |r| <= pi.
 _COS_COEF = tuple((-1.0) ** k / float(np.prod(np.arange(1, 2 * k + 1))) for k in range(11))
@@ -39,8 +42,10 @@ class WaveSet:
     phase: np.ndarray
 
 
-def make_waves(seed: int, decorrelation_m: np.ndarray, n_waves: int = N_WAVES) -> WaveSet:
-    """One map per entry of decorrelation_m (F,), deterministic in (seed, map index)."""
+def make_waves(
+    seed: int, decorrelation_m: np.ndarray, n_waves: int = N_WAVES, stream: int = 0
+) -> WaveSet:
+    """One map per entry of decorrelation_m (F,), deterministic in (seed, map index, stream)."""
     d = np.asarray(decorrelation_m, dtype=np.float64).reshape(-1)
     if np.any(d <= 0):
         raise ValueError("decorrelation distances must be > 0")
@@ -49,7 +54,8 @@ def make_waves(seed: int, decorrelation_m: np.ndarray, n_waves: int = N_WAVES) -
     ky = np.empty((f, n_waves))
     ph = np.empty((f, n_waves))
     for i in range(f):
-        rng = np.random.default_rng([int(seed), i])
+        key = [int(seed), i] if stream == 0 else [int(seed), i, int(stream)]
+        rng = np.random.default_rng(key)
         u = rng.random(n_waves)
         k = np.sqrt(1.0 / (1.0 - u) ** 2 - 1.0) / d[i]
         ang = rng.uniform(0.0, 2.0 * np.pi, n_waves)

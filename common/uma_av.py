@@ -92,3 +92,8 @@ def shadow_sigma_db(h_ut: float | np.ndarray, los: np.ndarray | bool) -> np.ndar
 SF_DECORRELATION_LOS_M = 37.0
 SF_DECORRELATION_NLOS_M = 50.0
 LOS_STATE_DECORRELATION_M = 50.0
+
+# Rician K factor of a LoS link, TR 38.901 V16.1.0 Table 7.5-6 Part-1, UMa LOS: mu_K = 9 dB,
+# sigma_K = 3.5 dB (the scenario's defaults, uavfl.common.scenario), correlation distance in the
+# horizontal plane 12 m, and cross-correlation 0 with SF (so the K maps are drawn independently).
+K_DECORRELATION_M = 12.0

@@ -42,19 +42,17 @@ def test_city_scenario_clips_below_the_uav_and_keeps_sites_clear() -> None:
 
 
 def test_los_by_ray_is_blocked_by_a_building_in_between() -> None:
-    res = 5.0
     one = np.array([[480.0, 0.0, 520.0, 1000.0, 80.0]])  # a wall at x = 480..520 m, 80 m tall
-    raster = city.height_raster(one, 1000.0, 1000.0, res)
     site_xy, site_h = np.array([[100.0, 500.0]]), np.array([25.0])
     # UAV at 100 m beyond the wall: the ray is at ~50-55 m over the wall -> blocked
     # UAV before the wall -> LoS; UAV beyond a wall that is low (20 m) -> LoS
-    got = city.los_by_ray(raster, res, site_xy, site_h, np.array([[900.0, 500.0], [400, 500]]), 100)
+    got = city.los_by_ray(one, site_xy, site_h, np.array([[900.0, 500.0], [400, 500]]), 100)
     assert got[:, 0].tolist() == [False, True]
-    low = city.height_raster(np.array([[480.0, 0.0, 520.0, 1000.0, 20.0]]), 1000, 1000, res)
-    assert city.los_by_ray(low, res, site_xy, site_h, np.array([[900.0, 500.0]]), 100)[0, 0]
+    low = np.array([[480.0, 0.0, 520.0, 1000.0, 20.0]])
+    assert city.los_by_ray(low, site_xy, site_h, np.array([[900.0, 500.0]]), 100)[0, 0]
     # the ray passes 1 km away from a single tower: not blocked
-    tower = city.height_raster(np.array([[480.0, 0.0, 520.0, 40.0, 89.0]]), 1000, 1000, res)
-    assert city.los_by_ray(tower, res, site_xy, site_h, np.array([[900.0, 500.0]]), 100)[0, 0]
+    tower = np.array([[480.0, 0.0, 520.0, 40.0, 89.0]])
+    assert city.los_by_ray(tower, site_xy, site_h, np.array([[900.0, 500.0]]), 100)[0, 0]
 
 
 def test_saved_city_loads_as_the_same_world(tmp_path: Path) -> None:
@@ -96,9 +94,32 @@ height_m = 25.0
     other = load_scenario(tmp_path / "s.toml")
     assert other.sha256 != scn.sha256
     assert largescale.los_state(other, pts)[:, 0].tolist() == [True, True]
-    # a building taller than the UAV's clearance is clipped to max_height_m (90 m)
-    city.write_buildings_csv(tmp_path / "b.csv", np.array([[480.0, 0.0, 520.0, 100.0, 150.0]]))
-    assert city_buildings(load_scenario(tmp_path / "s.toml"))[0, 4] == 90.0
+
+
+def test_user_buildings_taller_than_max_height_are_refused_or_clipped_aloud(
+    tmp_path: Path,
+) -> None:
+    head = (
+        'name = "mini"\n[area]\nwidth_m = 1000.0\nlength_m = 1000.0\n[channel]\n'
+        'model = "city"\n[city]\nbuildings_file = "b.csv"\n'
+    )
+    gbs = "[[gbs]]\nx_m = 100.0\ny_m = 500.0\nheight_m = 25.0\n"
+    rows = np.array(
+        [[480.0, 0.0, 520.0, 100.0, 150.0], [600.0, 0.0, 620.0, 50.0, 95.0], [700, 0, 720, 9, 30]]
+    )
+    city.write_buildings_csv(tmp_path / "b.csv", rows)
+    (tmp_path / "s.toml").write_text(head + gbs)
+    with pytest.raises(ScenarioError, match=re.escape("2 of 3 buildings")) as err:
+        load_scenario(tmp_path / "s.toml")
+    assert "the tallest 150 m at x 480-520" in str(err.value)
+    assert "clip_tall_buildings" in str(err.value) and "\n" not in str(err.value)
+    (tmp_path / "s.toml").write_text(head + "clip_tall_buildings = true\n" + gbs)
+    with pytest.warns(UserWarning, match=re.escape("2 of 3 buildings")):
+        scn = load_scenario(tmp_path / "s.toml")
+    assert city_buildings(scn)[:, 4].tolist() == [90.0, 90.0, 30.0]
+    # saved and reloaded: the clipped buildings are the file now, no refusal, the same world
+    again = load_scenario(save_scenario(scn, tmp_path / "saved.toml"))
+    assert again.sha256 == scn.sha256
 
 
 @pytest.mark.parametrize(
