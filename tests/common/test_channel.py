@@ -93,3 +93,27 @@ def test_default_layout_connected_fractions_match_the_paper_notes() -> None:
     assert (g.outage <= 0.3).mean() == pytest.approx(0.26, abs=0.03)
     assert (g.outage <= 0.5).mean() == pytest.approx(0.53, abs=0.03)
     assert 0.0 <= g.outage.min() < 0.02 and 0.8 < g.outage.max() < 0.95
+
+
+# sha256 (first 16 hex digits) of sample_labels / outage_monte_carlo on main 226c65c, before the
+# fading became a scenario key: with Rayleigh the same random numbers must still be drawn.
+RAYLEIGH_PINS = {
+    "paper-18": ("bca2e7a680e31466", "de78a415a2c67b08"),
+    "uma-av-18": ("c310b170bfc6a979", "a34e1727212283e5"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(RAYLEIGH_PINS))
+def test_rayleigh_draws_are_bit_for_bit_the_former_ones(name: str) -> None:
+    import hashlib
+
+    scn = load_scenario(name)
+    assert scn.fading == "rayleigh"
+    pts = np.random.default_rng(5).uniform(0, 10_000, size=(400, 2))
+    labels = sample_labels(scn, pts, np.random.default_rng(77))
+    mc, _ = outage_monte_carlo(scn, pts[:50], draws=300, rng=np.random.default_rng(3))
+    got = (
+        hashlib.sha256(labels.astype("<i8").tobytes()).hexdigest()[:16],
+        hashlib.sha256(mc.astype("<f8").tobytes()).hexdigest()[:16],
+    )
+    assert got == RAYLEIGH_PINS[name]
