@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("uavfl.planner.cli_plan", "ask a running planning service for a path"),
     "demo": ("uavfl.study.cli_demo", "the main job end to end: train, serve, plan, draw"),
     "reproduce": ("uavfl.study.cli_reproduce", "reproduce the paper's figures and comparisons"),
+    "scenarios": ("uavfl.cli_scenarios", "list the embedded worlds (or print one as TOML)"),
 }
 
 
