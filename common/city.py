@@ -441,6 +441,10 @@ class CitySpec:
 
     Only what changes the world enters `Scenario.sha256`: the content hash of the clipped
     buildings, max_height_m and resolution_m (the generator's parameters are kept for provenance).
+    resolution_m was the LoS raster's cell; the ray test is exact now and does not read it, but it
+    stays in the hash so that existing scenarios keep theirs (the world-code version in
+    uavfl.common.largescale tells the two ray tests apart). clip_tall_buildings: cut a buildings
+    file's roofs above max_height_m instead of refusing the file (its effect is in the hash).
     """
 
     alpha: float = 0.3

@@ -4,6 +4,8 @@
 excess loss, Khamidehi & Sousa 2020), "uma-av" (3GPP TR 36.777 aerial UMa with frozen LoS state and
 shadowing) or "city" (TR 36.777 path loss, LoS by ray against ITU-R P.1410 buildings). `[antenna]`
 makes each site 3 sectors (cells); `[shadowing]` and `[city]` hold the seeds of the frozen world.
+`[channel] fading` is "rayleigh" (the default, every embedded world) or "rician" on LoS links, with
+K ~ rician_k_db + rician_k_sigma_db N(0, 1) dB (TR 38.901 Table 7.5-6 UMa LoS: 9 and 3.5 dB).
 """
 
 from __future__ import annotations
