@@ -114,10 +114,11 @@ def draw_fading(k: np.ndarray, rng: np.random.Generator, draws: int | None = Non
     if not np.any(k):
         return rng.exponential(1.0, size=shape)
     kk = k if draws is None else k[:, None, :]
-    los = np.sqrt(kk / (kk + 1.0))
-    scatter = np.sqrt(0.5 / (kk + 1.0))
     z = rng.standard_normal(size=(2, *shape))
-    return (los + scatter * z[0]) ** 2 + (scatter * z[1]) ** 2
+    z *= np.sqrt(0.5 / (kk + 1.0))  # the scattered part, in place: the arrays are the big ones
+    z[0] += np.sqrt(kk / (kk + 1.0))  # the LoS ray
+    np.square(z, out=z)
+    return z[0] + z[1]
 
 
 def fading_power(
@@ -166,7 +167,8 @@ def outage_monte_carlo(
     k = k_factor(scn, xy)
     n, j = s.shape
     out = np.empty(n)
-    per_chunk = max(1, _CHUNK_ELEMENTS // (draws * j))
+    # Rician draws take two normals per element and their temporaries: smaller chunks
+    per_chunk = max(1, _CHUNK_ELEMENTS // (draws * j * (1 if scn.fading == "rayleigh" else 3)))
     for lo in range(0, n, per_chunk):
         blk = s[lo : lo + per_chunk]
         rx = blk[:, None, :] * draw_fading(k[lo : lo + per_chunk], rng, draws)

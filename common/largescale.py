@@ -50,6 +50,14 @@ def world_code_version(scn: Scenario) -> int:
     return WORLD_CODE_VERSION[scn.model]
 
 
+def world_key(scn: Scenario) -> str:
+    """What a cache of anything derived from scn's world is keyed by: its sha256, and from
+    world-code version 2 on that version too ("<sha256>-w2"), so a result made by older code is
+    never served for the newer world."""
+    v = world_code_version(scn)
+    return scn.sha256 if v == 1 else f"{scn.sha256}-w{v}"
+
+
 def world(scn: Scenario) -> World:
     """The frozen world of scn, built on first use and cached per process by its sha256."""
     key = scn.sha256

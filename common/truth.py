@@ -3,7 +3,7 @@
 On every world (paper, 3GPP UMa-AV, city) the large-scale effects (LoS state, shadowing, antenna
 gains) are frozen functions of the scenario and only the fast fading is averaged over, so the
 cache key, the scenario's sha256 and the version of the code that builds its world
-(largescale.world_code_version: a cache made before the exact city ray test is not served after
+(largescale.world_key: a cache made before the exact city ray test is not served after
 it), pins the whole world.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 
 from uavfl.common.channel import outage_monte_carlo
 from uavfl.common.files import atomic_write_bytes
-from uavfl.common.largescale import world_code_version
+from uavfl.common.largescale import world_key
 from uavfl.common.scenario import Scenario
 
 
@@ -62,9 +62,8 @@ def compute_truth_grid(
 
 def truth_path(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> Path:
     """The cache file of a truth grid: scenario hash, world-code version (from 2 on), grid."""
-    v = world_code_version(scn)
-    world = "" if v == 1 else f"-w{v}"  # version 1 files keep their names: they are still right
-    return cache_dir() / f"truth-{scn.sha256[:16]}{world}-n{n}-d{draws}-s{seed}.npz"
+    key = world_key(scn)  # version 1 files keep their names: they are still right
+    return cache_dir() / f"truth-{key[:16]}{key[64:]}-n{n}-d{draws}-s{seed}.npz"
 
 
 def truth_grid(scn: Scenario, n: int = 100, draws: int = 2000, seed: int = 12345) -> TruthGrid:
