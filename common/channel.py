@@ -95,7 +95,9 @@ def k_factor(scn: Scenario, xy: np.ndarray) -> np.ndarray:
     pts = _as_points(xy)
     if scn.fading == "rayleigh":
         return np.zeros((pts.shape[0], scn.n_cells))
-    if scn.model == "paper":  # los_model = "los" (the scenario refuses "elevation" with Rician)
+    if scn.model == "paper":
+        if scn.los_model != "los":  # load_scenario refuses it too, with the reason
+            raise ValueError("Rician fading needs a LoS state: the paper's los_model 'los'")
         return np.full((pts.shape[0], scn.n_cells), 10.0 ** (scn.rician_k_db / 10.0))
     los = largescale.los_state(scn, pts)
     k = np.where(los, 10.0 ** (largescale.k_factor_db(scn, pts) / 10.0), 0.0)

@@ -39,7 +39,8 @@ class World:
 
 # The version of the code that turns a scenario into its world, per channel model: bump a model's
 # when the same scenario (same sha256) gives it a different world. city 2 = the exact LoS ray
-# test (its states changed on ~1.8 % of links against the 5 m raster of version 1).
+# test (its states changed on 1.6-4 % of the links within 200 m of a site, bench/los_ray.py,
+# against the 5 m raster of version 1).
 WORLD_CODE_VERSION = {"paper": 1, "uma-av": 1, "city": 2}
 
 _WORLDS: dict[str, World] = {}

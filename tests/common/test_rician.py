@@ -143,6 +143,9 @@ def test_bad_fading_keys_name_the_problem(tmp_path: Path, channel: str, message:
     (tmp_path / "s.toml").write_text(GOOD.format(channel))
     with pytest.raises(ScenarioError, match=re.escape(message)):
         load_scenario(tmp_path / "s.toml")
+    if "elevation" in channel:  # built directly, not loaded: refused where K is asked for
+        with pytest.raises(ValueError, match="LoS state"):
+            k_factor(one_cell(los_model="elevation"), np.zeros((1, 2)))
 
 
 def test_a_rician_scenario_file_loads_and_saves_as_the_same_world(tmp_path: Path) -> None:
