@@ -4,17 +4,62 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from uavfl.common.runconfig import RoundConfig, RunSettings
 
+# A valid value other than the default for every run-config key (the choices' other members).
+OTHER_VALUES: dict[str, Any] = {
+    "num-uavs": 7,
+    "num-server-rounds": 9,
+    "min-uavs": 2,
+    "fraction-train": 0.5,
+    "local-steps": 4,
+    "batch-size": 64,
+    "learning-rate": 0.02,
+    "lr-schedule": "constant",
+    "lr-final": 0.001,
+    "optimizer": "sgd",
+    "momentum": 0.5,
+    "strategy": "fedyogi",
+    "server-lr": 0.2,
+    "encoding": "none",
+    "fourier-features": 16,
+    "fourier-scale": 3.0,
+    "measurements-per-round": 123,
+    "seed": 11,
+    "scenario": "uma-av-18",
+    "out-dir": "runs/other",
+    "save-every": 3,
+    "eval-grid": 12,
+    "eval-draws": 50,
+    "round-timeout": 30.0,
+    "node-wait-timeout": 45.0,
+    "holdout-every": 0,
+    "calibrate-every": 4,
+    "calibration-cell": 25.0,
+    "calibration-bandwidth": 400.0,
+    "ray-address": "auto",
+}
 
-def test_pyproject_app_config_matches_the_defaults() -> None:
-    data = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
-    cfg = data["tool"]["flwr"]["app"]["config"]
-    assert RunSettings.from_mapping(cfg) == RunSettings()
-    assert set(cfg) == set(RunSettings().to_run_config())
+
+def test_every_key_reaches_its_own_field_and_back() -> None:
+    """from_mapping puts each key into its own field (and nowhere else), to_run_config reads
+    it back under the same key: one key at a time, so a swapped or dropped key fails."""
+    defaults = RunSettings().to_run_config()
+    assert set(OTHER_VALUES) == set(defaults)  # a new key needs a value here
+    for key, value in OTHER_VALUES.items():
+        assert value != defaults[key], key
+        got = RunSettings.from_mapping({key: value}).to_run_config()
+        assert got == {**defaults, key: value}, key
+    # all at once too (min-uavs <= num-uavs etc. hold for these values together)
+    assert RunSettings.from_mapping(OTHER_VALUES).to_run_config() == OTHER_VALUES
+    # TOML writes 30 for a float key as an integer: it is taken as 30.0, a float
+    assert RunSettings.from_mapping({"round-timeout": 30}).round_timeout == 30.0
+    with pytest.raises(ValueError, match="num-uavs"):
+        RunSettings.from_mapping({"num-uavs": "many"})
 
 
 def test_validation_messages() -> None:
