@@ -282,5 +282,7 @@ def test_workers_over_tls_with_key_all_swap_models(trained: TrainedModels, tmp_p
             shutil.copyfile(trained.round2, folder / ".tmp")
             (folder / ".tmp").replace(folder / "global_model.safetensors")
             after = rounds(2, 90)
-            assert set(after) >= set(before) or len(after) >= 2
+            # the same two processes serve round 2: each swapped the model itself, none was
+            # restarted or replaced
+            assert len(before) == 2 and set(after) == set(before), (before, after)
     assert "2 workers" in srv.log.read_text()
