@@ -59,13 +59,21 @@ def test_bound_covers_the_true_outage_at_the_stated_rate(confidence: float) -> N
     pts = np.array([[300.0, 1000.0], [300.0, 400.0], [200.0, 1500.0]])  # biased side
     pred = 0.2 + 0.1 * np.sin(pts[:, 1] / 400.0)
     truth = pred + np.where(pts[:, 0] < 1000.0, 0.06, 0.0)
-    hits, reps = 0, 300
+    hits, reps, excess = 0, 300, []
     for rep in range(reps):
         cal = _calibration(20_000, 100 + rep)
-        hits += int(np.sum(truth <= cal.bound(pts, pred, confidence) + 1e-12))
+        bound = cal.bound(pts, pred, confidence)
+        hits += int(np.sum(truth <= bound + 1e-12))
+        excess.append(bound - truth)
     rate = hits / (reps * len(pts))
     sd = np.sqrt(confidence * (1 - confidence) / (reps * len(pts)))
     assert abs(rate - confidence) < 3.5 * sd  # calibrated: neither too wide nor too narrow
+    # ... and informative: at c = 0.99 a bound of 1 everywhere would pass the rate check above
+    # (|1 - 0.99| < 3.5 sd), so the bound must stay well below 1, a few standard errors above
+    # the truth (se ~ 0.01 here; measured: mean excess 0.010-0.019, max 0.031-0.040)
+    gap = np.array(excess)
+    assert float(np.max(truth + gap)) < 0.5 and float(np.max(gap)) < 0.1
+    assert float(np.mean(gap)) < 0.04
 
 
 def test_sums_are_additive_across_uavs() -> None:
