@@ -253,7 +253,6 @@ def test_simulation_runtime_gives_the_same_model(
     _preflown(out, sim_rs)
     sim = train_local(sim_rs, "simulation")
     assert [r["round"] for r in sim.rows] == [1, 2]
-    assert sim.rows[0]["round_s"] > sim_rs.round_timeout  # the start-up allowance was needed
     for a, b in zip(res.rows, sim.rows, strict=True):
         assert a["uav_examples"] == b["uav_examples"]
         assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)

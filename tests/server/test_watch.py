@@ -11,7 +11,8 @@ from typing import Any
 import pytest
 
 from uavfl.common.errors import FederationError
-from uavfl.server.output import METRICS
+from uavfl.server import watch
+from uavfl.server.output import METRICS, read_metrics
 from uavfl.server.watch import cause, follow_run
 
 
@@ -22,8 +23,10 @@ class _Home:
         self.calls: list[float] = []
         self.status_now = status
 
+    clock: Any = time  # a test's virtual clock replaces it
+
     def status(self, run_id: int) -> str:
-        self.calls.append(time.monotonic())
+        self.calls.append(self.clock.monotonic())
         return self.status_now
 
     def log(self, run_id: int) -> str:
@@ -63,16 +66,42 @@ def test_a_run_whose_rows_keep_coming_is_not_asked_its_status(tmp_path: Path) ->
     assert len(home.calls) == 1
 
 
-def test_a_run_whose_rows_stop_is_asked_and_its_failure_is_reported(tmp_path: Path) -> None:
+class _Clock:
+    """Virtual time for server/watch.py: `sleep` advances it, and writes the metrics rows that
+    are due by then (one every `every_s`, `n` of them), then ends the run as `then_status`."""
+
+    def __init__(self, out: Path, home: _Home, n: int, every_s: float, then_status: str) -> None:
+        self.now, self.out, self.home = 0.0, out, home
+        self.due = [every_s * r for r in range(1, n + 1)]
+        self.then_status, self.last_row_at = then_status, 0.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+        while self.due and self.due[0] <= self.now:
+            self.last_row_at = self.due.pop(0)
+            with open(self.out / METRICS, "a") as fh:
+                fh.write(json.dumps({"round": len(read_metrics(self.out)) + 1}) + "\n")
+            if not self.due:
+                self.home.status_now = self.then_status
+
+
+def test_a_run_whose_rows_stop_is_asked_and_its_failure_is_reported(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     home = _Home()
-    _write_rows(tmp_path, 3, 0.2, then=lambda: setattr(home, "status_now", "finished:failed"))
-    t0 = time.monotonic()
+    clock = _Clock(tmp_path, home, 3, 0.2, "finished:failed")
+    monkeypatch.setattr(watch, "time", clock)
+    home.clock = clock  # status calls are stamped in virtual time
     with pytest.raises(FederationError, match=r"ended as 'finished:failed' after 3 round") as err:
-        follow_run(home, 1, 10, tmp_path, t0 + 60, idle_poll_s=0.5)  # type: ignore[arg-type]
+        follow_run(home, 1, 10, tmp_path, 60.0, idle_poll_s=0.5)  # type: ignore[arg-type]
     assert "RoundFailed" in str(err.value)
-    # found within idle_poll_s (or twice the last gap between rows) of the last row, not at the
-    # deadline: bounded generously for a loaded machine
-    assert time.monotonic() - t0 < 15
+    # found within idle_poll_s (0.5 s: twice the last gap between rows is less) plus one
+    # 0.25 s pass of the last row, in virtual time: not at the deadline (60 s)
+    assert clock.last_row_at == pytest.approx(0.6)
+    assert clock.now - clock.last_row_at <= 0.5 + 0.25 + 1e-9, clock.now
 
 
 # The end of a real ServerApp log (Flower 1.42.0): its exception is not named *Error.
