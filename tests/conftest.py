@@ -6,12 +6,14 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from uavfl.common.processes import start_time
 
 # The suite runs on three pytest-xdist workers (`-n 3` in pyproject's addopts): most tests wait
 # on the processes they start (Flower polls, round timeouts, process start-up), so one worker
@@ -98,25 +100,49 @@ def _private_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 @pytest.fixture
 def leftover_processes():  # type: ignore[no-untyped-def]
-    """A function listing live PIDs whose cmdline or environment mention a string."""
+    """A function listing live processes that mention a string, or that a test saw (by PID)."""
     return processes_mentioning
 
 
-def processes_mentioning(text: str) -> list[tuple[int, bytes]]:
-    """(PID, command line) of live processes whose cmdline or environment mention `text`."""
-    hits = []
+def identify(pids: Iterable[int]) -> dict[int, str]:
+    """PID -> start time of the given processes still there: what `processes_mentioning`'s
+    `seen` compares, so a PID the kernel has since given to a new process is not taken for
+    the one a test saw."""
+    return {pid: t for pid in pids if (t := start_time(pid))}
+
+
+def _alive(pid: int) -> bool:
+    """Running, sleeping or stopped: not gone, and not a zombie (exited, not yet reaped)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X", "x")
+
+
+def processes_mentioning(
+    text: str, seen: Iterable[int] | Mapping[int, str] = ()
+) -> list[tuple[int, bytes]]:
+    """(PID, command line) of live processes whose cmdline or environment mention `text`,
+    and of those in `seen` still alive whatever they mention: e.g. a launcher's descendants
+    recorded before it was killed, some of which (a forked SuperNode, Ray's workers) need not
+    name the run's folder. `seen` as `identify(pids)` also checks each PID's start time."""
     me = os.getpid()
+    started = seen if isinstance(seen, Mapping) else dict.fromkeys(seen, "")
+    hits: dict[int, bytes] = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit() or int(d.name) == me:
             continue
+        pid = int(d.name)
         try:
-            blob = (d / "cmdline").read_bytes() + (d / "environ").read_bytes()
-            state = (d / "stat").read_text().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        if state != "Z" and text.encode() in blob:
-            hits.append((int(d.name), (d / "cmdline").read_bytes().replace(b"\0", b" ")[:200]))
-    return hits
+            cmdline = (d / "cmdline").read_bytes()
+            blob = cmdline + (d / "environ").read_bytes()
+        except OSError:  # gone meanwhile, or another user's
+            cmdline = blob = b""
+        was_seen = pid in started and started[pid] in ("", start_time(pid))
+        if (was_seen or (blob and text.encode() in blob)) and _alive(pid):
+            hits[pid] = cmdline.replace(b"\0", b" ")[:200]
+    return sorted(hits.items())
 
 
 @dataclass

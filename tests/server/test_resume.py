@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.conftest import identify
 from uavfl.client.uav import UAV
 from uavfl.common.modelfile import load_model
 from uavfl.common.processes import descendants
@@ -89,17 +90,18 @@ def test_launcher_killed_mid_round_orphans_nothing_and_resume_completes_the_run(
             time.sleep(0.5)  # mid-round 3
             seen = descendants(launcher.pid)
             assert seen, "the launcher started no processes?"
+            ids = identify(seen)  # reported while alive too, whether they name the folder or not
             launcher.kill()  # SIGKILL: no cleanup code of the launcher runs
             launcher.wait(timeout=10)
             t0 = time.monotonic()
-            while leftover_processes(str(out)) and time.monotonic() - t0 < 10:
+            while leftover_processes(str(out), ids) and time.monotonic() - t0 < 10:
                 time.sleep(0.2)
             stopped_s = time.monotonic() - t0
-            left = leftover_processes(str(out))
+            left = leftover_processes(str(out), ids)
             if left:  # say which and how long they take (bounded), then fail
-                while leftover_processes(str(out)) and time.monotonic() - t0 < 40:
+                while leftover_processes(str(out), ids) and time.monotonic() - t0 < 40:
                     time.sleep(0.5)
-                gone = "all gone" if not leftover_processes(str(out)) else "still there"
+                gone = "all gone" if not leftover_processes(str(out), ids) else "still there"
                 raise AssertionError(
                     f"not stopped within 10 s of the launcher's SIGKILL ({gone} at "
                     f"{time.monotonic() - t0:.1f} s): "
