@@ -81,7 +81,8 @@ def test_cosine_schedule_and_round_config_round_trip() -> None:
 
 
 def test_one_table_of_defaults_nothing_drifts(tmp_path: Path) -> None:
-    """pyproject's [tool.flwr.app.config] is what the package reads; README and FAB follow it."""
+    """pyproject's [tool.flwr.app.config] is what the package reads; the documented table
+    (docs/configuration.md) and the FAB follow it."""
     import re
 
     from uavfl.common.runconfig import TrainConfig, app_config_defaults
@@ -99,8 +100,8 @@ def test_one_table_of_defaults_nothing_drifts(tmp_path: Path) -> None:
         rs.optimizer,
         rs.momentum,
     )
-    # The README's run-config table: "| `key` | default |" or "| `k1` / `k2` | d1 / d2 |".
-    readme = (repo / "README.md").read_text()
+    # The documented run-config table: "| `key` | default |" or "| `k1` / `k2` | d1 / d2 |".
+    readme = (repo / "docs" / "configuration.md").read_text()
     seen = {}
     for keys, values in re.findall(
         r"^\| (`[a-z0-9-]+`(?: / `[a-z0-9-]+`)*) \| ([^|]+) \|", readme, re.M
