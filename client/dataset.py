@@ -14,9 +14,11 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.errors import DataLogError
+from uavfl.common.rsrp import TAIL_FRACTIONS
 from uavfl.common.files import atomic_write_bytes
 
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
+TAILS = len(TAIL_FRACTIONS)
 
 
 def row_dtype(report_cells: int = 0) -> np.dtype:
@@ -29,10 +31,11 @@ def row_dtype(report_cells: int = 0) -> np.dtype:
             ("x", "<f4"),
             ("y", "<f4"),
             ("label", "<f4"),
-            ("report_outage", "<f4"),
-            # held-out rows: the report outage of the training row at the same place (two
-            # reports of one place: their difference is the modem's noise); training rows: NaN
-            ("twin_outage", "<f4"),
+            # the report's outage at each tail fraction of common/rsrp.py TAIL_FRACTIONS
+            ("report_outage", "<f4", (TAILS,)),
+            # held-out rows: the same of the training row at the same place (two reports of
+            # one place); training rows: NaN
+            ("twin_outage", "<f4", (TAILS,)),
             ("cells", "<i2", (k,)),
             ("rsrp", "<i2", (k,)),
         ]
@@ -54,7 +57,7 @@ class DataLog:
     def __init__(self, folder: str | Path, identity: dict[str, Any], report_cells: int = 0) -> None:
         self.folder = Path(folder)
         self.dtype = row_dtype(report_cells)
-        self._report_outage = np.empty(0, dtype=np.float32)
+        self._report_outage = np.empty((0, TAILS), dtype=np.float32)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.rows_path = self.folder / "measurements.bin"
         self.state_path = self.folder / "state.json"
@@ -105,7 +108,7 @@ class DataLog:
             labels[: self._n] = self._labels[: self._n]
             self._xy, self._labels = xy, labels
             if "report_outage" in self.dtype.names:
-                ro = np.empty(cap, dtype=np.float32)
+                ro = np.empty((cap, TAILS), dtype=np.float32)
                 ro[: self._n] = self._report_outage[: self._n]
                 self._report_outage = ro
         self._xy[self._n : need, 0] = rows["x"]
@@ -130,7 +133,8 @@ class DataLog:
 
     @property
     def report_outage(self) -> np.ndarray:
-        """The outage each row's RSRP report implies, float32 (n,): a view (RSRP logs only)."""
+        """The outage each row's RSRP report implies at each tail fraction, float32 (n, TAILS):
+        a view (RSRP logs only)."""
         if "report_outage" not in self.dtype.names:
             raise DataLogError(f"{self.folder}: a link-mode log has no RSRP reports")
         return self._report_outage[: self._n]

@@ -157,7 +157,8 @@ def committed_holdout_targets(
     # training row's), which halves the modem noise's variance in the residuals; one training
     # row among ~10^5 moves a smooth network by nothing measurable
     twin = rows["twin_outage"].astype(np.float64)
-    both = np.where(np.isfinite(twin), 0.5 * (rows["report_outage"] + twin), rows["report_outage"])
+    own = rows["report_outage"].astype(np.float64)
+    both = np.where(np.isfinite(twin), 0.5 * (own + twin), own)
     t = rsrp.targets(
         scn_width,
         scn_length,
@@ -167,7 +168,8 @@ def committed_holdout_targets(
         at_xy=xy,
         at_report=both,
     )
-    noise = (rows["report_outage"] - rows["twin_outage"]).astype(np.float64)
+    # the modem's noise: the two reports' outage difference (without the tail, column 0)
+    noise = (rows["report_outage"][:, 0] - rows["twin_outage"][:, 0]).astype(np.float64)
     return xy, labels, t, conformal.uniform_weights(scn_width, scn_length, train_xy, xy), noise
 
 

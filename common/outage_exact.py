@@ -74,3 +74,48 @@ def outage_from_powers(
     """Exact outage P(max_j SINR_j < T) (n,) under Rayleigh fading, mean powers s (n, J)."""
     single, pair = coverage_terms(s, noise_w, gamma_th, top)
     return np.clip(1.0 - (single - pair), 0.0, 1.0)
+
+
+def outage_with_tail(
+    s: np.ndarray, tail_w: np.ndarray, tail_n: np.ndarray, noise_w: float, gamma_th: float
+) -> np.ndarray:
+    """Exact outage (n,) for K known cells s (n, K) plus tail_n (n,) unknown cells of equal mean
+    power tail_w (n,) each: the same sums as `outage_from_powers` on the J = K + tail_n cells,
+    with the tail's product written as one power, (1 + T tail / S)^-tail_n, so the cost is
+    O(K^2) per point, not O(J K^2). Pairs run over the known cells (the tail is the weakest);
+    the tail cells' own single terms are included. Zero-power slots in s are empty."""
+    s = np.asarray(s, dtype=np.float64)
+    u = np.maximum(np.asarray(tail_w, dtype=np.float64), 0.0)
+    m = np.asarray(tail_n, dtype=np.float64)
+    t = float(gamma_th)
+    if t < 0.5:
+        raise ValueError(f"the exact outage needs gamma_th >= 1/2 (3 cells could pass), got {t}")
+    live = s > 0
+    sp = np.where(live, s, 1.0)
+    ratio = s[:, None, :] / sp[:, :, None]  # [n, j, i] = S_i / S_j (0 for empty i)
+    logf = np.log1p(t * ratio)
+    idx = np.arange(s.shape[1])
+    logf[:, idx, idx] = 0.0
+    log_tail = m[:, None] * np.log1p(t * u[:, None] / sp)
+    single_k = np.where(live, np.exp(-t * noise_w / sp - logf.sum(axis=2) - log_tail), 0.0)
+    cov = single_k.sum(axis=1)
+    # the tail cells' own single terms (each: the others of the tail and all known cells)
+    up = np.where(u > 0, u, 1.0)
+    log_u = np.log1p(t * s / up[:, None]).sum(axis=1) + np.maximum(m - 1, 0) * np.log1p(t)
+    cov += np.where((u > 0) & (m > 0), m * np.exp(-t * noise_w / up - log_u), 0.0)
+    if t < 1.0:
+        k = s.shape[1]
+        for a in range(k):
+            for b in range(a + 1, k):
+                sj, sk = sp[:, a], sp[:, b]
+                ok = live[:, a] & live[:, b]
+                c = t / (1.0 - t) * (1.0 / sj + 1.0 / sk)
+                log_rest = (
+                    np.log1p(c[:, None] * s).sum(axis=1)
+                    - np.log1p(c * sj)
+                    - np.log1p(c * sk)
+                    + m * np.log1p(c * u)
+                )
+                front = (1.0 - t * t) / ((1.0 + t * sj / sk) * (1.0 + t * sk / sj))
+                cov -= np.where(ok, front * np.exp(-c * noise_w - log_rest), 0.0)
+    return np.clip(1.0 - cov, 0.0, 1.0)

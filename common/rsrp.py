@@ -45,11 +45,15 @@ import numpy as np
 
 from uavfl.common.calibration import AnchorGrid, bilinear, residual_sums
 from uavfl.common.channel import mean_rx_power
-from uavfl.common.outage_exact import outage_from_powers
+from uavfl.common.errors import ConfigError
+from uavfl.common.outage_exact import outage_with_tail
 from uavfl.common.scenario import Scenario
 
 MEASUREMENTS = ("link", "rsrp")
 NO_CELL = -1  # cell id of an empty report slot (fewer cells above the floor than slots)
+# Each unreported cell's power as a fraction of its censoring level: the report's outage is
+# computed at each, and the UAV's own link bits pick the fraction locally (`targets`).
+TAIL_FRACTIONS = (0.0, 0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
 MODEM_STREAM = 0x5125  # a UAV's modem errors: np.random.default_rng([seed, uav_id, MODEM_STREAM])
 HOLDOUT_MODEM_STREAM = 0x5126  # the held-out reports' errors
 
@@ -149,37 +153,84 @@ def report_powers(
     return s
 
 
+def check_world(scn: Scenario) -> None:
+    """ConfigError unless the RSRP mode can compute this world's outage from gains exactly."""
+    if scn.fading != "rayleigh":
+        raise ConfigError(
+            f"scenario {scn.name}: the rsrp measurement mode computes outage from gains in "
+            f"closed form for Rayleigh fading only, this world's fading is {scn.fading!r}: use "
+            "--measurement link, or a scenario with [channel] fading = 'rayleigh'"
+        )
+    if scn.gamma_th < 0.5:
+        raise ConfigError(
+            f"scenario {scn.name}: the rsrp mode's exact outage needs gamma_th >= 0.5 "
+            f"(got {scn.gamma_th}): use --measurement link"
+        )
+
+
 def report_outage(scn: Scenario, report: Report, spec: RsrpSpec) -> np.ndarray:
-    """The outage (n,) each report implies, through the scenario's fading model (exact), with
-    the unreported cells' interference left out (see `censoring_bias`)."""
-    if len(report) == 0:
-        return np.empty(0)
-    return outage_from_powers(report_powers(report, scn.n_cells, spec), scn.noise_w, scn.gamma_th)
+    """The outage (n, len(TAIL_FRACTIONS)) each report implies through the scenario's fading
+    model (exact), with each unreported cell at each tail fraction of its censoring level."""
+    check_world(scn)
+    n = len(report)
+    if n == 0:
+        return np.empty((0, len(TAIL_FRACTIONS)))
+    cells = np.asarray(report.cells, dtype=np.int64)
+    have = cells >= 0
+    vals = np.asarray(report.rsrp_dbm, dtype=np.float64) + 0.5
+    known = np.where(have, 10.0 ** ((vals - spec.offset_db) / 10.0), 0.0)
+    weakest = np.where(have, vals, np.inf).min(axis=1)
+    level_dbm = np.where(np.all(have, axis=1), weakest - 0.5, spec.floor_dbm)
+    level_w = 10.0 ** ((level_dbm - spec.offset_db) / 10.0)
+    missing = (scn.n_cells - have.sum(axis=1)).astype(np.float64)
+    return np.column_stack(
+        [
+            outage_with_tail(known, a * level_w, missing, scn.noise_w, scn.gamma_th)
+            for a in TAIL_FRACTIONS
+        ]
+    )
 
 
 CENSORING_CELL_M = 50.0
 CENSORING_BANDWIDTH_M = 250.0
-CENSORING_PRIOR = 10.0  # pseudo-measurements of zero bias: few bits move the estimate little
+CENSORING_PRIOR = 10.0  # pseudo-rows of no evidence: few bits move the estimate little
 
 
-def censoring_bias(
-    width_m: float,
-    length_m: float,
-    xy: np.ndarray,
-    outage_bits: np.ndarray,
-    report_outage_: np.ndarray,
-    at: np.ndarray,
-) -> np.ndarray:
-    """The local bias of the report's outage at points `at`, from one UAV's own rows.
+def tail_index(
+    width_m: float, length_m: float, xy: np.ndarray, outage_bits: np.ndarray, outages: np.ndarray
+) -> tuple[AnchorGrid, np.ndarray]:
+    """The local tail fraction, as a fractional index into TAIL_FRACTIONS, on an anchor grid.
 
-    Kernel mean of (link bit's outage - report's outage) around each point, shrunk towards 0
-    by CENSORING_PRIOR pseudo-rows: sum w (y - r) / (sum w + prior), on the calibration's anchor
-    grid (50 m cells, 250 m Gaussian kernel), bilinear between anchors.
-    """
+    Around each anchor (250 m Gaussian kernel over the UAV's own rows) the mean of (bit -
+    report outage at fraction a) falls as a grows; the fraction where it crosses zero is the
+    one whose outages agree with the link bits there (moment matching, linear between the
+    candidates; the ends where it does not cross)."""
     grid = AnchorGrid(width_m, length_m, CENSORING_CELL_M)
-    sums = residual_sums(xy, outage_bits, report_outage_, grid, CENSORING_BANDWIDTH_M)
-    bias = sums["residual"] / (sums["weight"] + CENSORING_PRIOR)
-    return bilinear(grid, bias, np.asarray(at, dtype=np.float64).reshape(-1, 2))
+    means = []
+    for a in range(outages.shape[1]):
+        sums = residual_sums(xy, outage_bits, outages[:, a], grid, CENSORING_BANDWIDTH_M)
+        means.append(sums["residual"] / (sums["weight"] + CENSORING_PRIOR))
+    m = np.stack(means)  # (A, ny, nx), nonincreasing in a where the data say anything
+    last = m.shape[0] - 1
+    below = m <= 0.0
+    first = np.where(below.any(axis=0), below.argmax(axis=0), last + 1)
+    idx = np.clip(first, 1, last)
+    hi = np.take_along_axis(m, idx[None], axis=0)[0]
+    lo = np.take_along_axis(m, (idx - 1)[None], axis=0)[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(lo > hi, lo / (lo - hi), 0.0)
+    phi = np.where(first == 0, 0.0, np.where(first > last, float(last), idx - 1 + frac))
+    return grid, np.clip(phi, 0.0, float(last))
+
+
+def at_tail(outages: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Rows' outages (n, A) read at fractional candidate indices phi (n,), linearly."""
+    o = np.asarray(outages, dtype=np.float64)
+    i0 = np.clip(np.floor(phi).astype(np.int64), 0, o.shape[1] - 1)
+    i1 = np.minimum(i0 + 1, o.shape[1] - 1)
+    w = phi - i0
+    rows = np.arange(o.shape[0])
+    return (1.0 - w) * o[rows, i0] + w * o[rows, i1]
 
 
 def targets(
@@ -187,15 +238,16 @@ def targets(
     length_m: float,
     xy: np.ndarray,
     labels: np.ndarray,
-    report_outage_: np.ndarray,
+    report_outages: np.ndarray,
     at_xy: np.ndarray | None = None,
     at_report: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The soft outage targets of rows (default: the same rows the bias is estimated on):
-    report outage + the local censoring bias, clipped to [0, 1]. labels: 1 = connected."""
+    """The soft outage targets of rows (default: the rows the tail is estimated on): each
+    report's outage with the unreported cells at the locally matched tail fraction.
+    labels: 1 = connected; report_outages (n, A)."""
     bits = 1.0 - np.asarray(labels, dtype=np.float64)
-    r = np.asarray(report_outage_, dtype=np.float64)
+    r = np.asarray(report_outages, dtype=np.float64)
+    grid, phi = tail_index(width_m, length_m, xy, bits, r)
     pts = xy if at_xy is None else at_xy
     base = r if at_report is None else np.asarray(at_report, dtype=np.float64)
-    b = censoring_bias(width_m, length_m, xy, bits, r, pts)
-    return np.clip(base + b, 0.0, 1.0)
+    return np.clip(at_tail(base, bilinear(grid, phi, pts)), 0.0, 1.0)
