@@ -56,7 +56,8 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         default=EXECUTORS[0],
         help="who runs the ClientApp: 'warm' = one long-lived uavfl executor process next to "
         "the SuperNode (--isolation process; the ClientApp stays loaded between rounds); "
-        "'flower' = Flower's SuperExec, a new flwr-clientapp process per message",
+        "'flower' = Flower's SuperExec, a new flwr-clientapp process per message (what "
+        "'warm' runs too, after one warning, under a Flower release uavfl was not tested on)",
     )
     p.add_argument(
         "--exec-poll-interval",
@@ -156,10 +157,11 @@ def _watch_parent(parent: int) -> None:
 def run(args: argparse.Namespace) -> int:
     from uavfl.client.worker import serve
     from uavfl.common.errors import ConfigError
-    from uavfl.common.flower import flower_env
+    from uavfl.common.flower import executor_for, flower_env
     from uavfl.common.scenario import load_scenario
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    args.executor = executor_for(args.executor)  # the warm one needs a tested Flower
     if not 0 <= args.uav_id < args.num_uavs:
         raise ConfigError(f"--uav-id {args.uav_id} must be in [0, {args.num_uavs})")
     if args.auth_supernode_private_key and not args.root_certificates:

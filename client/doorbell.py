@@ -5,7 +5,7 @@ off from 20 ms to once a second after each task (client/executor.py, `POLL_MAX_S
 requests a round per UAV, each served by the SuperNode, on a machine whose cores the round
 already fills, and still up to 1 s late. The doorbell is one datagram on a Linux abstract Unix
 socket (no file, nothing to clean up), sent by the SuperNode's loop right after a message and
-its objects are stored, just before it waits for the reply (client/flower_internals.py,
+its objects are stored, just before it waits for the reply (client/zygote.py,
 `run_supernode`). The executor then polls on a ring, after a task, and every few seconds in
 case a ring was lost. A ring only makes the executor poll now: a ring that is lost, early or
 from anyone else costs one poll, so the doorbell changes when a task starts, never what runs.

@@ -7,9 +7,10 @@ is most of a round. This executor speaks the same Runtime API to a SuperNode sta
 of `flwr-clientapp` for each task, but stays alive between tasks, keeping the installed FAB
 and the loaded ClientApp. Flower's own functions do the protocol work (acquire task, pull task
 input, push reply, push task output, heartbeats); no Flower code is modified. Those functions
-are Flower internals: all of them come from client/flower_internals.py, which mirrors Flower
-1.42.0 and refuses any other version (`main` exits 2 with a one-line message naming
-`--executor flower`); this module imports them only when it runs.
+are Flower internals: all of them come through common/flower_compat.py, which hands them out
+only under a Flower release uavfl was tested on (`main` exits 2 with a one-line message naming
+`--executor flower` otherwise, and the launcher and `uavfl node` never start the executor
+then); this module imports them only when it runs.
 
 The Runtime API is plain HTTP on 127.0.0.1 by default; with `--root-certificates CA` the
 executor speaks HTTPS to a SuperNode started with `--ssl-certfile/--ssl-keyfile/--ssl-ca-certfile`
@@ -17,7 +18,13 @@ executor speaks HTTPS to a SuperNode started with `--ssl-certfile/--ssl-keyfile/
 
 Deviations from `flwr-clientapp`, on purpose: no runtime dependency installation (uavfl runs
 with it disabled), no telemetry event, and a failing ClientApp is reported as a failed task
-(an Error reply, as Flower does) while the executor keeps serving the next task.
+(an Error reply, as Flower does) while the executor keeps serving the next task. The task
+heartbeat (`task_heartbeat_fn`) is a copy of Flower 1.42.0's
+`flwr.supercore.heartbeat.make_task_heartbeat_fn_http`, changed in two places: a refused
+heartbeat is logged instead of raising SIGINT (which would kill the warm process), and so is a
+401/403 (the task's token is void once its output is pushed). It runs on its own client whose
+retry policy (`heartbeat_retry_invoker`) retries transport errors only: Flower's simple invoker
+SIGINTs its own process on a 401, which a heartbeat racing the final push got at U = 50.
 """
 
 from __future__ import annotations
@@ -28,12 +35,13 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from uavfl.client.doorbell import DOORBELL_ENV, Doorbell
-from uavfl.common.errors import UnsupportedFlowerError
+from uavfl.common import flower_compat as fc
 
 _LOG = logging.getLogger("uavfl.executor")
 
@@ -43,12 +51,52 @@ _LOG = logging.getLogger("uavfl.executor")
 # (H = 20), back to back on 2026-12-21 (a slow hour): 0.25 s 17.5 / 20.8 s a round (SuperNodes
 # 51 / 61 CPU-s, executors 20 / 23), 0.5 s 16.0, 1.0 s 11.3 / 12.7 (SuperNodes 33 / 38,
 # executors 12.5 / 14.4), 2.0 s 12.8. A task waits for its SuperNode's own pull anyway (~1 s
-# when idle, client/flower_internals.py).
+# when idle, client/zygote.py `run_supernode`).
 POLL_MAX_S = 1.0
 # With a doorbell (client/doorbell.py) the executor polls when its SuperNode rings, and on its
 # own only this often: the short polls after each task were ~13 requests a round per UAV, each
 # served by its SuperNode (measured 2026-12-22: ~90 acquire-task calls per UAV in 7 tasks).
 DOORBELL_FALLBACK_S = 5.0
+
+
+def heartbeat_retry_invoker() -> Any:
+    """The task heartbeat client's retry policy: transport errors only, a few tries, never a
+    signal (an HTTP error status reaches `task_heartbeat_fn`, which decides)."""
+    import httpx
+
+    return fc.RetryInvoker(
+        wait_gen_factory=lambda: fc.exponential(max_delay=2),
+        recoverable_exceptions=(httpx.TransportError,),
+        max_tries=3,
+        max_time=10.0,
+    )
+
+
+def task_heartbeat_fn(client: Any) -> Callable[[], bool]:
+    """Flower 1.42.0's `make_task_heartbeat_fn_http`, but a refused heartbeat is only logged."""
+    import httpx
+
+    req = fc.SendTaskHeartbeatRequest()
+
+    def fn() -> bool:
+        try:
+            res = client.SendTaskHeartbeat(req)
+        except httpx.TransportError:
+            return False
+        except httpx.HTTPStatusError as err:
+            if err.response.status_code in (503, 504):
+                return False
+            if err.response.status_code in (401, 403):  # the task is over: its token is void
+                _LOG.info(
+                    "task heartbeat refused (%d): the task has ended", err.response.status_code
+                )
+                return True
+            raise
+        if not res.success:  # Flower: signal.raise_signal(SIGINT), ending flwr-clientapp
+            _LOG.warning("the SuperNode no longer knows this task (heartbeat refused)")
+        return True
+
+    return fn
 
 
 class WarmExecutor:
@@ -88,16 +136,14 @@ class WarmExecutor:
     ) -> tuple[Any, Any]:
         """A Runtime API client (and its retry invoker) as Flower's own processes build it; a
         heartbeat's client retries transport errors only and never signals this process."""
-        from uavfl.client import flower_internals as fi
-
-        interceptors: list[Any] = [fi.RuntimeVersionHttpInterceptor(component_name=component)]
+        interceptors: list[Any] = [fc.RuntimeVersionHttpInterceptor(component_name=component)]
         if token is not None:
-            interceptors.append(fi.RuntimeTokenHttpInterceptor(token))
-        invoker = fi.heartbeat_retry_invoker() if heartbeat else fi.make_simple_http_retry_invoker()
+            interceptors.append(fc.RuntimeTokenHttpInterceptor(token))
+        invoker = heartbeat_retry_invoker() if heartbeat else fc.make_simple_http_retry_invoker()
         if self.stop_event.is_set():
             invoker.max_tries = 1
         self._invokers.add(invoker)
-        client = fi.RuntimeHttpClient.from_server_address(
+        client = fc.RuntimeHttpClient.from_server_address(
             server_address=self.address,
             insecure=self._certs is None,
             root_certificates=self._certs,
@@ -117,10 +163,8 @@ class WarmExecutor:
     # -- main loop -----------------------------------------------------------------------
     def poll_once(self) -> bool:
         """Ask the SuperNode for one ClientApp task and run it; True if there was one."""
-        from uavfl.client import flower_internals as fi
-
         res = self._control.AcquireTask(
-            fi.AcquireTaskRequest(supported_task_types=[fi.TaskType.CLIENT_APP.value])
+            fc.AcquireTaskRequest(supported_task_types=[fc.TaskType.CLIENT_APP.value])
         )
         if not (res.HasField("task") and res.token):
             return False
@@ -152,28 +196,26 @@ class WarmExecutor:
         """Pull the task's message, run the ClientApp, push its reply and the task's status."""
         from flwr.app import Error, Message
 
-        from uavfl.client import flower_internals as fi
-
         client, invoker = self._client(token=token, component="flwr-clientapp")
         # Its own client: a heartbeat that races the final push gets a 401, and on the task's
         # client Flower's retry policy would answer that by SIGINTing this process.
         hb_client, hb_invoker = self._client(
             token=token, component="flwr-clientapp", heartbeat=True
         )
-        heartbeat = fi.HeartbeatSender(fi.task_heartbeat_fn(hb_client))
+        heartbeat = fc.HeartbeatSender(task_heartbeat_fn(hb_client))
         message = reply = context = None
-        sub_status, details = fi.SubStatus.FAILED, "ClientApp task failed due to unknown reason"
+        sub_status, details = fc.SubStatus.FAILED, "ClientApp task failed due to unknown reason"
         try:
             heartbeat.start()
-            message, context, run, fab = fi.pull_task_input(client)
+            message, context, run, fab = fc.pull_task_input(client)
             app = self._load_app(run.fab_id, run.fab_version, fab.hash_str, fab.content)
             reply = app(message=message, context=context)
-            sub_status, details = fi.SubStatus.COMPLETED, ""
+            sub_status, details = fc.SubStatus.COMPLETED, ""
         except Exception as ex:  # the task fails, the executor keeps serving
-            code = fi.ErrorCode.CLIENT_APP_RAISED_EXCEPTION
+            code = fc.ErrorCode.CLIENT_APP_RAISED_EXCEPTION
             reason = f"{type(ex)}:<'{ex}'>"
-            if isinstance(ex, fi.LoadClientAppError):
-                code = fi.ErrorCode.LOAD_CLIENT_APP_EXCEPTION
+            if isinstance(ex, fc.LoadClientAppError):
+                code = fc.ErrorCode.LOAD_CLIENT_APP_EXCEPTION
                 reason = "An exception was raised when attempting to load `ClientApp`"
             _LOG.error("ClientApp raised an exception", exc_info=ex)
             details = reason
@@ -182,11 +224,11 @@ class WarmExecutor:
         finally:
             try:
                 if reply is not None and context is not None:
-                    fi.push_message(client, reply, context)
+                    fc.push_message(client, reply, context)
             except Exception as ex:
                 _LOG.error("failed to push the reply message", exc_info=ex)
-                sub_status, details = fi.SubStatus.FAILED, f"push failed: {ex}"
-            fi.push_task_output(
+                sub_status, details = fc.SubStatus.FAILED, f"push failed: {ex}"
+            fc.push_task_output(
                 client=client, context=context, sub_status=sub_status, details=details
             )
             if heartbeat.is_running:
@@ -196,17 +238,15 @@ class WarmExecutor:
             self._invokers.discard(invoker)
             self._invokers.discard(hb_invoker)
         self.tasks += 1
-        self.failed += sub_status != fi.SubStatus.COMPLETED
+        self.failed += sub_status != fc.SubStatus.COMPLETED
 
     def _load_app(self, fab_id: str, fab_version: str, fab_hash: str, content: bytes) -> Any:
         """Install the FAB and load its ClientApp once per FAB; later tasks reuse the object."""
         key = (fab_id, fab_version, fab_hash)
         if key not in self._apps:
-            from uavfl.client import flower_internals as fi
-
-            if not fi.get_project_dir(fab_id, fab_version, fab_hash).is_dir():
-                fi.install_from_fab(content, skip_prompt=True)
-            load = fi.get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
+            if not fc.get_project_dir(fab_id, fab_version, fab_hash).is_dir():
+                fc.install_from_fab(content, skip_prompt=True)
+            load = fc.get_load_client_app_fn(default_app_ref="", app_path=None, multi_app=True)
             self._apps[key] = load(fab_id, fab_version, fab_hash)
         return self._apps[key]
 
@@ -239,12 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.doorbell is None:
         args.doorbell = os.environ.get(DOORBELL_ENV) or None
-    try:  # Flower internals: only under the Flower version they mirror
-        from uavfl.client import flower_internals
-
-        flower_internals.require_supported_flower()
-    except UnsupportedFlowerError as err:
-        print(f"executor: {err}", file=sys.stderr)
+    if not fc.internals_usable():  # checked before any Flower internal is imported
+        print("executor:", fc.unsupported_message("uavfl's warm executor"), file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     # httpx logs every request at INFO: ~4 polls a second, ~1,400 lines per UAV in a demo

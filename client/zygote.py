@@ -12,12 +12,14 @@ entry point, in the child). The child gets its own session, log file and environ
 SIGTERM when the zygote dies; the zygote exits when the process that started it dies.
 
 A node forked so also asks the zygote for its two other processes (`supernode`: Flower's own
-`flower-supernode` entry point, its two fixed waits shortened (client/flower_internals.py);
+`flower-supernode` entry point, its two fixed waits shortened (`run_supernode`);
 `executor`: client/executor.py, which that SuperNode rings when it has a task,
 client/doorbell.py), which import flwr (~1-1.5 CPU-s each as new interpreters: for 10 UAVs
 ~25 CPU-s before round 1 on 2 cores) and hold ~180 MiB of private heap between them. The
 SuperNode follows its node (`follow_pid`): it is SIGTERMed once the node is gone and leaves
 ORPHAN_GRACE_S later at the latest; the executor watches its node itself (its --parent-pid).
+Both use Flower internals (common/flower_compat.py): a node asks for them only with the warm
+executor, which it runs only under a Flower release uavfl was tested on.
 
 Protocol (Unix socket in a private folder, same user only): a JSON line
 {"argv": ["node", ...], "env": {...}, "log": PATH}, answered by {"pid": N}; the connection stays
@@ -37,11 +39,13 @@ import signal
 import socket
 import struct
 import sys
+import time as _time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from uavfl.common.errors import UnsupportedFlowerError
+from uavfl.common import flower_compat as fc
 from uavfl.common.processes import alive, die_with_parent, exit_once_gone, set_name
 
 # What the zygote forks (the request's argv[0]) and the name each child takes (/proc/PID/comm)
@@ -70,10 +74,9 @@ def preload() -> None:
 
     for name in _PRELOAD:
         importlib.import_module(name)
-    # Flower's SuperNode and what the warm executor borrows (refused under another Flower:
-    # then a node's SuperNode and executor start as new interpreters and say so)
-    with contextlib.suppress(UnsupportedFlowerError):
-        importlib.import_module("uavfl.client.flower_internals")
+    # Flower's SuperNode and what the warm executor borrows (not under an untested Flower:
+    # then no node asks for either, common/flower_compat.py)
+    fc.preload_client()
     from uavfl.client.trainer import Trainer
     from uavfl.common.flight import Flight
     from uavfl.common.model import ModelSpec, build_model, get_weights
@@ -133,7 +136,6 @@ def _child(
     try:
         if what == "supernode":
             from uavfl.client.doorbell import DOORBELL_ENV
-            from uavfl.client.flower_internals import run_supernode
 
             run_supernode(args, doorbell=os.environ.get(DOORBELL_ENV))
         elif what == "executor":
@@ -151,6 +153,61 @@ def _child(
         traceback.print_exc()
         return 1
     return 0
+
+
+# The SuperNode's fixed waits (flwr/supernode/start_client_internal.py): 3 s between pulls
+# when the SuperLink had no message, 0.5 s between looks into its own in-memory state for the
+# ClientApp's reply (and for an object's content). Between rounds every node is idle, so a
+# round's message waited up to 3 s before its node saw it, and the UAV that replied last in
+# one round was likely the one that waited longest in the next; on 2 cores that put ~2 s on
+# each round's critical path (docs/bench/demo.txt). An idle pull is one HTTP request to the
+# SuperLink (~4 ms of CPU on each side); a look into the state is local and cheap.
+SUPERNODE_IDLE_PULL_S = 1.0
+SUPERNODE_STATE_POLL_S = 0.05
+_START_CLIENT = "flwr.supernode.start_client_internal"
+
+
+class PacedTime:
+    """`time` for flwr.supernode.start_client_internal, with shorter fixed waits."""
+
+    real_sleep = staticmethod(_time.sleep)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(_time, name)
+
+    def sleep(self, seconds: float) -> None:
+        if seconds == 3:
+            seconds = SUPERNODE_IDLE_PULL_S
+        elif seconds == 0.5:
+            seconds = SUPERNODE_STATE_POLL_S
+        self.real_sleep(seconds)
+
+
+def run_supernode(args: list[str], doorbell: str | None = None) -> None:
+    """Run `flower-supernode ARGS` in this process (Flower's entry point, as its script does),
+    with the shorter waits above (the waits' module attribute `time` is replaced); with a
+    `doorbell` name, it rings the executor that waits on it for every message it stores.
+    Flower internals: UnsupportedFlowerError under an untested Flower."""
+    fc.patch(_START_CLIENT, "time", lambda _time_module: PacedTime())
+    if doorbell:
+        fc.patch(_START_CLIENT, "_push_messages", lambda push: _ringing(push, doorbell))
+    sys.argv = ["flower-supernode", *args]
+    fc.flower_supernode()
+
+
+def _ringing(push_messages: Callable[..., None], doorbell: str) -> Callable[..., None]:
+    """Flower's `_push_messages`, ringing the doorbell first: the SuperNode's loop calls it right
+    after a message and its objects are stored (the task can be acquired), and it then waits
+    for the ClientApp's reply."""
+    from uavfl.client.doorbell import Ringer
+
+    ringer = Ringer(doorbell)
+
+    def ringing_push_messages(*args: Any, **kwargs: Any) -> None:
+        ringer.ring()
+        push_messages(*args, **kwargs)
+
+    return ringing_push_messages
 
 
 def _follow(pid: int) -> None:

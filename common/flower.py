@@ -5,26 +5,25 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-from importlib import metadata
 from pathlib import Path
 
 from uavfl.common.errors import LaunchError
 
 # Who runs a UAV's ClientApp: uavfl's warm executor (one long-lived process per UAV) or
-# Flower's own SuperExec (a new flwr-clientapp process per message).
+# Flower's own SuperExec (a new flwr-clientapp process per message). "warm" needs Flower
+# internals: under a Flower release uavfl was not tested on it becomes "flower"
+# (`executor_for`, common/flower_compat.py).
 EXECUTORS = ("warm", "flower")
 
-# The one Flower release whose internals uavfl borrows (client/flower_internals.py, the
-# SuperLink's middleware in server/superlink.py); under any other those are left alone.
-MIRRORED_FLOWER_VERSION = "1.42.0"
 
+def executor_for(requested: str) -> str:
+    """The executor a node runs: `requested`, except "warm" under an untested Flower, which
+    runs Flower's own ("flower") after one warning line (common/flower_compat.py)."""
+    from uavfl.common.flower_compat import use_public_path
 
-def installed_flower_version() -> str:
-    """The installed `flwr` distribution's version ('' if it is not installed)."""
-    try:
-        return metadata.version("flwr")
-    except metadata.PackageNotFoundError:
-        return ""
+    if requested == "warm" and use_public_path():
+        return "flower"
+    return requested
 
 
 def flower_bin(name: str) -> str:

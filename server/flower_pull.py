@@ -6,18 +6,20 @@ imported. A UAV killed while uploading its reply leaves objects that never arriv
 ServerApp then sits in that one pull for minutes (measured: ~180 s) while every other reply of
 the round waits behind it. With the bound, the missing reply becomes the error message Flower
 itself makes for an unavailable object (`ObjectPullError`), the round counts that UAV as not
-answering, and it goes on. Only the module attribute `http_grid.pull_objects` is wrapped; under
-another Flower version nothing is patched (a warning says so).
+answering, and it goes on. Only the module attribute `http_grid.pull_objects` is wrapped, through
+common/flower_compat.py; under a Flower release uavfl was not tested on nothing is patched (the
+one public-path warning says so).
 """
 
 from __future__ import annotations
 
-import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
-log = logging.getLogger("uavfl.server")
-FLOWER_VERSION = "1.42.0"
+from uavfl.common import flower_compat as fc
+
+_HTTP_GRID = "flwr.superlink.grid.http_grid"
 
 
 def reply_pull_limit_s(round_timeout_s: float) -> float:
@@ -27,18 +29,14 @@ def reply_pull_limit_s(round_timeout_s: float) -> float:
 
 def bound_reply_pulls(max_s: float) -> bool:
     """Wrap Flower's object pull in the ServerApp's grid with max_time = max_s; True if done."""
-    import flwr
-
-    if flwr.__version__ != FLOWER_VERSION:
-        log.warning(
-            "Flower %s (not %s): a UAV killed mid-upload may stall a round for minutes",
-            flwr.__version__,
-            FLOWER_VERSION,
-        )
+    if fc.use_public_path():
         return False
-    from flwr.superlink.grid import http_grid
+    fc.patch(_HTTP_GRID, "pull_objects", lambda current: _bounded(current, max_s))
+    return True
 
-    current = http_grid.pull_objects
+
+def _bounded(current: Callable[..., Any], max_s: float) -> Callable[..., Any]:
+    """Flower's pull_objects (unwrapped, if bound before) with max_time at most max_s."""
     original = getattr(current, "__wrapped__", current)
 
     def bounded(*args: Any, **kwargs: Any) -> Any:
@@ -47,5 +45,4 @@ def bound_reply_pulls(max_s: float) -> bool:
         return original(*args, **kwargs)
 
     bounded.__wrapped__ = original  # type: ignore[attr-defined]
-    http_grid.pull_objects = bounded
-    return True
+    return bounded

@@ -25,7 +25,7 @@ from typing import IO, Any
 import tomli_w
 
 from uavfl.common.errors import FederationError, LaunchError
-from uavfl.common.flower import EXECUTORS, flower_env
+from uavfl.common.flower import EXECUTORS, executor_for, flower_env
 from uavfl.common.processes import (
     CAN_DIE_WITH_PARENT,
     ZYGOTE_SOCKET_ENV,
@@ -40,7 +40,7 @@ from uavfl.common.runconfig import RunSettings
 from uavfl.server.flwrctl import FlwrHome, write_app_dir
 from uavfl.server.output import read_metrics
 from uavfl.server.ray_cluster import ray_address_env
-from uavfl.server.superlink import SUPERLINK_CMD
+from uavfl.server.superlink import superlink_command
 from uavfl.server.watch import follow_run
 
 ENGINES = ("deployment", "simulation")
@@ -208,8 +208,9 @@ class LocalFederation:
             )
         port = port or free_port()
         cmd = [
-            # Flower's flower-superlink, its one-API middlewares kept to their API's paths
-            *SUPERLINK_CMD,
+            # Flower's flower-superlink, its one-API middlewares kept to their API's paths (under
+            # an untested Flower, Flower's own executable)
+            *superlink_command(),
             "--insecure",
             "--disable-runtime-dependency-installation",
             "--host",
@@ -380,7 +381,9 @@ def train_local(
     """Run a whole training locally with real Flower processes; raises LaunchError on failure.
 
     `executor` (deployment only): "warm" runs each UAV's ClientApp in a long-lived executor
-    (client/executor.py), "flower" in Flower's SuperExec (a new process per message).
+    (client/executor.py), "flower" in Flower's SuperExec (a new process per message). Under a
+    Flower release uavfl was not tested on (common/flower_compat.py), the run takes Flower's
+    public path: Flower's own SuperLink and "flower", after one warning line.
     `resume`: continue the run in `settings.out_dir` after its last completed round (the
     ServerApp reloads that round's model; each UAV reopens its flight and data log there).
     `zygote` (deployment, Linux; the default): fork the UAV processes from one that imported
@@ -390,6 +393,8 @@ def train_local(
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
     if executor not in EXECUTORS:
         raise LaunchError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if engine == "deployment":
+        executor = executor_for(executor)  # the warm one needs a tested Flower
     if settings.ray_address and engine != "simulation":
         raise LaunchError(
             f"--ray-address {settings.ray_address}: a Ray cluster runs the simulation engine "

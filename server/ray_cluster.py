@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import socket
+import sys
+from pathlib import Path
 
 from uavfl.common.errors import LaunchError
 from uavfl.common.runconfig import ray_address_ok
@@ -18,8 +21,8 @@ def ray_address_env(address: str, timeout_s: float = 3.0) -> dict[str, str]:
 
     '' is a Ray instance of the run's own ("local"): without it, Ray would join a cluster named
     by a RAY_ADDRESS in the caller's environment or by the last `ray start` on this machine.
-    'auto' is resolved here, once, by Ray's own lookup, so the run joins the cluster that was
-    checked.
+    'auto' is resolved here, once, in the order Ray's own lookup takes (`_resolve_auto`), so
+    the run joins the cluster that was checked.
     """
     if address == "":
         return {RAY_ADDRESS: "local"}
@@ -40,15 +43,54 @@ def ray_address_env(address: str, timeout_s: float = 3.0) -> dict[str, str]:
 
 
 def _resolve_auto() -> str:
-    """Ray's 'auto': RAY_ADDRESS, else the latest `ray start` here, else any local GCS."""
-    from ray._private.services import get_ray_address_from_environment
-
-    try:
-        found = get_ray_address_from_environment("auto", None)
-    except ConnectionError as err:
+    """Ray's 'auto', read as Ray reads it (Ray 2.x `ray.init(address="auto")`): RAY_ADDRESS,
+    else the head address the latest `ray start` on this machine wrote, else the GCS address
+    of a raylet running here (the order `ray.init`'s docstring gives). uavfl's own code, on
+    the file and the process Ray leaves, so no private Ray module is imported."""
+    found = os.environ.get(RAY_ADDRESS, "")
+    if found in ("", "auto"):
+        found = _latest_ray_start() or _local_raylet_gcs()
+    if not found:
         raise LaunchError(
-            f"--ray-address auto: {err} (start one with `ray start --head`, or give HOST:PORT)"
-        ) from None
-    if found is None or found in ("auto", "local") or not ray_address_ok(found):
+            "--ray-address auto: could not find any running Ray instance (start one with "
+            "`ray start --head`, or give HOST:PORT)"
+        )
+    if found in ("auto", "local") or not ray_address_ok(found):
         raise LaunchError(f"--ray-address auto found {found!r}, not a HOST:PORT of a Ray head")
-    return str(found)
+    return found
+
+
+def ray_temp_dir() -> Path:
+    """Ray's default temp dir: $RAY_TMPDIR, else $TMPDIR (Linux), else /tmp; then ray/."""
+    base = os.environ.get("RAY_TMPDIR") or (
+        os.environ.get("TMPDIR") if sys.platform.startswith("linux") else None
+    )
+    return Path(base or "/tmp") / "ray"
+
+
+def _latest_ray_start() -> str:
+    """The address `ray start` (default temp dir) keeps in ray_current_cluster, '' if none."""
+    try:
+        return (ray_temp_dir() / "ray_current_cluster").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _local_raylet_gcs() -> str:
+    """The `--gcs-address=` a raylet on this machine was started with ('' if none runs)."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return ""
+    for entry in proc.iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if not argv or "raylet" not in Path(argv[0].decode(errors="replace")).name:
+            continue
+        for arg in argv:
+            if arg.startswith(b"--gcs-address="):
+                return arg.split(b"=", 1)[1].decode(errors="replace")
+    return ""

@@ -16,23 +16,27 @@ most of them the Fleet and Runtime APIs' object pulls and pushes. py-spy found t
 request to the wrapped one only when the wrapped one would act on it (its path prefix, and for
 an event-log middleware a plugin set on the app's state) and straight to the inner app
 otherwise. On their own paths they run unchanged, in Flower's order. The error translator and
-the protobuf translation, which act on every request, are left as they are. Under any Flower
-other than 1.42.0, or when `_get_middleware` returns classes other than the eight known ones,
-nothing is changed: the SuperLink is Flower's own.
+the protobuf translation, which act on every request, are left as they are. Every Flower name
+this takes comes through common/flower_compat.py: under a Flower release uavfl was not tested
+on, `main` runs Flower's own `flower-superlink` untouched (one warning line), and the launcher
+starts that executable directly (`superlink_command`). When `_get_middleware` returns classes
+other than the eight known ones, nothing is changed either.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
 
-from uavfl.common.flower import MIRRORED_FLOWER_VERSION, installed_flower_version
+from uavfl.common import flower_compat as fc
 
-# How uavfl starts the SuperLink (argv before flower-superlink's own flags).
+# How uavfl starts its SuperLink (argv before flower-superlink's own flags).
 SUPERLINK_CMD = (sys.executable, "-m", "uavfl.server.superlink")
 CONTROL_PATHS = "/v1/control/"
 FLEET_PATHS = "/v1/fleet/"
+_MAIN = "flwr.superlink.main"
 
 ASGIApp = Callable[..., Any]
 
@@ -76,36 +80,26 @@ def _gates() -> dict[type, tuple[str, str | None]]:
     must be set for it to act). Each one's `dispatch` returns `await call_next(request)` at
     once on any path outside its prefix (and the event-log ones also when their plugin is
     None), as read in flwr/superlink/routers/{control,fleet}/middlewares.py and node_auth.py."""
-    from flwr.superlink.routers.control.middlewares import (
-        ControlAuthenticationMiddleware,
-        ControlEventLogMiddleware,
-        ControlLicenseMiddleware,
-        ControlSensitiveResponseMiddleware,
-    )
-    from flwr.superlink.routers.fleet.middlewares import FleetEventLogMiddleware
-    from flwr.superlink.routers.fleet.node_auth import NodeAuthMiddleware
-
     return {
-        ControlSensitiveResponseMiddleware: (CONTROL_PATHS, None),
-        ControlAuthenticationMiddleware: (CONTROL_PATHS, None),
-        ControlLicenseMiddleware: (CONTROL_PATHS, None),
-        ControlEventLogMiddleware: (CONTROL_PATHS, "control_event_log_plugin"),
-        NodeAuthMiddleware: (FLEET_PATHS, None),
-        FleetEventLogMiddleware: (FLEET_PATHS, "fleet_event_log_plugin"),
+        fc.ControlSensitiveResponseMiddleware: (CONTROL_PATHS, None),
+        fc.ControlAuthenticationMiddleware: (CONTROL_PATHS, None),
+        fc.ControlLicenseMiddleware: (CONTROL_PATHS, None),
+        fc.ControlEventLogMiddleware: (CONTROL_PATHS, "control_event_log_plugin"),
+        fc.NodeAuthMiddleware: (FLEET_PATHS, None),
+        fc.FleetEventLogMiddleware: (FLEET_PATHS, "fleet_event_log_plugin"),
     }
 
 
 def _known_stack(middleware: list[Any]) -> bool:
     """Whether `middleware` is Flower 1.42.0's list: its six one-API classes, plus the two
     that act on every request (the error translator and the protobuf translation)."""
-    from flwr.supercore.protobuf.translation import ProtobufTranslationMiddleware
     from starlette.middleware.base import BaseHTTPMiddleware
 
     gates = _gates()
     classes = [m.cls for m in middleware]
     return (
         len(classes) == 8
-        and set(classes) == {*gates, BaseHTTPMiddleware, ProtobufTranslationMiddleware}
+        and set(classes) == {*gates, BaseHTTPMiddleware, fc.ProtobufTranslationMiddleware}
         and classes.count(BaseHTTPMiddleware) == 1
     )
 
@@ -128,38 +122,51 @@ def scoped_middleware(middleware: list[Any]) -> list[Any]:
     return out
 
 
-def _scope(superlink_main: Any) -> Callable[[], list[Any]]:
+def _scope() -> Callable[[], list[Any]]:
     """Make Flower's app factory (flwr/superlink/main.py) use the scoped list; returns the
     original `_get_middleware`, to put back."""
-    flower_list: Callable[[], list[Any]] = superlink_main._get_middleware
-    superlink_main._get_middleware = lambda: scoped_middleware(flower_list())
-    return flower_list
+    return fc.patch(_MAIN, "_get_middleware", lambda flower_list: _scoped(flower_list))
+
+
+def _scoped(flower_list: Callable[[], list[Any]]) -> Callable[[], list[Any]]:
+    return lambda: scoped_middleware(flower_list())
 
 
 def flower_and_scoped_apps() -> tuple[Any, Any]:
     """The SuperLink's FastAPI app twice: as Flower builds it and as uavfl's SuperLink does
     (for the equivalence test and bench/superlink_http.py)."""
-    import flwr.superlink.main as superlink_main
-
-    flower = superlink_main.create_app()
-    flower_list = _scope(superlink_main)
+    flower = fc.create_app()
+    flower_list = _scope()
     try:
-        scoped = superlink_main.create_app()
+        scoped = fc.create_app()
     finally:
-        superlink_main._get_middleware = flower_list
+        fc.restore(_MAIN, "_get_middleware", flower_list)
     return flower, scoped
 
 
+def superlink_command() -> tuple[str, ...]:
+    """How the launcher starts a SuperLink: uavfl's, or under an untested Flower Flower's own
+    `flower-superlink` executable (argv before the SuperLink's flags)."""
+    if fc.use_public_path():
+        from uavfl.common.flower import flower_bin
+
+        return (flower_bin("flower-superlink"),)
+    return SUPERLINK_CMD
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Run Flower's `flower-superlink` entry point with the scoped middleware."""
-    if installed_flower_version() == MIRRORED_FLOWER_VERSION:
-        import flwr.superlink.main as superlink_main
+    """Run Flower's `flower-superlink` entry point with the scoped middleware; under an
+    untested Flower, Flower's own executable in this process's place (os.execv)."""
+    args = sys.argv[1:] if argv is None else argv
+    if fc.use_public_path():
+        from uavfl.common.flower import flower_bin
 
-        _scope(superlink_main)
-    from flwr.superlink.cli import flower_superlink
-
-    sys.argv = ["flower-superlink", *(sys.argv[1:] if argv is None else argv)]
-    flower_superlink()
+        exe = flower_bin("flower-superlink")
+        os.execv(exe, [exe, *args])
+    else:
+        _scope()
+        sys.argv = ["flower-superlink", *args]
+        fc.flower_superlink()
 
 
 if __name__ == "__main__":

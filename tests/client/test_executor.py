@@ -4,12 +4,12 @@ A purpose-built Flower app sends three messages to one node; the second makes th
 raise. The executor must answer it with Flower's Error reply and go on serving in the same
 process, with the ClientApp module loaded once; also over a TLS Runtime API (the SuperNode's
 `--ssl-certfile`, the executor's `--root-certificates`). Over plain HTTP the SuperNode runs as
-the zygote runs it (client/flower_internals.py `run_supernode`) and rings the executor's
+the zygote runs it (client/zygote.py `run_supernode`) and rings the executor's
 doorbell, and the executor polls only every 300 s: the rings alone must bring it each task.
 
-The executor is built on Flower 1.42.0 internals (client/flower_internals.py): under any other
-Flower version it must refuse to start with one line that names `--executor flower`, and no
-other uavfl module may import Flower internals.
+The executor is built on Flower 1.42.0 internals (common/flower_compat.py): under a Flower
+release uavfl was not tested on it must refuse to start with one line that names
+`--executor flower`, and no uavfl module but common/flower_compat.py may import Flower internals.
 """
 
 from __future__ import annotations
@@ -205,19 +205,18 @@ def test_a_failing_task_is_reported_and_the_executor_keeps_serving_warm(
 _RINGING_SUPERNODE = """
 import os, sys
 from uavfl.client.doorbell import DOORBELL_ENV
-from uavfl.client.flower_internals import run_supernode
+from uavfl.client.zygote import run_supernode
 run_supernode(sys.argv[1:], doorbell=os.environ[DOORBELL_ENV])
 """
 
 _HEARTBEAT_PROBE = """
 import sys
 from pathlib import Path
-from uavfl.client import flower_internals as fi
-from uavfl.client.executor import WarmExecutor
+from uavfl.client.executor import WarmExecutor, task_heartbeat_fn
 certs = Path(sys.argv[3]) if len(sys.argv) > 3 else None
 ex = WarmExecutor(sys.argv[1], root_certificates=certs)
 client, _ = ex._client(token="an-ended-task", component="flwr-clientapp", heartbeat=True)
-print("heartbeat ->", fi.task_heartbeat_fn(client)(), flush=True)
+print("heartbeat ->", task_heartbeat_fn(client)(), flush=True)
 """
 
 
@@ -244,21 +243,24 @@ def _make_certs(folder: Path) -> Path:
 
 
 def test_the_internals_refuse_another_flower_version(monkeypatch: pytest.MonkeyPatch) -> None:
-    from uavfl.client import flower_internals as fi
+    from uavfl.common import flower_compat as fc
 
-    fi.require_supported_flower()  # the installed one (pyproject pins flwr==1.42.0)
-    monkeypatch.setattr(fi, "installed_flower_version", lambda: "1.43.0")
-    with pytest.raises(UnsupportedFlowerError, match="1.42.0 internals.*1.43.0.*--executor flower"):
-        fi.require_supported_flower()
+    fc.require_internals()  # the installed one (pyproject pins flwr==1.42.0)
+    assert fc.RuntimeHttpClient.__module__.startswith("flwr.")
+    monkeypatch.setattr(fc, "installed_flower_version", lambda: "1.43.0")
+    with pytest.raises(UnsupportedFlowerError, match="of Flower 1.42.0.*1.43.0.*--executor flower"):
+        fc.require_internals()
+    with pytest.raises(UnsupportedFlowerError):  # every borrowed name is behind the gate
+        fc.RuntimeHttpClient  # noqa: B018
 
 
 def test_the_executor_main_refuses_another_flower_version_in_one_line(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from uavfl.client import executor
-    from uavfl.client import flower_internals as fi
+    from uavfl.common import flower_compat as fc
 
-    monkeypatch.setattr(fi, "installed_flower_version", lambda: "1.43.0")
+    monkeypatch.setattr(fc, "installed_flower_version", lambda: "1.43.0")
     # Port 9 (discard) is never asked: the version check comes before any connection.
     assert executor.main(["--runtime-api-address", "127.0.0.1:9"]) == 2
     err = capsys.readouterr().err
@@ -292,30 +294,41 @@ def test_a_fresh_executor_process_exits_2_with_one_line_under_another_flower() -
 PUBLIC_FLOWER = {"flwr", "flwr.app", "flwr.clientapp", "flwr.serverapp", "flwr.serverapp.strategy"}
 
 
-BORROWERS = (
-    ROOT / "client" / "flower_internals.py",
-    ROOT / "server" / "flower_pull.py",
-    ROOT / "server" / "superlink.py",
-)
+COMPAT = ROOT / "common" / "flower_compat.py"
 
 
-def test_only_flower_internals_imports_non_public_flower_modules() -> None:
+def _flower_modules_named(path: Path) -> list[tuple[int, str]]:
+    """Every Flower module `path` imports: import statements, and a module name given as a
+    string to importlib.import_module / __import__."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        elif isinstance(node, ast.Call) and node.args:
+            func = node.func
+            called = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            arg = node.args[0]
+            if called in ("import_module", "__import__") and isinstance(arg, ast.Constant):
+                names = [str(arg.value)]
+        found += [(node.lineno, n) for n in names if n.split(".")[0] == "flwr"]  # type: ignore[attr-defined]
+    return found
+
+
+def test_only_flower_compat_imports_non_public_flower_modules() -> None:
     folders = ["uavfl", "common", "client", "server", "planner", "study"]
     offenders = []
     for path in sorted(p for f in folders for p in (ROOT / f).rglob("*.py")):
-        # the modules that borrow Flower 1.42.0 internals, each behind a version check
-        if path in BORROWERS:
+        if path == COMPAT:  # the one module that borrows Flower internals, behind its gate
             continue
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                names = [node.module]
-            for name in names:
-                if name.split(".")[0] == "flwr" and name not in PUBLIC_FLOWER:
-                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
+        for line, name in _flower_modules_named(path):
+            if name not in PUBLIC_FLOWER:
+                offenders.append(f"{path.relative_to(ROOT)}:{line} {name}")
     assert offenders == []
+    # and the compat module itself imports them only by name from its tables, behind its gate
+    assert [n for _, n in _flower_modules_named(COMPAT) if n not in PUBLIC_FLOWER] == []
 
 
 @pytest.mark.parametrize("told_to_stop_first", [False, True])
@@ -379,13 +392,13 @@ def test_the_forked_supernode_waits_less_than_flowers_fixed_sleeps(monkeypatch: 
 
     from flwr.supernode import start_client_internal
 
-    from uavfl.client import flower_internals as fi
+    from uavfl.client import zygote as fi
 
     source = inspect.getsource(start_client_internal)
     assert "time.sleep(3)" in source and "time.sleep(0.5)" in source  # the waits it paces
     slept: list[float] = []
-    monkeypatch.setattr(fi._PacedTime, "real_sleep", staticmethod(slept.append))
-    paced = fi._PacedTime()
+    monkeypatch.setattr(fi.PacedTime, "real_sleep", staticmethod(slept.append))
+    paced = fi.PacedTime()
     for s in (3, 0.5, 0.1):
         paced.sleep(s)
     assert slept == [fi.SUPERNODE_IDLE_PULL_S, fi.SUPERNODE_STATE_POLL_S, 0.1]

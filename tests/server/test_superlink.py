@@ -165,12 +165,16 @@ def test_an_unknown_middleware_list_is_left_as_it_is(apps: tuple[Any, Any]) -> N
     assert scoped_middleware(flower.user_middleware[:-1]) == flower.user_middleware[:-1]
 
 
-@pytest.mark.parametrize("version", ["1.42.0", "1.43.0"])
-def test_main_scopes_the_middleware_only_under_the_mirrored_flower(
-    version: str, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("version", ["1.42.0", "1.42.0.post1", "1.43.0", "1.42.1rc1"])
+def test_main_scopes_the_middleware_only_under_a_tested_flower(
+    version: str, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
+    """Under a tested Flower, Flower's entry point runs in this process with the scoped list;
+    under any other, Flower's own `flower-superlink` executable replaces this process."""
     import flwr.superlink.cli as superlink_cli
     import flwr.superlink.main as superlink_main
+
+    from uavfl.common import flower_compat as fc
 
     seen: dict[str, Any] = {}
 
@@ -178,10 +182,25 @@ def test_main_scopes_the_middleware_only_under_the_mirrored_flower(
         seen["argv"] = list(sys.argv)
         seen["names"] = [m.cls.__name__ for m in superlink_main._get_middleware()]
 
-    monkeypatch.setattr(superlink, "installed_flower_version", lambda: version)
+    def fake_execv(path: str, argv: list[str]) -> None:
+        seen["exec"] = (path, list(argv))
+
+    monkeypatch.setattr(fc, "installed_flower_version", lambda: version)
+    monkeypatch.setattr(fc, "_warned", False)
     monkeypatch.setattr(superlink_cli, "flower_superlink", fake_flower_superlink)
     monkeypatch.setattr(superlink_main, "_get_middleware", superlink_main._get_middleware)
+    monkeypatch.setattr(superlink.os, "execv", fake_execv)
     monkeypatch.setattr(sys, "argv", list(sys.argv))
     superlink.main(["--insecure", "--port", "1"])
-    assert seen["argv"] == ["flower-superlink", "--insecure", "--port", "1"]
-    assert ("PathGate" in seen["names"]) == (version == "1.42.0")
+    tested = version.startswith("1.42.0")
+    if tested:
+        assert seen["argv"] == ["flower-superlink", "--insecure", "--port", "1"]
+        assert "PathGate" in seen["names"] and "exec" not in seen
+        assert superlink.superlink_command() == superlink.SUPERLINK_CMD
+    else:
+        path, argv = seen["exec"]
+        assert path.endswith("/flower-superlink") and argv == [path, "--insecure", "--port", "1"]
+        assert "argv" not in seen  # no Flower internal ran in this process
+        assert superlink.superlink_command() == (path,)
+    warned = [r for r in caplog.records if r.name == "uavfl.flower"]
+    assert len(warned) == (0 if tested else 1), warned  # once, though asked twice
