@@ -77,20 +77,32 @@ def _latest_ray_start() -> str:
 
 
 def _local_raylet_gcs() -> str:
-    """The `--gcs-address=` a raylet on this machine was started with ('' if none runs)."""
+    """The GCS address of a raylet running on this machine ('' if none runs)."""
+    found = local_raylet_gcs_addresses()
+    return found[0] if found else ""
+
+
+def local_raylet_gcs_addresses() -> list[str]:
+    """The `--gcs-address=` of every raylet process on this machine, sorted (Linux /proc).
+
+    As Ray's own lookup does, each argument is also split on spaces: a process that set its
+    title may carry its whole command line in its first argument."""
     proc = Path("/proc")
+    found: set[str] = set()
     if not proc.is_dir():
-        return ""
+        return []
     for entry in proc.iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            argv = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
-        if not argv or "raylet" not in Path(argv[0].decode(errors="replace")).name:
+        if not argv or "raylet" not in Path(argv[0].split(" ")[0]).name:
             continue
-        for arg in argv:
-            if arg.startswith(b"--gcs-address="):
-                return arg.split(b"=", 1)[1].decode(errors="replace")
-    return ""
+        for arg in (part for a in argv for part in a.split(" ")):
+            if arg.startswith("--gcs-address="):
+                address = arg.split("=", 1)[1]
+                if address not in ("", "None"):
+                    found.add(address)
+    return sorted(found)

@@ -29,6 +29,7 @@ import pytest
 
 from tests.test_cli_errors import assert_one_line_error
 from uavfl.client.uav import UAV
+from uavfl.common.errors import LaunchError
 from uavfl.common.flower import flower_env
 from uavfl.common.modelfile import load_model
 from uavfl.common.processes import alive, descendants, kill_and_reap
@@ -288,3 +289,56 @@ def test_resume_may_change_the_ray_address_and_nothing_else(tmp_path: Path) -> N
         assert out.resume_point({**cfg, "ray-address": address})[0] == 1
     with pytest.raises(FederationError, match=r"other settings \(seed\)"):
         out.resume_point({**cfg, "seed": 5})
+
+
+def test_auto_is_resolved_as_ray_resolves_it_without_ray(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """RAY_ADDRESS first, then the latest `ray start`'s file in Ray's temp dir, then a local
+    raylet; nothing found is one line naming `ray start --head`. No Ray module is imported."""
+    from uavfl.server import ray_cluster
+
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_cluster, "local_raylet_gcs_addresses", lambda: [])
+    with pytest.raises(LaunchError, match=r"could not find any running Ray.*ray start --head"):
+        ray_cluster._resolve_auto()
+    monkeypatch.setattr(ray_cluster, "local_raylet_gcs_addresses", lambda: ["10.0.0.9:6379"])
+    assert ray_cluster._resolve_auto() == "10.0.0.9:6379"
+    (tmp_path / "ray").mkdir()
+    (tmp_path / "ray" / "ray_current_cluster").write_text("10.0.0.2:6380\n")
+    assert ray_cluster._resolve_auto() == "10.0.0.2:6380"  # the latest `ray start` wins
+    monkeypatch.setenv("RAY_ADDRESS", "auto")
+    assert ray_cluster._resolve_auto() == "10.0.0.2:6380"
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.3:7000")
+    assert ray_cluster._resolve_auto() == "10.0.0.3:7000"
+    monkeypatch.setenv("RAY_ADDRESS", "ray://10.0.0.3:10001")
+    with pytest.raises(LaunchError, match="not a HOST:PORT of a Ray head"):
+        ray_cluster._resolve_auto()
+
+
+def test_no_module_imports_a_private_ray_module() -> None:
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    folders = ["uavfl", "common", "client", "server", "planner", "study"]
+    private = []
+    for path in sorted(p for f in folders for p in (root / f).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            private += [
+                f"{path.relative_to(root)}:{node.lineno} {n}"
+                for n in names
+                if n.split(".")[0] == "ray" and any(p.startswith("_") for p in n.split("."))
+            ]
+    assert private == []
+
+
+def test_a_running_raylet_is_found_by_its_gcs_address(ray_head: RayHead) -> None:
+    from uavfl.server.ray_cluster import local_raylet_gcs_addresses
+
+    assert ray_head.address in local_raylet_gcs_addresses()
