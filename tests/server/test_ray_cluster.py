@@ -341,4 +341,7 @@ def test_no_module_imports_a_private_ray_module() -> None:
 def test_a_running_raylet_is_found_by_its_gcs_address(ray_head: RayHead) -> None:
     from uavfl.server.ray_cluster import local_raylet_gcs_addresses
 
-    assert ray_head.address in local_raylet_gcs_addresses()
+    # the raylet names its GCS by this machine's address (as Ray's own lookup would find it)
+    port = ray_head.address.rsplit(":", 1)[1]
+    found = local_raylet_gcs_addresses()
+    assert [a for a in found if a.endswith(f":{port}")], found
