@@ -195,3 +195,23 @@ def test_a_run_stopped_after_a_checkpoint_resumes_by_evaluating_that_round(
         ("append_metrics", 3),
     ]
     assert [r["round"] for r in read_metrics(tmp_path)] == [1, 2, 3]
+
+
+def test_the_uavs_a_round_does_not_sample_get_the_evaluate_step_in_the_same_push(
+    tmp_path: Path, events: list[Any]
+) -> None:
+    from dataclasses import replace
+
+    rs = replace(_settings(tmp_path), fraction_train=0.5, min_uavs=1)  # one UAV a round
+    _run(rs, events)
+    train, evaluate = MessageType.TRAIN, MessageType.EVALUATE
+    pushes = [e for e in events if e[0] == "push"]
+    assert pushes == [
+        ("push", [(train, 1)]),
+        ("push", [(train, 2)]),
+        ("push", [(evaluate, 2), (train, 3)]),  # round 2's step: riding, and to the other UAV
+        ("push", [(evaluate, 3)]),
+    ]
+    rows = read_metrics(tmp_path)
+    assert [r["uavs_sampled"] for r in rows] == [1, 1, 1]
+    assert rows[1]["evaluate_uavs_asked"] == 2 and rows[1]["holdout_count"] == 2
