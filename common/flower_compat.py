@@ -4,10 +4,11 @@ uavfl runs on Flower's public API everywhere it can. Four speed-ups need Flower 
 no public API offers; this module is the only one that imports them, and the one place that
 answers "are the internals usable?" (`internals_usable`). They are usable only under a Flower
 release in `TESTED_FLOWER`: a release the whole test suite passed on. The check compares
-releases (major.minor.patch), so a post-release or a local build of a tested release (1.42.0.post1,
-1.42.0+cpu) counts, a pre-release does not; a new patch release (1.42.1) is added here after
-the suite has passed on it (tests/client/test_executor.py, tests/server/test_superlink.py and
-tests/common/test_flower_compat.py name what changes first).
+releases (major.minor.patch), so a post-release or a local build of a tested release
+(1.42.0.post1, 1.42.0+cpu) counts, a pre-release does not. A new patch release (1.42.1) is
+added here only after the suite has passed on it: Flower's patch releases may move internals
+(tests/server/test_flower_compat.py checks every borrowed name exists; test_executor.py and
+test_superlink.py check the behaviour uavfl relies on).
 
 Under any other Flower, uavfl runs on Flower's public path, says so in one warning line
 (`use_public_path`), and borrows nothing: the SuperLink is Flower's own `flower-superlink`,

@@ -302,7 +302,8 @@ def _flower_modules_named(path: Path) -> list[tuple[int, str]]:
     string to importlib.import_module / __import__."""
     found = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        names = []
+        names: list[str] = []
+        line = getattr(node, "lineno", 0)
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -313,7 +314,7 @@ def _flower_modules_named(path: Path) -> list[tuple[int, str]]:
             arg = node.args[0]
             if called in ("import_module", "__import__") and isinstance(arg, ast.Constant):
                 names = [str(arg.value)]
-        found += [(node.lineno, n) for n in names if n.split(".")[0] == "flwr"]  # type: ignore[attr-defined]
+        found += [(line, n) for n in names if n.split(".")[0] == "flwr"]
     return found
 
 
