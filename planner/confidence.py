@@ -7,7 +7,8 @@ or only on the bound (the same reasons with `_at_confidence`), with the least P0
 `confidence` None plans on the mean map exactly as before (the paper's behaviour).
 
 The bound's planners are built lazily per confidence (raster shift + connectivity forest, no
-model call) and kept in a bounded LRU; a new model brings a new PlannerSet, so they go with it.
+model call) and kept in a bounded LRU; a new model brings a new ConfidencePlanners, so they go
+with it.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ BOUND_PLANNERS = 4  # bound planners kept per model (each ~40 MB on the 1000 x 1
 ON_BOUND = {"start_in_outage", "goal_in_outage", "infeasible"}
 UNCALIBRATED = "uncalibrated"
 
-# (confidence) -> OutageMap of the bound: how a PlannerSet gets a bound map (cached by the store)
+# (confidence) -> OutageMap of the bound: how ConfidencePlanners get a bound map (the store caches)
 BoundMaps = Callable[[float], tuple[OutageMap, object | None]]
 
 
@@ -80,7 +81,7 @@ def check_confidence(confidence: float | None) -> float | None:
     return c
 
 
-class PlannerSet:
+class ConfidencePlanners:
     """The planners of one model: `mean` and, per confidence, the bound's (lazy, LRU-bounded)."""
 
     def __init__(

@@ -21,7 +21,7 @@ from uavfl.common.errors import ConfigError
 from uavfl.common.model import get_weights
 from uavfl.common.modelfile import ModelFileError, ModelMeta, function_digest, load_model
 from uavfl.planner.bound import bound_fn, bound_map
-from uavfl.planner.confidence import BOUND_PLANNERS, DEFAULT_CONFIDENCE, PlannerSet
+from uavfl.planner.confidence import BOUND_PLANNERS, DEFAULT_CONFIDENCE, ConfidencePlanners
 from uavfl.planner.core import Planner, warm_up
 from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 from uavfl.planner.rastercache import cached_map, file_sha256
@@ -44,12 +44,14 @@ class Served:
     path: Path
     signature: tuple[int, int, int]
     loaded_at: str
-    planners: PlannerSet | None = None  # per confidence; None: only `planner`
+    planners: ConfidencePlanners | None = None  # per confidence; None: only `planner`
 
     def __post_init__(self) -> None:
         if self.planners is None:
             object.__setattr__(
-                self, "planners", PlannerSet(self.planner, self.meta.calibration, self.meta.version)
+                self,
+                "planners",
+                ConfidencePlanners(self.planner, self.meta.calibration, self.meta.version),
             )
 
     @property
@@ -233,9 +235,9 @@ class ModelStore:
                 self.metrics.model_round.set(meta.round)
             return True
 
-    def _planners(self, mean: Planner, meta: ModelMeta, sha256: str) -> PlannerSet:
-        """The model's PlannerSet, with the default confidence's planner built now (so the first
-        request does not wait for it); bound rasters go through the raster cache too."""
+    def _planners(self, mean: Planner, meta: ModelMeta, sha256: str) -> ConfidencePlanners:
+        """The model's ConfidencePlanners, with the default confidence's planner built now (so the
+        first request does not wait for it); bound rasters go through the raster cache too."""
         cal = meta.calibration
 
         def bound_maps(c: float) -> tuple[OutageMap, Any]:
@@ -251,7 +253,7 @@ class ModelStore:
             )
             return omap, conn
 
-        ps = PlannerSet(mean, cal, meta.version, self.bound_planners, bound_maps)
+        ps = ConfidencePlanners(mean, cal, meta.version, self.bound_planners, bound_maps)
         if cal is not None and self.default_confidence is not None:
             t0 = time.perf_counter()
             ps.get(self.default_confidence)

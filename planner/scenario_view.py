@@ -1,4 +1,4 @@
-"""GET /scenario: the served model's scenario for the console, with its buildings as columns.
+"""The body of GET /scenario (planner/routes/scenario.py): a served model's scenario and buildings.
 
 The body is built once per scenario (a city's ~30,000 footprints are ~1 MB of JSON, ~60 KB
 gzipped) and sent gzipped to clients that accept it, so the console's one fetch per scenario
@@ -10,17 +10,14 @@ from __future__ import annotations
 import gzip
 import json
 import threading
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from fastapi import FastAPI, Request
-from fastapi.responses import Response
 
-from uavfl.common.errors import ScenarioError
-from uavfl.common.scenario import EMBEDDED, Scenario, city_buildings, load_scenario
+from uavfl.common.scenario import Scenario, city_buildings
+from uavfl.planner.model_scenario import embedded_scenario
 from uavfl.planner.model_store import Served
-from uavfl.planner.schemas import MAX_BUILDINGS, ScenarioResponse
+from uavfl.planner.schemas import MAX_BUILDINGS
 
 
 def buildings_columns(scn: Scenario | None) -> dict[str, Any]:
@@ -68,14 +65,7 @@ class ScenarioView:
     def resolve(self, name: str, sha256: str) -> Scenario | None:
         if sha256 == self.scn.sha256:
             return self.scn
-        if name in EMBEDDED:
-            try:
-                other = load_scenario(name)
-            except ScenarioError:
-                return None
-            if other.sha256 == sha256:
-                return other
-        return None
+        return embedded_scenario(name, sha256)
 
     def body(self, cur: Served) -> tuple[bytes, bytes]:
         """(JSON, gzipped JSON) of the served model's ScenarioResponse."""
@@ -97,30 +87,3 @@ class ScenarioView:
                 got = (raw, gzip.compress(raw, compresslevel=6))
                 self._bodies[sha] = got
         return got
-
-
-def add_scenario_route(
-    app: FastAPI,
-    service_scenario: Scenario,
-    served: Callable[[], Served],
-    responses: dict[int | str, dict[str, Any]],
-    dependencies: list[Any],
-) -> None:
-    """Register GET /scenario on app (same auth and 503 as the other API routes)."""
-    view = ScenarioView(service_scenario)
-
-    @app.get(
-        "/scenario",
-        response_model=ScenarioResponse,
-        responses=responses,
-        dependencies=dependencies,
-    )
-    def scenario(request: Request) -> Response:
-        """The served model's scenario: name, sha256, area and its buildings' footprints and
-        heights as columns (none for a world without buildings); gzip when accepted."""
-        raw, packed = view.body(served())
-        headers = {"Vary": "Accept-Encoding"}
-        if accepts_gzip(request.headers.get("accept-encoding", "")):
-            headers["Content-Encoding"] = "gzip"
-            return Response(packed, media_type="application/json", headers=headers)
-        return Response(raw, media_type="application/json", headers=headers)

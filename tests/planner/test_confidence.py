@@ -22,7 +22,7 @@ from tests.planner.plannertest_support import (
 from uavfl.common.errors import PlanFailure
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
-from uavfl.planner.confidence import DEFAULT_CONFIDENCE, PlannerSet
+from uavfl.planner.confidence import DEFAULT_CONFIDENCE, ConfidencePlanners
 from uavfl.planner.core import Planner
 from uavfl.planner.model_store import ModelStore, Served
 from uavfl.planner.service import create_app
@@ -41,7 +41,7 @@ class Client:
         return cur
 
     @property
-    def planners(self) -> PlannerSet:
+    def planners(self) -> ConfidencePlanners:
         assert self.served.planners is not None
         return self.served.planners
 
