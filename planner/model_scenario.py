@@ -51,16 +51,3 @@ def service_scenario(scenario: str, source: str | Path) -> Scenario:
     named = model_scenario(source)
     own = embedded_scenario(*named) if named else None
     return own if own is not None else load_scenario(None)
-
-
-def scenario_conflict(scn: Scenario, source: str | Path) -> str | None:
-    """Why the model file at `source` is refused by a service planning over `scn` (it was
-    trained on another scenario), or None: no model file there yet, or one of `scn`."""
-    named = model_scenario(source)
-    if named is None or named[1] == scn.sha256:
-        return None
-    name, sha = named
-    return (
-        f"the model at {resolve_target(source)} was trained on scenario {name} ({sha[:12]}), "
-        f"not on {scn.name} ({scn.sha256[:12]})"
-    )

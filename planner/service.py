@@ -10,7 +10,6 @@ outside it, the request metrics; the error answers are in planner/http_errors.py
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -156,7 +155,7 @@ def app_from_env() -> FastAPI:
     except ValidationError as err:
         raise ConfigError(f"bad setting: {err}") from None
     logging.basicConfig(
-        level=os.environ.get("UAVFL_LOG_LEVEL", "info").upper(),
+        level=settings.log_level.upper(),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     return create_app(settings)

@@ -23,7 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("uavfl.server.cli_train", "train the global outage model with real Flower processes"),
     "node": ("uavfl.client.cli_node", "run one UAV: its UAV process and its Flower SuperNode"),
     "submit": ("uavfl.server.cli_submit", "submit a training run to a running SuperLink"),
-    "serve": ("uavfl.planner.cli", "serve the planning API (and console) for a trained model"),
+    "serve": (
+        "uavfl.planner.cli_serve",
+        "serve the planning API (and console) for a trained model",
+    ),
     "plan": ("uavfl.planner.cli_plan", "ask a running planning service for a path"),
     "demo": ("uavfl.study.cli_demo", "the main job end to end: train, serve, plan, draw"),
     "reproduce": ("uavfl.study.cli_reproduce", "reproduce the paper's figures and comparisons"),
