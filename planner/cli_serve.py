@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import typing
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic.fields import FieldInfo
+
+if TYPE_CHECKING:
+    from uavfl.planner.settings import Settings
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> None:
@@ -61,10 +64,32 @@ def add_setting_flag(p: argparse.ArgumentParser, field: str, info: FieldInfo) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
     import os
-    import socket
     from pathlib import Path
+
+    from uavfl.planner.model_store import check_source
+    from uavfl.planner.rastercache import default_cache_dir
+
+    settings, overrides = checked_settings(args)
+    waiting = check_source(settings.model)  # ConfigError when no model can appear there
+    scenario, note = pin_scenario(settings)
+    # Every process plans over the scenario decided here, whatever the model file is by then.
+    settings = settings.model_copy(update={"scenario": scenario})
+    overrides["scenario"] = scenario
+    # numba's compiled kernels go to the cache folder too (a non-root container can write it),
+    # unless NUMBA_CACHE_DIR says otherwise; set before any kernel module is imported.
+    cache = Path(settings.cache) if settings.cache else default_cache_dir()
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
+    os.environ["UAVFL_CACHE"] = str(cache)
+    announce(settings, note, waiting)
+    serve(settings, overrides)
+    return 0
+
+
+def checked_settings(args: argparse.Namespace) -> tuple[Settings, dict[str, Any]]:
+    """The Settings of these flags over the UAVFL_* environment, and the flags given; a
+    ConfigError for a bad setting or a port that is taken."""
+    import socket
 
     from pydantic import ValidationError
 
@@ -89,25 +114,12 @@ def run(args: argparse.Namespace) -> int:
                 f"cannot listen on {settings.host}:{settings.port} ({err.strerror}): "
                 "pick another --port"
             ) from None
-    from uavfl.planner.model_store import check_source
+    return settings, overrides
 
-    waiting = check_source(settings.model)  # ConfigError when no model can appear there
-    scenario, note = pin_scenario(settings)
-    # Every process plans over the scenario decided here, whatever the model file is by then.
-    settings = settings.model_copy(update={"scenario": scenario})
-    overrides["scenario"] = scenario
-    from uavfl.planner.rastercache import default_cache_dir
 
-    # numba's compiled kernels go to the cache folder too (a non-root container can write it),
-    # unless NUMBA_CACHE_DIR says otherwise; set before any kernel module is imported.
-    cache = Path(settings.cache) if settings.cache else default_cache_dir()
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
-    os.environ["UAVFL_CACHE"] = str(cache)
-    import uvicorn
-
-    logging.basicConfig(
-        level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
-    )
+def announce(settings: Settings, *lines: str | None) -> None:
+    """The start-up lines: where the service listens, a warning without a key off loopback,
+    then `lines` (the scenario, the model being waited for)."""
     scheme = "https" if settings.ssl_certfile else "http"
     auth = "API key required" if settings.resolved_api_key() else "no API key"
     print(
@@ -122,14 +134,26 @@ def run(args: argparse.Namespace) -> int:
             "can reach it may use it (set --api-key-file or UAVFL_API_KEY, and TLS)",
             flush=True,
         )
-    for line in (note, waiting):
+    for line in lines:
         if line is not None:
             print(f"uavfl serve: {line}", flush=True)
+
+
+def serve(settings: Settings, overrides: dict[str, Any]) -> None:
+    """uvicorn on the app: built here for one process; with --workers N each worker builds its
+    own from the environment, so the flags given are handed over as UAVFL_* variables."""
+    import logging
+    import os
+
+    import uvicorn
+
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
     tls: dict[str, Any] = {}
     if settings.ssl_certfile:
         tls = {"ssl_certfile": settings.ssl_certfile, "ssl_keyfile": settings.ssl_keyfile}
     if settings.workers > 1:
-        # Every worker builds its own app from the environment: hand the flags over as UAVFL_*.
         for k, v in overrides.items():
             os.environ[f"UAVFL_{k.upper()}"] = str(v)
         uvicorn.run(
@@ -141,15 +165,14 @@ def run(args: argparse.Namespace) -> int:
             log_level=settings.log_level,
             **tls,
         )
-        return 0
+        return
     from uavfl.planner.service import create_app
 
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, **tls)
-    return 0
 
 
-def pin_scenario(settings: Any) -> tuple[str, str]:
+def pin_scenario(settings: Settings) -> tuple[str, str]:
     """The scenario to serve (its name, or the TOML file given) and the line that says so.
 
     Without --scenario it is the model file's own when that is an embedded scenario. A model
