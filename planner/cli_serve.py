@@ -206,6 +206,6 @@ def pin_scenario(settings: Settings) -> tuple[str, str]:
     if named is not None:
         return scn.name, f"planning over scenario {scn.name} (the model's own)"
     return scn.name, (
-        f"planning over scenario {scn.name} (no --scenario given and no model yet: a model of "
-        "another scenario will be refused)"
+        f"planning over scenario {scn.name} (no --scenario given and no readable model there "
+        "yet: a model of another scenario will be refused)"
     )
