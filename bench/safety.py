@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from uavfl.common.calibration import Calibration
 from uavfl.common.errors import UavflError
 from uavfl.study.methods import CONFIDENCES, DEFAULT_CONFIDENCE, MARGIN_GRID
 from uavfl.study.pairs import SLACK, SLACK_PAIR_M
@@ -167,10 +168,15 @@ def run(args: argparse.Namespace) -> int:
     if tuning == seed:
         raise ValueError("--tuning-seed must differ from the evaluation pair seed")
     print("command: python -m bench.safety " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    kind = (
+        f"bandwidth {cal.bandwidth_m:g} m, anchors {cal.grid.cell_m:g} m"
+        if isinstance(cal, Calibration)
+        else "conformal (the RSRP mode's, common/conformal.py)"
+    )
     print(
         f"run {args.run}: model round {meta.round}, scenario {scn.name}, U = {rs.num_uavs}, "
-        f"seed {rs.seed}; calibration {source}: {cal.count} held-out measurements, bandwidth "
-        f"{cal.bandwidth_m:g} m, anchors {cal.grid.cell_m:g} m"
+        f"seed {rs.seed}, measurement {spec.measurement}; calibration {source}: {cal.count} "
+        f"held-out measurements, {kind}"
     )
     print(
         f"pairs: seed {seed}, slack {SLACK:g} (true region at P0 - {SLACK:g}), >= "

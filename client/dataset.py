@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.errors import DataLogError
-from uavfl.common.rsrp import TAIL_FRACTIONS
 from uavfl.common.files import atomic_write_bytes
+from uavfl.common.rsrp import TAIL_FRACTIONS
 
 _ROW = np.dtype([("x", "<f4"), ("y", "<f4"), ("label", "<f4")])
 TAILS = len(TAIL_FRACTIONS)
@@ -57,6 +57,7 @@ class DataLog:
     def __init__(self, folder: str | Path, identity: dict[str, Any], report_cells: int = 0) -> None:
         self.folder = Path(folder)
         self.dtype = row_dtype(report_cells)
+        self._rsrp = report_cells > 0
         self._report_outage = np.empty((0, TAILS), dtype=np.float32)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.rows_path = self.folder / "measurements.bin"
@@ -107,14 +108,14 @@ class DataLog:
             xy[: self._n] = self._xy[: self._n]
             labels[: self._n] = self._labels[: self._n]
             self._xy, self._labels = xy, labels
-            if "report_outage" in self.dtype.names:
+            if self._rsrp:
                 ro = np.empty((cap, TAILS), dtype=np.float32)
                 ro[: self._n] = self._report_outage[: self._n]
                 self._report_outage = ro
         self._xy[self._n : need, 0] = rows["x"]
         self._xy[self._n : need, 1] = rows["y"]
         self._labels[self._n : need] = rows["label"]
-        if "report_outage" in self.dtype.names:
+        if self._rsrp:
             self._report_outage[self._n : need] = rows["report_outage"]
         self._n = need
 
@@ -135,7 +136,7 @@ class DataLog:
     def report_outage(self) -> np.ndarray:
         """The outage each row's RSRP report implies at each tail fraction, float32 (n, TAILS):
         a view (RSRP logs only)."""
-        if "report_outage" not in self.dtype.names:
+        if not self._rsrp:
             raise DataLogError(f"{self.folder}: a link-mode log has no RSRP reports")
         return self._report_outage[: self._n]
 
@@ -153,7 +154,7 @@ class DataLog:
         if len(labels):
             rows = np.empty(len(labels), dtype=self.dtype)
             rows["x"], rows["y"], rows["label"] = xy[:, 0], xy[:, 1], labels
-            if "report_outage" in self.dtype.names:
+            if self._rsrp:
                 if report is None:
                     raise DataLogError(f"{self.folder}: an RSRP log's rows need their reports")
                 for k in ("report_outage", "cells", "rsrp"):

@@ -95,9 +95,7 @@ class Holdout:
         labels = sample_labels(self.scn, pts, self.fading) if len(pts) else np.empty(0, np.int64)
         report = None
         if self.modem is not None:
-            from uavfl.client.uav import modem_rows
-
-            report = modem_rows(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
+            report = rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
             if twins is not None:
                 report["twin_outage"] = np.asarray(twins, dtype=np.float32)[picked]
         extra: dict[str, Any] = {"fading": self.fading.bit_generator.state}
@@ -186,10 +184,9 @@ def evaluate_holdout(
 
     Returns ({"count", "sq_err"}, {"calibration": W/R/V/Q, "reliability": histogram}).
     """
-    from uavfl.client.uav import modem_of
     from uavfl.common.model import predict_outage, set_weights  # torch: the trainer has it
 
-    modem = modem_of(spec)
+    modem = rsrp.modem_of(spec)
     target = weight = noise = None
     if modem is None:
         xy, labels = committed_holdout(data_dir, server_round)

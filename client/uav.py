@@ -41,30 +41,6 @@ def _logged_modem(folder: Path) -> rsrp.RsrpSpec | None:
         raise DataLogError(f"{folder}: its log names a modem uavfl cannot read ({err})") from None
 
 
-def modem_rows(
-    scn: Scenario, xy: np.ndarray, modem: rsrp.RsrpSpec, rng: np.random.Generator, bias_db: float
-) -> dict[str, np.ndarray]:
-    """The modem's reports at xy as log columns: report outage, cell ids, RSRP steps."""
-    rep = rsrp.measure(scn, xy, modem, rng, bias_db)
-    return {
-        "report_outage": rsrp.report_outage(scn, rep, modem).astype(np.float32),
-        "cells": rep.cells,
-        "rsrp": rep.rsrp_dbm.astype(np.int16),
-    }
-
-
-def modem_of(spec: ModelSpec) -> rsrp.RsrpSpec | None:
-    """The RSRP report a model spec's measurement mode asks for (None: the link mode)."""
-    if spec.measurement != "rsrp":
-        return None
-    return rsrp.RsrpSpec(
-        cells=spec.rsrp_cells,
-        error_db=spec.rsrp_error_db,
-        bias_db=spec.rsrp_bias_db,
-        floor_dbm=spec.rsrp_floor_dbm,
-    )
-
-
 @dataclass(frozen=True)
 class RoundResult:
     weights: dict[str, np.ndarray]
@@ -188,7 +164,7 @@ class UAV:
         labels = sample_labels(self.scn, xy, self.fading)
         report = None
         if self.modem is not None:
-            report = modem_rows(self.scn, xy, self.modem, self.modem_rng, self.modem_bias_db)
+            report = rsrp.log_columns(self.scn, xy, self.modem, self.modem_rng, self.modem_bias_db)
         if holdout_every > 0:
             twins = None if report is None else report["report_outage"]
             self.holdout.record(xy, len(self.log), holdout_every, server_round, twins)
@@ -237,7 +213,7 @@ class UAV:
         The cost is O(new measurements + H x batch): the log is appended in place and the
         trainer draws its mini-batches from views of it.
         """
-        self.use_modem(modem_of(spec))
+        self.use_modem(rsrp.modem_of(spec))
         added = self.measure(new_measurements, server_round, holdout_every)
         start = self.log.state.get("round_sampler")
         if (

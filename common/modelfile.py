@@ -167,7 +167,7 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, np.nda
         if _weights_digest(weights) != header.get("weights_sha256"):
             raise ModelFileError("weights do not match their sha256: the file is corrupt")
         raw = json.loads(header["meta"])
-        calibration = None
+        calibration: AnyCalibration | None = None
         if raw.get("calibration") is not None:
             if _digest(cal_tensors) != header.get("calibration_sha256"):
                 raise ModelFileError("calibration does not match its sha256: the file is corrupt")

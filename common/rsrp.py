@@ -46,6 +46,7 @@ import numpy as np
 from uavfl.common.calibration import AnchorGrid, bilinear, residual_sums
 from uavfl.common.channel import mean_rx_power
 from uavfl.common.errors import ConfigError
+from uavfl.common.modelspec import ModelSpec
 from uavfl.common.outage_exact import outage_with_tail
 from uavfl.common.scenario import Scenario
 
@@ -251,3 +252,28 @@ def targets(
     pts = xy if at_xy is None else at_xy
     base = r if at_report is None else np.asarray(at_report, dtype=np.float64)
     return np.clip(at_tail(base, bilinear(grid, phi, pts)), 0.0, 1.0)
+
+
+def modem_of(spec: ModelSpec) -> RsrpSpec | None:
+    """The RSRP report a model spec's measurement mode asks for (None: the link mode)."""
+    if spec.measurement != "rsrp":
+        return None
+    return RsrpSpec(
+        cells=spec.rsrp_cells,
+        error_db=spec.rsrp_error_db,
+        bias_db=spec.rsrp_bias_db,
+        floor_dbm=spec.rsrp_floor_dbm,
+    )
+
+
+def log_columns(
+    scn: Scenario, xy: np.ndarray, modem: RsrpSpec, rng: np.random.Generator, bias_db: float
+) -> dict[str, np.ndarray]:
+    """The modem's reports at xy as a data log's columns: outages (per tail fraction), cell
+    ids, RSRP steps."""
+    rep = measure(scn, xy, modem, rng, bias_db)
+    return {
+        "report_outage": report_outage(scn, rep, modem).astype(np.float32),
+        "cells": rep.cells,
+        "rsrp": rep.rsrp_dbm.astype(np.int16),
+    }

@@ -35,6 +35,7 @@ from flwr.serverapp import Grid
 from flwr.serverapp.strategy import FedAvg
 
 from uavfl.common.calibration import AnchorGrid, Calibration
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.errors import ModelFileError, RoundFailed
 from uavfl.common.evalsums import EVALUATE_ARRAYS, EVALUATE_KEY, EVALUATE_METRICS
 from uavfl.common.model import build_model, get_weights
@@ -356,7 +357,9 @@ class RoundLoop:
         self.pending = None
 
     # -- helpers -----------------------------------------------------------------------------
-    def _meta(self, agg: Aggregated, calibration: Calibration | None = None) -> ModelMeta:
+    def _meta(
+        self, agg: Aggregated, calibration: Calibration | ConformalCalibration | None = None
+    ) -> ModelMeta:
         """The model file's metadata of an aggregated round."""
         keys = ("train_loss", "mae", "max_err", "brier", "cross_entropy")
         return ModelMeta(

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavfl.common.calibration import Calibration
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.model import ModelSpec
 from uavfl.common.scenario import Scenario
 from uavfl.planner.core import Planner
@@ -54,7 +55,7 @@ class PlannerSet:
     """The mean-map planner and, built on first use, one planner per confidence on its bound."""
 
     mean: Planner
-    calibration: Calibration | None
+    calibration: Calibration | ConformalCalibration | None
     step_m: float
     _bounds: dict[float, Planner] = field(default_factory=dict)
 
@@ -73,7 +74,11 @@ class PlannerSet:
 
 
 def build_planner_set(
-    spec: ModelSpec, weights: Weights, scn: Scenario, raster_m: float, cal: Calibration | None
+    spec: ModelSpec,
+    weights: Weights,
+    scn: Scenario,
+    raster_m: float,
+    cal: Calibration | ConformalCalibration | None,
 ) -> PlannerSet:
     """The planners of one model: mean map rastered at raster_m, bounds from `cal`."""
     return PlannerSet(build_planner(spec, weights, scn, raster_m), cal, scn.step_m)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.calibration import Calibration
+from uavfl.common.conformal import ConformalCalibration
 from uavfl.common.model import ModelSpec
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import Scenario
@@ -32,7 +33,7 @@ class Curve:
     engine: str
     rows: list[dict[str, Any]] = field(default_factory=list)
     # the final model's calibrated bound, and where it comes from
-    calibration: Calibration | None = None
+    calibration: Calibration | ConformalCalibration | None = None
     calibration_source: str = ""
     # the common yardstick per round (study/yardstick.py) and the run's measured wall time
     score: Scores = field(default_factory=lambda: Scores([], []))

@@ -16,12 +16,14 @@ def test_the_closed_form_matches_monte_carlo(world: str, gamma_th: float) -> Non
     scn = load_scenario(world)
     pts = np.random.default_rng(3).uniform(0.0, 10_000.0, size=(60, 2))
     exact = outage_from_powers(mean_rx_power(scn, pts), scn.noise_w, gamma_th)
-    mc, se = outage_monte_carlo(scn, pts, draws=20_000, rng=np.random.default_rng(4), gamma_th=gamma_th)
+    mc, se = outage_monte_carlo(
+        scn, pts, draws=20_000, rng=np.random.default_rng(4), gamma_th=gamma_th
+    )
     z = (exact - mc) / np.maximum(se, 1e-3)
     # 60 points, each within 4.5 s.e. of its Monte Carlo estimate, and no bias on average
     assert np.all(np.abs(z) < 4.5), np.abs(z).max()
     assert abs(float(np.mean(exact - mc))) < 0.004
-    assert 0.05 < float(np.std(exact)) and np.all((exact >= 0) & (exact <= 1))
+    assert float(np.std(exact)) > 0.05 and np.all((exact >= 0) & (exact <= 1))
 
 
 def test_the_pair_term_is_what_makes_it_exact_below_one() -> None:

@@ -1,0 +1,91 @@
+"""Bench: how far a map learned from measurements can get on each world (its roughness).
+
+Run from the repository root: python -m bench.roughness [--worlds ...] [--grid 50] [--out FILE]
+
+Two numbers per world, both against the exact outage (Rayleigh closed form,
+common/outage_exact.py):
+- roughness: the mean |P(q) - P(q')| between a grid point q and a point q' at r metres in a
+  random direction, r = 1, 2, 5, 10, 25, 50 m. A map that knows the outage exactly at every
+  measured place but has to say something between them errs by about this at the spacing of
+  the measurements;
+- an oracle: the outage at each grid point estimated from the EXACT outage at N random places
+  (no fading, no modem error, no censoring: more than any UAV can know) by a Gaussian kernel of
+  bandwidth h over the nearest 64 of them. N = 1,000,000 is the paper configuration's number of
+  measurements (10 UAVs x 200 rounds x 500), i.e. one per 100 m^2.
+A learned map's MAE below the oracle's would be a surprise; the learned maps' numbers are
+`python -m bench.coverage`'s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from bench.report import add_out_option, start
+
+RADII_M = (1.0, 2.0, 5.0, 10.0, 25.0, 50.0)
+BANDWIDTHS_M = (5.0, 10.0, 25.0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--worlds", nargs="+", default=["paper-18", "uma-av-18", "city-18"])
+    ap.add_argument("--grid", type=int, default=50, help="n x n evaluation grid (cell centres)")
+    ap.add_argument("--places", type=int, default=1_000_000, help="oracle's N exact places")
+    ap.add_argument("--seed", type=int, default=0)
+    add_out_option(ap)
+    args = ap.parse_args()
+    start(args.out)
+    from scipy.spatial import cKDTree
+
+    from uavfl.common.channel import mean_rx_power
+    from uavfl.common.outage_exact import outage_from_powers
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import grid_axes
+
+    head = ["world"] + [f"|dP| at {r:g} m" for r in RADII_M]
+    head += [f"oracle MAE h = {h:g} m" for h in BANDWIDTHS_M]
+    rows = []
+    for world in args.worlds:
+        scn = load_scenario(world)
+
+        def exact(p: np.ndarray, scn=scn) -> np.ndarray:
+            out = np.empty(len(p))
+            for lo in range(0, len(p), 20_000):
+                s = mean_rx_power(scn, p[lo : lo + 20_000])
+                out[lo : lo + 20_000] = outage_from_powers(s, scn.noise_w, scn.gamma_th)
+            return out
+
+        xs, ys = grid_axes(scn, args.grid)
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        p_at = exact(pts)
+        rng = np.random.default_rng([args.seed, 0x2055])
+        cells = [world]
+        for r in RADII_M:
+            ang = rng.uniform(0.0, 2.0 * np.pi, len(pts))
+            q = pts + r * np.column_stack([np.cos(ang), np.sin(ang)])
+            cells.append(f"{np.mean(np.abs(exact(q) - p_at)):.4f}")
+        places = rng.uniform([0, 0], [scn.width_m, scn.length_m], size=(args.places, 2))
+        known = exact(places)
+        tree = cKDTree(places)
+        for h in BANDWIDTHS_M:
+            d, i = tree.query(pts, k=64, distance_upper_bound=4 * h)
+            ok = np.isfinite(d)
+            w = np.where(ok, np.exp(-0.5 * (d / h) ** 2), 0.0)
+            est = (w * known[np.minimum(i, len(places) - 1)]).sum(axis=1) / np.maximum(
+                w.sum(axis=1), 1e-300
+            )
+            cells.append(f"{np.mean(np.abs(est - p_at)):.4f}")
+        rows.append(cells)
+        print(" | ".join(cells), flush=True)
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

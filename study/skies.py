@@ -1,0 +1,307 @@
+"""Both measurement modes on the three shipped worlds: accuracy, coverage of the bound, paths.
+
+One federation per (world, mode), trained in one process exactly as the ServerApp aggregates
+(study/emulate.py), calibrated as the federation calibrates (every UAV's evaluate step), then
+judged against the exact truth: every shipped world has Rayleigh fading, so the true outage is
+the closed form of common/outage_exact.py at the frozen mean powers, with no Monte Carlo error
+to account for. Used by `python -m bench.coverage` and `uavfl reproduce` (its skies table).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavfl.common.runconfig import RunSettings
+from uavfl.common.scenario import Scenario
+
+WORLDS = ("paper-18", "uma-av-18", "city-18")
+MODES = ("link", "rsrp")
+CONFIDENCES = (0.9, 0.95, 0.99)
+BAND = (0.1, 0.6)
+P0S = (0.2, 0.3, 0.4)
+PATH_CONFIDENCE = 0.95
+Predict = Callable[[np.ndarray], np.ndarray]
+
+
+def exact_truth(scn: Scenario, xy: np.ndarray) -> np.ndarray:
+    """The exact outage at points (Rayleigh closed form on the world's mean powers)."""
+    from uavfl.common.channel import mean_rx_power
+    from uavfl.common.outage_exact import outage_from_powers
+
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    out = np.empty(len(pts))
+    for lo in range(0, len(pts), 20_000):
+        s = mean_rx_power(scn, pts[lo : lo + 20_000])
+        out[lo : lo + 20_000] = outage_from_powers(s, scn.noise_w, scn.gamma_th)
+    return out
+
+
+@dataclass
+class SkyRun:
+    """One trained federation: its model, calibration and what was measured of it."""
+
+    world: str
+    mode: str
+    spec: Any
+    weights: dict[str, np.ndarray]
+    calibration: Any
+    train_s: float
+    predict: Predict
+    coverage: dict[Any, Any] = field(default_factory=dict)
+    paths: list[dict[str, Any]] = field(default_factory=list)
+
+
+def train(scn: Scenario, rs: RunSettings, folder: Path) -> SkyRun:
+    """Train and calibrate one federation; its model file and run.json go to `folder`."""
+    import json
+
+    from uavfl.common.model import build_model, predict_outage, set_weights
+    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.study import emulate
+
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    tr = emulate.federated(scn, rs, folder / "uavs")
+    dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
+    cal = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, rs.num_server_rounds)
+    secs = time.monotonic() - t0
+    meta = ModelMeta(rs.num_server_rounds, scn.name, scn.sha256, tr.spec, calibration=cal)
+    save_model(folder / "global_model.safetensors", tr.weights, meta)
+    run = {"run_config": rs.to_run_config(), "scenario_sha256": scn.sha256}
+    (folder / "run.json").write_text(json.dumps(run, indent=1))
+    model = build_model(tr.spec)
+    set_weights(model, tr.weights)
+    return SkyRun(
+        scn.name,
+        rs.measurement,
+        tr.spec,
+        tr.weights,
+        cal,
+        secs,
+        lambda p: predict_outage(model, p),
+    )
+
+
+def coverage(scn: Scenario, run: SkyRun, seed: int, n: int) -> dict[Any, Any]:
+    """MAE (50 x 50 grid, random points) and, per confidence, the share of n uniformly random
+    points whose true outage is <= the bound: over all and over the band, with the mean bound
+    and the share of points whose bound is below 1 (what is left to plan on)."""
+    from uavfl.common.truth import grid_axes
+
+    rng = np.random.default_rng([seed, 0xC0E])
+    pts = rng.uniform([0.0, 0.0], [scn.width_m, scn.length_m], size=(n, 2))
+    truth, pred = exact_truth(scn, pts), run.predict(pts)
+    xs, ys = grid_axes(scn, 50)
+    gx, gy = np.meshgrid(xs, ys)
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    out: dict[Any, Any] = {
+        "mae_grid": float(np.mean(np.abs(run.predict(grid) - exact_truth(scn, grid)))),
+        "mae_random": float(np.mean(np.abs(pred - truth))),
+    }
+    for c in CONFIDENCES:
+        b = run.calibration.bound(pts, pred, c)
+        band = (b >= BAND[0]) & (b <= BAND[1])
+        out[c] = {
+            "all": float(np.mean(truth <= b)),
+            "band": float(np.mean(truth[band] <= b[band])) if band.any() else math.nan,
+            "band_n": int(band.sum()),
+            "mean_bound": float(np.mean(b)),
+            "below_1": float(np.mean(b < 1.0)),
+        }
+    run.coverage = out
+    return out
+
+
+def paths(
+    scn: Scenario, run: SkyRun, seed: int, pairs: int, raster_m: float, budget_s: float
+) -> list[dict[str, Any]]:
+    """Per P0: pairs feasible in truth (slack 0.05) planned on the bound at PATH_CONFIDENCE;
+    every waypoint judged exactly; lengths against the margin-free path of the same pair."""
+    from uavfl.common.errors import PlanFailure
+    from uavfl.common.truth import TruthGrid, grid_axes
+    from uavfl.study.methods import bound_method, build_planner_set, no_margin
+    from uavfl.study.pairs import slack_pairs
+
+    ps = build_planner_set(run.spec, run.weights, scn, raster_m, run.calibration)
+    xs, ys = grid_axes(scn, 100)
+    gx, gy = np.meshgrid(xs, ys)
+    exact = exact_truth(scn, np.column_stack([gx.ravel(), gy.ravel()])).reshape(100, 100)
+    truth = TruthGrid(xs, ys, exact, np.zeros_like(exact))
+    bound, free = ps.for_method(bound_method(PATH_CONFIDENCE)), ps.for_method(no_margin())
+    rows = []
+    for p0 in P0S:
+        chosen = slack_pairs(
+            truth, p0, pairs, np.random.default_rng([seed, 0x5AFE, round(p0 * 1e4)])
+        )
+        planned, wp, ratios = 0, [], []
+        for i, (a, b) in enumerate(chosen):
+            try:
+                res = bound.plan(a, b, p0, mode="fast", seed=seed + i, budget_s=budget_s)
+            except PlanFailure:
+                continue
+            planned += 1
+            wp.append(exact_truth(scn, res.waypoints))
+            try:
+                ref = free.plan(a, b, p0, mode="fast", seed=seed + i, budget_s=budget_s)
+                ratios.append(res.length_m / ref.length_m)
+            except PlanFailure:
+                pass
+        w = np.concatenate(wp) if wp else np.empty(0)
+        rows.append(
+            {
+                "p0": p0,
+                "pairs": len(chosen),
+                "planned": planned,
+                "waypoints": int(w.size),
+                "le_p0_002": float(np.mean(w <= p0 + 0.02)) if w.size else math.nan,
+                "le_p0": float(np.mean(w <= p0)) if w.size else math.nan,
+                "length_ratio": float(np.median(ratios)) if ratios else math.nan,
+            }
+        )
+    run.paths = rows
+    return rows
+
+
+def run_skies(
+    base: RunSettings,
+    work: Path,
+    worlds: Sequence[str] = WORLDS,
+    modes: Sequence[str] = MODES,
+    points: int = 20_000,
+    pairs: int = 0,
+    raster_m: float = 10.0,
+    budget_s: float = 2.0,
+    say: Callable[[str], None] = print,
+) -> list[SkyRun]:
+    """Train and judge every (world, mode); `say` gets one line per run as it ends."""
+    from uavfl.common.scenario import load_scenario
+
+    out = []
+    for world in worlds:
+        scn = load_scenario(world)
+        for mode in modes:
+            rs = replace(
+                base, measurement=mode, scenario=world, holdout_every=base.holdout_every or 5
+            )
+            run = train(scn, rs, work / f"{world}-{mode}")
+            coverage(scn, run, base.seed, points)
+            if pairs > 0:
+                paths(scn, run, base.seed, pairs, raster_m, budget_s)
+            say(coverage_line(run))
+            out.append(run)
+    return out
+
+
+def pct(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{100 * x:.1f}"
+
+
+COVERAGE_HEAD = (
+    "| world | mode | MAE grid | MAE random | covered % all / band (n) at 0.9 | at 0.95 | at 0.99 "
+    "| mean bound at 0.95 | bound < 1 % | train s |\n|" + "---|" * 10
+)
+PATHS_HEAD = (
+    "| world | mode | P0 | planned / pairs | waypoints | true <= P0 + 0.02 % | true <= P0 % "
+    "| median length / margin-free |\n|" + "---|" * 8
+)
+
+
+def coverage_line(run: SkyRun) -> str:
+    cov = run.coverage
+    cells = [run.world, run.mode, f"{cov['mae_grid']:.4f}", f"{cov['mae_random']:.4f}"]
+    for c in CONFIDENCES:
+        r = cov[c]
+        cells.append(f"{pct(r['all'])} / {pct(r['band'])} ({r['band_n']})")
+    r = cov[PATH_CONFIDENCE]
+    cells += [f"{r['mean_bound']:.3f}", pct(r["below_1"]), f"{run.train_s:.0f}"]
+    return "| " + " | ".join(cells) + " |"
+
+
+def path_lines(run: SkyRun) -> list[str]:
+    return [
+        f"| {run.world} | {run.mode} | {p['p0']:g} | {p['planned']} / {p['pairs']} | "
+        f"{p['waypoints']} | {pct(p['le_p0_002'])} | {pct(p['le_p0'])} | "
+        f"{p['length_ratio']:.3f} |"
+        for p in run.paths
+    ]
+
+
+def markdown(runs: Sequence[SkyRun]) -> str:
+    """The coverage table (and the paths table when paths were planned)."""
+    text = [COVERAGE_HEAD, *(coverage_line(r) for r in runs)]
+    lines = [line for r in runs for line in path_lines(r)]
+    if lines:
+        text += ["", f"Paths at confidence {PATH_CONFIDENCE:g} on pairs feasible in truth:", ""]
+        text += [PATHS_HEAD, *lines]
+    return "\n".join(text)
+
+
+def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Path | None:
+    """The city's true outage beside its map learned from link bits and from RSRP, with a
+    path planned on the RSRP model's bound at PATH_CONFIDENCE (None without both city runs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uavfl.common.errors import PlanFailure
+    from uavfl.common.scenario import load_scenario
+    from uavfl.common.truth import TruthGrid, grid_axes
+    from uavfl.study.methods import bound_method, build_planner_set
+    from uavfl.study.pairs import slack_pairs
+
+    by_mode = {r.mode: r for r in runs if r.world == "city-18"}
+    if set(by_mode) != set(MODES):
+        return None
+    scn = load_scenario("city-18")
+    xs, ys = grid_axes(scn, 200)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    panels = [("truth (exact)", exact_truth(scn, pts))]
+    panels += [
+        (
+            f"learned from {m} ({'link bits' if m == 'link' else 'RSRP reports'})",
+            by_mode[m].predict(pts),
+        )
+        for m in MODES
+    ]
+    rsrp_run = by_mode["rsrp"]
+    ps = build_planner_set(rsrp_run.spec, rsrp_run.weights, scn, 20.0, rsrp_run.calibration)
+    truth = TruthGrid(xs, ys, panels[0][1].reshape(200, 200), np.zeros((200, 200)))
+    route = None
+    for a, b in slack_pairs(truth, p0, 10, np.random.default_rng([0, 0xF16])):
+        try:
+            route = ps.for_method(bound_method(PATH_CONFIDENCE)).plan(
+                a, b, p0, mode="fast", seed=0, budget_s=3.0
+            )
+            break
+        except PlanFailure:
+            continue
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), dpi=100)
+    for ax, (title, val) in zip(axes, panels, strict=True):
+        im = ax.imshow(
+            val.reshape(200, 200),
+            origin="lower",
+            vmin=0,
+            vmax=1,
+            cmap="viridis_r",
+            extent=(0, scn.width_m / 1000, 0, scn.length_m / 1000),
+        )
+        ax.scatter(scn.gbs_xy[:, 0] / 1000, scn.gbs_xy[:, 1] / 1000, c="red", marker="^", s=18)
+        ax.set_title(title)
+        ax.set_xlabel("x (km)")
+        ax.set_ylabel("y (km)")
+    if route is not None:
+        axes[2].plot(route.waypoints[:, 0] / 1000, route.waypoints[:, 1] / 1000, "w-", lw=1.5)
+        axes[2].set_title(axes[2].get_title() + f"\npath at P0 = {p0:g}, confidence 0.95")
+    fig.colorbar(im, ax=axes, label="outage probability", shrink=0.85)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
