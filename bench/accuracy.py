@@ -1,7 +1,7 @@
 """Accuracy of a trained model file against a fine Monte Carlo ground truth.
 
 Prints MAE over the whole area, the max error, the MAE within 500 m of any GBS and per GBS.
-Usage: python bench/accuracy.py OUT/global_model.safetensors [--grid 100 --draws 2000]
+Usage: python -m bench.accuracy OUT/global_model.safetensors [--grid 100 --draws 2000]
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import argparse
 
 import numpy as np
 
+from bench import report
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
 from uavfl.common.scenario import load_scenario
@@ -22,7 +23,9 @@ def main() -> None:
     ap.add_argument("--grid", type=int, default=100, help="truth grid points per side")
     ap.add_argument("--draws", type=int, default=2000, help="fading draws per truth point")
     ap.add_argument("--scenario", default="", help="scenario TOML (default: embedded paper-18)")
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     model, meta = load_model(args.model)
     scn = load_scenario(args.scenario or None)
     truth = truth_grid(scn, n=args.grid, draws=args.draws)

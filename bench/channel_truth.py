@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from bench import report
 from uavfl.common.channel import mean_rx_power, sample_labels
 from uavfl.common.scenario import EMBEDDED, load_scenario
 from uavfl.common.truth import compute_truth_grid
@@ -23,7 +24,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100)
     ap.add_argument("--draws", type=int, default=1000)
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     rows = []
     for name in EMBEDDED:
         t0 = time.perf_counter()

@@ -4,7 +4,7 @@ Prints one table; the ratios compare each engine with the compute floor measured
 run (the same U x H SGD steps + FedAvg, one torch thread per process, on as many processes as
 the engine uses cores: `--floor-procs`, default the cores this machine has, as the simulation
 engine's Ray actors and the deployment engine's UAV processes do), so machine noise affects
-both sides alike. Usage: python bench/fl_round.py [--uavs 10 --rounds 12 ...]
+both sides alike. Usage: python -m bench.fl_round [--uavs 10 --rounds 12 ...]
 
 `--windows 20-40,180-200` (with `--rounds 200 --engines simulation`: the paper's
 configuration) also prints, per window of rounds, the median round time and the median time of
@@ -23,6 +23,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from bench import report
 
 
 def _floor_one(rs, rounds: int) -> list[float]:  # type: ignore[no-untyped-def]
@@ -114,7 +116,9 @@ def main() -> None:
         help="comma list of: warm (deployment, uavfl's warm ClientApp executor), flower "
         "(deployment, Flower's SuperExec: a process per message), simulation",
     )
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     rs = RunSettings(
         num_uavs=args.uavs,
         num_server_rounds=args.rounds,

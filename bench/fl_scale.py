@@ -22,6 +22,8 @@ from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
+from bench import report
+
 KINDS = (
     ("uavfl.client.zygote", "zygote (torch preloaded)"),
     ("uavfl.server.superlink", "SuperLink"),
@@ -138,7 +140,9 @@ def main() -> None:
         default=None,
         help="override holdout-every (0: no held-out data, so no evaluate messages)",
     )
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     cpu: dict[int, float] = {}
     pss: dict[int, dict[str, int]] = {}
     kinds: dict[int, str] = {}

@@ -34,6 +34,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from bench import report
 from uavfl.planner.remote import wait_healthy
 
 REPO = Path(__file__).resolve().parents[1]
@@ -215,7 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--users", type=int, default=32)
     ap.add_argument("--time", type=int, default=60, help="seconds of load per configuration")
     ap.add_argument("--startup", action="store_true", help="also time start-up (fresh, cached)")
+    report.add_out_option(ap)
     args = ap.parse_args(argv)
+    report.start(args.out, argv)
     model = Path(args.model) if args.model else bench_model()
     work = Path(tempfile.mkdtemp(prefix="uavfl-load-"))
     results = []

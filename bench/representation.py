@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 
+from bench import report
+
 BATCH = 2048  # points per Adam step, drawn from the whole grid
 OPTIONS = {
     "fourier 64 / 1.5 (default)": {"fourier_features": 64, "fourier_scale": 1.5},
@@ -61,7 +63,9 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=1000, help="Monte Carlo draws per point")
     ap.add_argument("--steps", type=int, default=2000, help="Adam steps per fit")
     ap.add_argument("--scenarios", default="paper-18,uma-av-18,city-18")
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     import torch
 
     torch.set_num_threads(1)

@@ -26,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench import report
 from bench.load import REPO, bench_model, free_port
 from uavfl.planner.remote import wait_healthy
 
@@ -97,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--model", default=None, help="model file (default: the bench model)")
     ap.add_argument("--repeat", type=int, default=2, help="cached starts to time (best shown)")
+    report.add_out_option(ap)
     args = ap.parse_args(argv)
+    report.start(args.out, argv)
     model = Path(args.model) if args.model else bench_model()
     work = Path(tempfile.mkdtemp(prefix="uavfl-startup-"))
     rows = []

@@ -21,6 +21,8 @@ import time
 import warnings
 from typing import Any
 
+from bench import report
+
 KINDS = (
     ("runtime pull-object", "POST", "/v1/runtime/pull-object"),
     ("fleet pull-object", "POST", "/v1/fleet/pull-object"),
@@ -94,7 +96,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--requests", type=int, default=2000, help="requests per kind and app")
     ap.add_argument("--repeats", type=int, default=5, help="interleaved batches per kind")
+    report.add_out_option(ap)
     args = ap.parse_args()
+    report.start(args.out)
     warnings.filterwarnings("ignore")
     rows = asyncio.run(_run(args.requests, args.repeats))
     print("| request (status) | Flower's middleware, us CPU | scoped, us CPU | ratio |")
