@@ -65,8 +65,7 @@ class FedAdamStep:
             / (1 - np.power(self.beta_1, server_round + 1.0))
         )
         return {
-            k: current[k] + eta_norm * self.m[k] / (np.sqrt(self.v[k]) + self.tau)
-            for k in current
+            k: current[k] + eta_norm * self.m[k] / (np.sqrt(self.v[k]) + self.tau) for k in current
         }
 
 

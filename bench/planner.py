@@ -1,13 +1,26 @@
-"""Bench: planning time and length/reference of `fast`, `paper`, OMPL RRT*; infeasible latency.
+"""Bench: planning time and path length of `fast`, `paper`, OMPL RRT*; refusal latency.
 
 Run from the repository root: python -m bench.planner [--model PATH] [--seeds 5] [--budget 2]
-The trained map is also planned on its calibrated upper bound at --confidence (0.95, the
-service's default): the file's calibration, or for a model without one a calibration made as the
-UAVs make it (held-out labels from the channel at uniform points, kernel residual sums).
-Maps: a synthetic 10 km union-of-disks raster (10 m cells, ~50% connected) and a trained model
-of the paper scenario (--model FILE or training output folder; default: a model fitted centrally
-to the truth grid, cached). The reference optimum is Theta* (any-angle) over the same raster.
-OMPL (PyPI `ompl`, the `bench` extra) gets the same free cells; its column is skipped if missing.
+[--out FILE]. Maps (bench/planner_maps.py): a synthetic 10 km union-of-disks raster (10 m
+cells, ~50% connected) and a trained model of the paper scenario (--model FILE or training
+output folder; default: a model fitted centrally to the truth grid, cached), the latter also on
+its calibrated upper bound at --confidence (0.95, the service's default): the file's
+calibration, or for a model without one a calibration made as the UAVs make it. OMPL (PyPI
+`ompl`, the `bench` extra) gets the same free cells; its column is skipped if missing.
+
+Columns:
+- viol.: waypoints whose outage computed WITHOUT the planner is above P0 (bench/planner_maps.py
+  `Checker`: the model file loaded afresh through common/modelfile.py and common/model.py, plus
+  common/calibration.py's margin on a bound map; the disks' formula on the synthetic map), or
+  that lie outside the area; steps longer than the step bound; wrong endpoints.
+- len/line: path length over the straight-line distance between the ends, a true lower bound on
+  any path's length (the ratio is >= 1).
+- len/Theta*: over Theta* (any-angle A*) through the same free raster cells. NOT a lower bound:
+  its vertices are cell centres, so a continuous path can be shorter (ratio < 1); it is the
+  nearest thing to the optimum the raster gives.
+- refusals (infeasible queries): each planned on a fresh Planner, so on a certificate cache that
+  has never seen the pair (the map's connectivity structure is shared, as the service builds it
+  once per model); the pairs are chosen by another Planner.
 """
 
 from __future__ import annotations
@@ -21,247 +34,62 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.oracles import disks_outage_fn, reference_path, train_model
+from bench import report
+from bench.oracles import reference_path
+from bench.planner_maps import (
+    STEP,
+    Checker,
+    Query,
+    ompl_plan,
+    straight_pairs,
+    synthetic,
+    synthetic_checker,
+    trained,
+    trained_queries,
+)
 from uavfl.planner.core import PlanFailure, Planner, warm_up
 from uavfl.planner.geometry import path_length
-from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 
-STEP = 25.0
-
-
-@dataclass
-class Query:
-    start: tuple[float, float]
-    goal: tuple[float, float]
-    p0: float
+HEAD = ("map", "method", "solved", "p50 s", "p99 s", "p50 cpu s", "p99 cpu s", "p50/fast",
+        "len/line p50", "len/line max", "len/Theta* p50", "len/Theta* max", "viol.")  # fmt: skip
 
 
 @dataclass
 class Stats:
     times: list[float] = field(default_factory=list)
     cpu: list[float] = field(default_factory=list)
-    ratios: list[float] = field(default_factory=list)
+    line: list[float] = field(default_factory=list)  # length / straight-line distance
+    theta: list[float] = field(default_factory=list)  # length / Theta* on the raster
     failures: int = 0
     violations: int = 0
 
-
-def synthetic(seed: int) -> tuple[OutageMap, list[Query]]:
-    """Random disks (outage 0.1 inside, 0.9 outside); queries join the largest connected region's
-    points nearest to opposite corners."""
-    from scipy import ndimage
-
-    rng = np.random.default_rng(seed)
-    disks = [(rng.uniform(0, 1e4), rng.uniform(0, 1e4), rng.uniform(250, 700)) for _ in range(70)]
-    # Two meandering chains of overlapping disks join opposite corners (so the long queries
-    # exist) without a straight line between them.
-    for a, c in (((300.0, 300.0), (9700.0, 9700.0)), ((300.0, 9700.0), (9700.0, 300.0))):
-        ctrl = [np.array(a)]
-        for t in (0.25, 0.5, 0.75):
-            mid = np.array(a) + t * (np.array(c) - np.array(a))
-            ctrl.append(mid + rng.uniform(-1500, 1500, 2))
-        ctrl.append(np.array(c))
-        for p, q in zip(ctrl[:-1], ctrl[1:], strict=True):
-            n = int(np.linalg.norm(q - p) // 350) + 1
-            for t in np.linspace(0, 1, n, endpoint=False):
-                x, y = np.clip(p + t * (q - p), 0, 1e4)
-                disks.append((float(x), float(y), float(rng.uniform(300, 450))))
-    disks.append((9700.0, 9700.0, 400.0))
-    disks.append((9700.0, 300.0, 400.0))
-    omap = build_map(disks_outage_fn(disks), 1e4, 1e4, 10.0)
-    free = omap.free_mask(0.5)
-    lab, _ = ndimage.label(free)
-    big = np.argmax(np.bincount(lab.ravel())[1:]) + 1
-    iy, ix = np.nonzero(lab == big)
-    cxs, cys = (ix + 0.5) * omap.cell_x, (iy + 0.5) * omap.cell_y
-    pts = []
-    for x, y in [(0.0, 0.0), (1e4, 1e4), (0.0, 1e4), (1e4, 0.0)]:
-        k = int(np.argmin(np.hypot(cxs - x, cys - y)))
-        pts.append((float(cxs[k]), float(cys[k])))
-    print(
-        f"synthetic map: seed {seed}, {free.mean():.0%} connected, "
-        f"largest region {len(iy) / free.size:.0%} of the area",
-        flush=True,
-    )
-    qs = [
-        Query(pts[0], pts[1], 0.5),
-        Query(pts[2], pts[3], 0.5),
-        Query(pts[1], pts[0], 0.5),
-        Query(pts[3], pts[2], 0.5),
-    ]
-    return omap, qs
+    def add(self, wall: float, cpu: float, wp: np.ndarray, q: Query, ref: float, check: Checker
+            ) -> None:  # fmt: skip
+        length = path_length(wp)
+        self.times.append(wall)
+        self.cpu.append(cpu)
+        self.line.append(length / math.dist(q.start, q.goal))
+        self.theta.append(length / ref)
+        self.violations += violations(check, q, wp)
 
 
-def holdout_calibration(model: object, meta: object, n: int = 40_000, seed: int = 7) -> object:
-    """A calibration from n held-out measurements (one fading draw each) at uniform points."""
-    from uavfl.common.calibration import (
-        DEFAULT_BANDWIDTH_M,
-        AnchorGrid,
-        calibration_from_sums,
-        residual_sums,
-    )
-    from uavfl.common.channel import sample_labels
-    from uavfl.common.model import predict_outage
-    from uavfl.common.scenario import load_scenario
-
-    spec = meta.spec  # type: ignore[attr-defined]
-    rng = np.random.default_rng(seed)
-    xy = rng.uniform([0.0, 0.0], [spec.width_m, spec.length_m], (n, 2))
-    outage = 1 - sample_labels(load_scenario(), xy, rng)  # labels are 1 = connected
-    grid = AnchorGrid(spec.width_m, spec.length_m)
-    sums = residual_sums(xy, outage, predict_outage(model, xy), grid)  # type: ignore[arg-type]
-    return calibration_from_sums(sums, grid, DEFAULT_BANDWIDTH_M, n, meta.round)  # type: ignore[attr-defined]
-
-
-def trained(model_arg: str | None, raster_m: float) -> tuple[OutageMap, str]:
-    from uavfl.common.modelfile import load_model
-    from uavfl.planner.model_store import resolve_target
-
-    if model_arg:
-        path = resolve_target(model_arg)
-    else:
-        from uavfl.common.truth import cache_dir
-
-        path = cache_dir() / "bench-planner-model-v1.safetensors"
-        if not path.is_file():
-            print("fitting a model centrally to the truth grid (once, cached) ...", flush=True)
-            train_model(path, round_=1, steps=300)
-    model, meta = load_model(path)
-    omap = build_map(model_outage_fn(model), meta.spec.width_m, meta.spec.length_m, raster_m)
-    cal = meta.calibration
-    src = "the file's calibration"
-    if cal is None:
-        cal, src = holdout_calibration(model, meta), "a held-out calibration made here (40,000)"
-    trained.calibration = (cal, src)  # type: ignore[attr-defined]
-    return omap, f"{meta.version} ({path})"
-
-
-def trained_queries(pl: Planner) -> list[Query]:
-    """Best-connected points near the four corners, diagonal pairs, P0 from tight to loose."""
-    om = pl.omap
-    ny, nx = om.shape
-    b = max(1, int(2000.0 / om.cell_x))
-    pts = []
-    for ys, xs in [
-        (slice(0, b), slice(0, b)),
-        (slice(ny - b, ny), slice(nx - b, nx)),
-        (slice(ny - b, ny), slice(0, b)),
-        (slice(0, b), slice(nx - b, nx)),
-    ]:
-        block = om.upper[ys, xs]
-        iy, ix = np.unravel_index(np.argmin(block), block.shape)
-        pts.append(om.cell_center(ys.start + int(iy), xs.start + int(ix)))
-    qs = []
-    for a, c in [(pts[0], pts[1]), (pts[2], pts[3])]:
-        mfp = pl.min_feasible_p0(a, c)
-        if mfp is None:
-            continue
-        for extra in (0.02, 0.1, 0.2):
-            if mfp + extra < 1.0:
-                qs.append(Query(a, c, round(mfp + extra, 4)))
-    return qs
-
-
-def ompl_plan(pl: Planner, q: Query, time_s: float) -> tuple[np.ndarray | None, float]:
-    from ompl import base as ob
-    from ompl import geometric as og
-
-    om = pl.omap
-    free = om.free_mask(q.p0)
-    iy, ix = om.cell_index(np.array([q.start, q.goal]))
-    free[iy, ix] = True
-    cx, cy = om.cell_x, om.cell_y
-    ny, nx = free.shape
-
-    def valid(s) -> bool:  # type: ignore[no-untyped-def]
-        return bool(free[min(int(s[1] / cy), ny - 1), min(int(s[0] / cx), nx - 1)])
-
-    space = ob.RealVectorStateSpace(2)
-    bounds = ob.RealVectorBounds(2)
-    bounds.setLow(0, 0.0)
-    bounds.setHigh(0, om.width_m)
-    bounds.setLow(1, 0.0)
-    bounds.setHigh(1, om.length_m)
-    space.setBounds(bounds)
-    si = ob.SpaceInformation(space)
-    si.setStateValidityChecker(valid)
-    si.setStateValidityCheckingResolution(5.0 / math.hypot(om.width_m, om.length_m))
-    si.setup()
-    st, gl = space.allocState(), space.allocState()
-    st[0], st[1] = q.start
-    gl[0], gl[1] = q.goal
-    pdef = ob.ProblemDefinition(si)
-    pdef.setStartAndGoalStates(st, gl, 1.0)
-    pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-    planner = og.RRTstar(si)
-    planner.setRange(STEP)
-    planner.setGoalBias(0.05)
-    planner.setProblemDefinition(pdef)
-    planner.setup()
-    t0, c0 = time.perf_counter(), time.thread_time()
-    planner.solve(time_s)
-    dt = time.perf_counter() - t0
-    ompl_plan.cpu = time.thread_time() - c0  # type: ignore[attr-defined]
-    if not pdef.hasExactSolution():
-        return None, dt
-    path = pdef.getSolutionPath()
-    pts = np.array(
-        [[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())]
-    )
-    return pts, dt
-
-
-def violations(pl: Planner, q: Query, wp: np.ndarray) -> int:
-    """Waypoints whose exact outage (the map's own function: the model, for a trained map) is
-    above P0 or that are outside the area, steps longer than the step bound, wrong endpoints."""
-    wp = np.asarray(wp, dtype=np.float64)
-    bad = int(np.sum(pl.omap.exact(wp) > q.p0)) + int(np.sum(~pl.omap.contains(wp)))
+def violations(check: Checker, q: Query, wp: np.ndarray) -> int:
+    """Waypoints above P0 by the independent check or outside the area, steps longer than the
+    step bound, wrong endpoints."""
+    wp = np.asarray(wp, dtype=np.float64).reshape(-1, 2)
+    inside = check.inside(wp)
+    bad = int(np.sum(check.outage(wp[inside]) > q.p0)) + int(np.sum(~inside))
     bad += int(np.sum(np.hypot(*np.diff(wp, axis=0).T) > STEP * (1 + 1e-9)))
     bad += int(not np.array_equal(wp[0], q.start)) + int(not np.array_equal(wp[-1], q.goal))
     return bad
-
-
-def straight_pairs(pl: Planner, n: int, rng: np.random.Generator) -> list[Query]:
-    """600 m pairs whose straight segment is connected at P0 0.5 (every waypoint, exactly)."""
-    from uavfl.planner.geometry import resample
-
-    om = pl.omap
-    out: list[Query] = []
-    for _ in range(200 * n):
-        if len(out) >= n:
-            break
-        a = rng.uniform([0, 0], [om.width_m, om.length_m])
-        th = rng.uniform(0, 2 * math.pi)
-        b = a + 600.0 * np.array([math.cos(th), math.sin(th)])
-        if not bool(om.contains(b)):
-            continue
-        if np.all(om.exact(resample(np.array([a, b]), STEP)) <= 0.5):
-            out.append(Query((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), 0.5))
-    return out
-
-
-def straight_latency(pl: Planner, qs: list[Query], reps: int) -> tuple[list[float], int]:
-    """planning_ms of the straight pairs (as the service reports it) and the iterations spent."""
-    ms, its = [], 0
-    for _ in range(reps):
-        for q in qs:
-            res = pl.plan(q.start, q.goal, q.p0)
-            ms.append(res.planning_ms)
-            its += res.iterations
-    return ms, its
 
 
 def pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else math.nan
 
 
-def bench_map(  # type: ignore[type-arg]
-    name: str,
-    pl: Planner,
-    queries: list[Query],
-    args: argparse.Namespace,
-    has_ompl: bool,
-    paper: bool = True,
-) -> list[tuple]:
+def theta_refs(pl: Planner, queries: list[Query]) -> list[float]:
+    """Theta* lengths on the free raster at each query's P0 (its end cells opened)."""
     refs = []
     for q in queries:
         free = pl.omap.free_mask(q.p0)
@@ -270,11 +98,22 @@ def bench_map(  # type: ignore[type-arg]
         t0 = time.perf_counter()
         ref_path = reference_path(free, pl.cell, q.start, q.goal)
         refs.append(path_length(ref_path) if ref_path is not None else math.nan)
-        print(
-            f"  reference {q.start} -> {q.goal} p0={q.p0}: {refs[-1]:.0f} m "
-            f"({time.perf_counter() - t0:.2f} s)",
-            flush=True,
-        )
+        print(f"  Theta* {q.start} -> {q.goal} p0={q.p0}: {refs[-1]:.0f} m "
+              f"({time.perf_counter() - t0:.2f} s)", flush=True)  # fmt: skip
+    return refs
+
+
+def bench_map(
+    name: str,
+    pl: Planner,
+    queries: list[Query],
+    check: Checker,
+    args: argparse.Namespace,
+    has_ompl: bool,
+    paper: bool = True,
+) -> list[dict[str, str]]:
+    """Every query by fast (args.seeds seeds), paper and OMPL (args.paper_seeds): one row each."""
+    refs = theta_refs(pl, queries)
     stats = {"fast": Stats(), "paper": Stats(), "ompl RRT*": Stats()}
     for q, ref in zip(queries, refs, strict=True):
         for mode, seeds in (("fast", args.seeds), ("paper", args.paper_seeds if paper else 0)):
@@ -285,54 +124,44 @@ def bench_map(  # type: ignore[type-arg]
                 except PlanFailure:
                     stats[mode].failures += 1
                     continue
-                stats[mode].times.append(time.perf_counter() - t0)
-                stats[mode].cpu.append(time.thread_time() - c0)
-                stats[mode].ratios.append(res.length_m / ref)
-                stats[mode].violations += violations(pl, q, res.waypoints)
-        if has_ompl and paper:
-            for _ in range(args.paper_seeds):
-                pts, dt = ompl_plan(pl, q, args.ompl_time)
-                st = stats["ompl RRT*"]
-                if pts is None:
-                    st.failures += 1
-                    continue
-                st.times.append(dt)
-                st.cpu.append(ompl_plan.cpu)  # type: ignore[attr-defined]
-                st.ratios.append(path_length(pts) / ref)
-                st.violations += violations(pl, q, pts)
+                wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+                stats[mode].add(wall, cpu, res.waypoints, q, ref, check)
+        for _ in range(args.paper_seeds if has_ompl and paper else 0):
+            pts, wall, cpu = ompl_plan(pl, q, args.ompl_time)
+            if pts is None:
+                stats["ompl RRT*"].failures += 1
+            else:
+                stats["ompl RRT*"].add(wall, cpu, pts, q, ref, check)
     rows = []
     base = pct(stats["fast"].times, 50)
     for method, st in stats.items():
         if not paper and method != "fast":
             continue
+        row = {"map": name, "method": method}
         if method.startswith("ompl") and not has_ompl:
-            skip = "skipped: pip install 'uavfl[bench]' (ompl)"
-            rows.append((name, method, skip, "", "", "", "", "", "", "", ""))
+            rows.append({**row, "solved": "skipped: pip install 'uavfl[bench]' (ompl)"})
             continue
-        n = len(st.times) + st.failures
-        rows.append(
-            (
-                name,
-                method,
-                f"{len(st.times)}/{n}",
-                f"{pct(st.times, 50):.3f}",
-                f"{pct(st.times, 99):.3f}",
-                f"{pct(st.cpu, 50):.3f}",
-                f"{pct(st.cpu, 99):.3f}",
-                f"{pct(st.times, 50) / base:.1f}x",
-                f"{pct(st.ratios, 50):.4f}",
-                f"{max(st.ratios) if st.ratios else math.nan:.4f}",
-                str(st.violations),
-            )
-        )
+        row["solved"] = f"{len(st.times)}/{len(st.times) + st.failures}"
+        for key, xs in (("p50 s", st.times), ("p50 cpu s", st.cpu)):
+            row[key] = f"{pct(xs, 50):.3f}"
+            row[key.replace("p50", "p99")] = f"{pct(xs, 99):.3f}"
+        row["p50/fast"] = f"{pct(st.times, 50) / base:.1f}x"
+        for key, xs in (("len/line", st.line), ("len/Theta*", st.theta)):
+            row[f"{key} p50"] = f"{pct(xs, 50):.4f}"
+            row[f"{key} max"] = f"{max(xs) if xs else math.nan:.4f}"
+        row["viol."] = str(st.violations)
+        rows.append(row)
     return rows
 
 
 def infeasible_latency(
     pl: Planner, n: int, rng: np.random.Generator
 ) -> tuple[list[float], list[float], dict[str, int]]:
-    """Half split regions (both ends connected), half an end in outage: wall and CPU seconds."""
+    """Half split regions (both ends connected), half an end in outage: wall and CPU seconds,
+    each query on a fresh Planner (an empty certificate cache); another Planner picks the pairs.
+    """
     om = pl.omap
+    picker = Planner(om, pl.step_m, conn=pl.conn, cfg=pl.cfg)
     wall: list[float] = []
     cpu: list[float] = []
     reasons: dict[str, int] = {}
@@ -348,13 +177,14 @@ def infeasible_latency(
             if i % 2:
                 p0 = max(1e-3, ends - 0.01)  # an end in outage
                 break
-            mfp = pl.min_feasible_p0(a, b)
+            mfp = picker.min_feasible_p0(a, b)
             if mfp is not None and mfp - 0.005 > ends:
                 p0 = ends + 0.5 * (mfp - ends)
                 break
+        fresh = Planner(om, pl.step_m, conn=pl.conn, cfg=pl.cfg)
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
-            pl.plan(a, b, p0)
+            fresh.plan(a, b, p0)
         except PlanFailure as err:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.thread_time() - c0)
@@ -362,9 +192,75 @@ def infeasible_latency(
     return wall, cpu, reasons
 
 
-def targets(  # type: ignore[type-arg]
-    rows: list[tuple], lat: list[tuple], straight: list[tuple]
-) -> list[tuple[str, bool]]:
+def straight_latency(pl: Planner, qs: list[Query], reps: int) -> tuple[list[float], int]:
+    """planning_ms of the straight pairs (as the service reports it) and the iterations spent."""
+    ms, its = [], 0
+    for _ in range(reps):
+        for q in qs:
+            res = pl.plan(q.start, q.goal, q.p0)
+            ms.append(res.planning_ms)
+            its += res.iterations
+    return ms, its
+
+
+@dataclass
+class Results:
+    rows: list[dict[str, str]] = field(default_factory=list)
+    refusals: list[tuple[str, list[float], list[float], dict[str, int]]] = field(
+        default_factory=list
+    )
+    straight: list[tuple[str, int, list[float], int]] = field(default_factory=list)
+    new_conf: list[tuple[str, float, float]] = field(default_factory=list)
+
+
+def one_map(res: Results, name: str, pl: Planner, queries: list[Query], check: Checker,
+            args: argparse.Namespace, has_ompl: bool, paper: bool = True) -> None:  # fmt: skip
+    """Plan the queries, then the refusals, on one map; rows into `res`."""
+    dist = np.mean([math.dist(q.start, q.goal) for q in queries]) if queries else math.nan
+    print(f"{name}: {len(queries)} queries, mean straight distance {dist / 1000:.1f} km; "
+          f"violations by {check.source}", flush=True)  # fmt: skip
+    res.rows += bench_map(name, pl, queries, check, args, has_ompl, paper)
+    wall, cpu, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
+    res.refusals.append((name, wall, cpu, reasons))
+
+
+def run(args: argparse.Namespace, has_ompl: bool) -> Results:
+    """The synthetic map, the trained map and its bound at args.confidence."""
+    from uavfl.planner.bound import bound_map
+
+    res = Results()
+    t0 = time.perf_counter()
+    omap, queries = synthetic(1)
+    check = synthetic_checker(1)
+    t_map = time.perf_counter() - t0
+    maps = [("synthetic", "synthetic union of disks, 10 m raster", omap, queries, check, t_map)]
+    t0 = time.perf_counter()
+    tm = trained(args.model, args.raster_m)
+    maps.append(("trained", tm.label, tm.omap, [], tm.checker(), time.perf_counter() - t0))
+    for name, label, omap, queries, check, t_map in maps:
+        t0 = time.perf_counter()
+        pl = Planner(omap, STEP)
+        print(f"{name}: {label}; raster {t_map:.1f} s, connectivity "
+              f"{time.perf_counter() - t0:.2f} s", flush=True)  # fmt: skip
+        one_map(res, name, pl, queries or trained_queries(pl), check, args, has_ompl)
+        if name == "trained":  # the same model on its calibrated bound, as the service plans
+            bname = f"trained @{args.confidence:g}"
+            t0 = time.perf_counter()
+            bmap = bound_map(omap, tm.calibration, args.confidence)  # type: ignore[arg-type]
+            t_bmap, t0 = time.perf_counter() - t0, time.perf_counter()
+            bpl = Planner(bmap, STEP)
+            t_bconn = time.perf_counter() - t0
+            res.new_conf.append((bname, t_bmap, t_bconn))
+            print(f"{bname}: bound from {tm.calibration_source}", flush=True)
+            bcheck = tm.checker(args.confidence)
+            one_map(res, bname, bpl, trained_queries(bpl), bcheck, args, has_ompl, paper=False)
+        sq = straight_pairs(pl, 20, np.random.default_rng(1))
+        sms, sits = straight_latency(pl, sq, 10) if sq else ([], 0)
+        res.straight.append((name, len(sq), sms, sits))
+    return res
+
+
+def targets(res: Results) -> list[tuple[str, bool]]:
     """Every printed target, checked: (what, met)."""
 
     def num(x: str) -> float:
@@ -374,29 +270,55 @@ def targets(  # type: ignore[type-arg]
             return math.nan
 
     out = []
-    for r in rows:
-        name, method = r[0], r[1]
-        if method.startswith("ompl") and r[2].startswith("skipped"):
+    for r in res.rows:
+        name, method = r["map"], r["method"]
+        if r["solved"].startswith("skipped"):
             continue
         if method == "fast":
-            solved, n = (int(v) for v in r[2].split("/"))
-            out.append((f"{name} fast: every query solved ({r[2]})", solved == n))
+            solved, n = (int(v) for v in r["solved"].split("/"))
+            out.append((f"{name} fast: every query solved ({r['solved']})", solved == n))
             lim = 1.001 if name == "synthetic" else 1.01
-            out.append((f"{name} fast: len/ref max <= {lim} ({r[9]})", num(r[9]) <= lim))
-            out.append((f"{name} fast: p50 <= 0.2 s ({r[3]} s)", num(r[3]) <= 0.2))
-            out.append((f"{name} fast: p99 <= 1 s ({r[4]} s)", num(r[4]) <= 1.0))
+            th = r["len/Theta* max"]
+            out.append((f"{name} fast: len/Theta* max <= {lim} ({th})", num(th) <= lim))
+            out.append((f"{name} fast: p50 <= 0.2 s ({r['p50 s']} s)", num(r["p50 s"]) <= 0.2))
+            out.append((f"{name} fast: p99 <= 1 s ({r['p99 s']} s)", num(r["p99 s"]) <= 1.0))
             if name.startswith("trained"):
-                out.append((f"{name} fast: p50 <= 0.1 s ({r[3]} s)", num(r[3]) <= 0.1))
+                out.append((f"{name} fast: p50 <= 0.1 s ({r['p50 s']} s)", num(r["p50 s"]) <= 0.1))
         if method in ("fast", "paper"):
-            out.append((f"{name} {method}: 0 violations ({r[10]})", r[10] == "0"))
-    for name, _wall, cpu, _ in lat:
+            out.append((f"{name} {method}: 0 violations ({r['viol.']})", r["viol."] == "0"))
+    for name, _wall, cpu, _ in res.refusals:
         p99 = pct(cpu, 99) * 1e3
-        out.append((f"{name} infeasible: p99 cpu <= 10 ms ({p99:.2f} ms)", p99 <= 10.0))
-    for name, _n, sms, sits in straight:
+        out.append((f"{name} refusals (fresh certificates): p99 cpu <= 10 ms ({p99:.2f} ms)",
+                    p99 <= 10.0))  # fmt: skip
+    for name, _n, sms, sits in res.straight:
         p50 = pct(sms, 50)
         out.append((f"{name} straight 600 m pairs: planning_ms p50 <= 5 ms ({p50:.2f})", p50 <= 5))
         out.append((f"{name} straight 600 m pairs: answered without RRT* ({sits} its)", sits == 0))
     return out
+
+
+def print_tables(res: Results, args: argparse.Namespace) -> None:
+    w = [max(len(h), *(len(r.get(h, "")) for r in res.rows)) for h in HEAD]
+    print("\n| " + " | ".join(h.ljust(w[i]) for i, h in enumerate(HEAD)) + " |")
+    print("|" + "|".join("-" * (x + 2) for x in w) + "|")
+    for r in res.rows:
+        print("| " + " | ".join(r.get(h, "").ljust(w[i]) for i, h in enumerate(HEAD)) + " |")
+    print("(len/line: over the straight-line distance, a lower bound; len/Theta*: over Theta* on "
+          "the raster, not a lower bound)")  # fmt: skip
+    print("\n| map | refusals (fresh certificates): p50 ms | p99 ms | p50 cpu ms | p99 cpu ms "
+          "| reasons |\n|---|---|---|---|---|---|")  # fmt: skip
+    for name, wall, cpu, reasons in res.refusals:
+        print(f"| {name} | {pct(wall, 50) * 1e3:.2f} | {pct(wall, 99) * 1e3:.2f} | "
+              f"{pct(cpu, 50) * 1e3:.2f} | {pct(cpu, 99) * 1e3:.2f} | {reasons} |")  # fmt: skip
+    print("\n| map | 600 m straight pairs | planning_ms p50 | p99 | RRT* iterations |")
+    print("|---|---|---|---|---|")
+    for name, n, sms, sits in res.straight:
+        print(f"| {name} | {n} | {pct(sms, 50):.2f} | {pct(sms, 99):.2f} | {sits} |")
+    print("\n| map | a new confidence: bound rasters s | connectivity s |\n|---|---|---|")
+    for name, tb, tc in res.new_conf:
+        print(f"| {name} | {tb:.2f} | {tc:.2f} |")
+    print(f"\n(wall times include waiting for a core; cpu = this thread's CPU time); budget "
+          f"{args.budget} s per request; OMPL time limit {args.ompl_time} s")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -411,11 +333,13 @@ def main(argv: list[str] | None = None) -> int:
         "--budget", type=float, default=2.0, help="time budget per request (service default)"
     )
     ap.add_argument("--ompl-time", type=float, default=2.0, help="OMPL time limit per query")
-    ap.add_argument("--infeasible", type=int, default=200, help="infeasible queries per map")
+    ap.add_argument("--infeasible", type=int, default=200, help="refusal queries per map")
     ap.add_argument(
         "--confidence", type=float, default=0.95, help="confidence of the bound mode (0.5, 1)"
     )
+    report.add_out_option(ap)
     args = ap.parse_args(argv)
+    report.start(args.out, argv)
     try:
         import ompl  # noqa: F401
 
@@ -431,101 +355,11 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)  # as the service runs it (planner.settings.torch_threads)
     warm_up()
-    rows: list[tuple] = []  # type: ignore[type-arg]
-    lat = []
-    straight: list[tuple[str, int, list[float], int]] = []
-    new_conf: list[tuple[str, float, float]] = []
-    for name, make in (("synthetic", lambda: synthetic(1)), ("trained", None)):
-        t0 = time.perf_counter()
-        if make is not None:
-            omap, queries = make()
-            label = "synthetic union of disks, 10 m raster"
-        else:
-            omap, label = trained(args.model, args.raster_m)
-        t_map = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        pl = Planner(omap, STEP)
-        t_conn = time.perf_counter() - t0
-        if make is None:
-            queries = trained_queries(pl)
-        dist = np.mean([math.dist(q.start, q.goal) for q in queries])
-        print(
-            f"{name}: {label}; raster {t_map:.1f} s, connectivity {t_conn:.2f} s; "
-            f"{len(queries)} queries, mean straight distance {dist / 1000:.1f} km",
-            flush=True,
-        )
-        rows += bench_map(name, pl, queries, args, has_ompl)
-        wall, cpu, reasons = infeasible_latency(pl, args.infeasible, np.random.default_rng(0))
-        lat.append((name, wall, cpu, reasons))
-        if make is None:  # the same model on its calibrated bound, as the service plans
-            from uavfl.planner.bound import bound_map
-
-            cal, src = trained.calibration  # type: ignore[attr-defined]
-            bname = f"trained @{args.confidence:g}"
-            t0 = time.perf_counter()
-            bmap = bound_map(omap, cal, args.confidence)
-            t_bmap = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            bpl = Planner(bmap, STEP)
-            t_bconn = time.perf_counter() - t0
-            new_conf.append((bname, t_bmap, t_bconn))
-            bq = trained_queries(bpl)
-            print(
-                f"{bname}: bound from {src}; a new confidence costs {t_bmap:.2f} s (bound "
-                f"rasters) + {t_bconn:.2f} s (connectivity); {len(bq)} queries",
-                flush=True,
-            )
-            rows += bench_map(bname, bpl, bq, args, has_ompl, paper=False)
-            wall, cpu, reasons = infeasible_latency(bpl, args.infeasible, np.random.default_rng(0))
-            lat.append((bname, wall, cpu, reasons))
-        sq = straight_pairs(pl, 20, np.random.default_rng(1))
-        sms, sits = straight_latency(pl, sq, 10) if sq else ([], 0)
-        straight.append((name, len(sq), sms, sits))
-    head = (
-        "map",
-        "method",
-        "solved",
-        "p50 s",
-        "p99 s",
-        "p50 cpu s",
-        "p99 cpu s",
-        "p50/fast",
-        "len/ref p50",
-        "len/ref max",
-        "viol.",
-    )
-    w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
-    print()
-    print("| " + " | ".join(h.ljust(w[i]) for i, h in enumerate(head)) + " |")
-    print("|" + "|".join("-" * (x + 2) for x in w) + "|")
-    for r in rows:
-        print("| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |")
-    print()
-    print("| map | infeasible: p50 ms | p99 ms | p50 cpu ms | p99 cpu ms | reasons |")
-    print("|---|---|---|---|---|---|")
-    for name, wall, cpu, reasons in lat:
-        print(
-            f"| {name} | {pct(wall, 50) * 1e3:.2f} | {pct(wall, 99) * 1e3:.2f} | "
-            f"{pct(cpu, 50) * 1e3:.2f} | {pct(cpu, 99) * 1e3:.2f} | {reasons} |"
-        )
-    print()
-    print("| map | 600 m straight pairs | planning_ms p50 | p99 | RRT* iterations |")
-    print("|---|---|---|---|---|")
-    for name, n, sms, sits in straight:
-        print(f"| {name} | {n} | {pct(sms, 50):.2f} | {pct(sms, 99):.2f} | {sits} |")
-    print()
-    print("| map | a new confidence: bound rasters s | connectivity s |")
-    print("|---|---|---|")
-    for name, tb, tc in new_conf:
-        print(f"| {name} | {tb:.2f} | {tc:.2f} |")
-    print(
-        f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include "
-        f"waiting for a core; cpu = this thread's CPU time); budget {args.budget} s per request; "
-        f"OMPL time limit {args.ompl_time} s"
-    )
-    checks = targets(rows, lat, straight)
-    for what, ok in checks:
+    res = run(args, has_ompl)
+    print_tables(res, args)
+    for what, ok in targets(res):
         print(f"{'PASS' if ok else 'FAIL'}  {what}")
+    report.finish()
     sys.stdout.flush()
     if has_ompl:
         os._exit(0)  # skip OMPL's nanobind leak report at interpreter exit
