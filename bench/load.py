@@ -35,6 +35,8 @@ import httpx
 import numpy as np
 
 from bench import report
+from uavfl.common import env as uenv
+from uavfl.common.processes import stop
 from uavfl.planner.remote import wait_healthy
 
 REPO = Path(__file__).resolve().parents[1]
@@ -93,12 +95,7 @@ def serve(
             time.sleep(0.02 if ok else 0.2)
         yield base, proc, ready
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=30)
+        stop(proc, grace_s=30, kill_wait_s=30)
 
 
 def pick_queries(base: str, seed: int = 0) -> dict[str, Any]:
@@ -189,7 +186,7 @@ def run_locust(base: str, queries: Path, users: int, secs: int, out: Path) -> li
         "--loglevel",
         "ERROR",
     ]
-    env = {**os.environ, "UAVFL_LOAD_QUERIES": str(queries)}
+    env = {**os.environ, uenv.LOAD_QUERIES: str(queries)}
     subprocess.run(
         cmd,
         env=env,

@@ -8,15 +8,16 @@ served model); $UAVFL_API_KEY, when set, is sent as a bearer token. A refusal (4
 from __future__ import annotations
 
 import json
-import os
 import random
 
 from locust import FastHttpUser, task
 from locust.exception import StopUser
 
-with open(os.environ["UAVFL_LOAD_QUERIES"]) as fh:
+from uavfl.common import env
+
+with open(env.load_queries()) as fh:
     Q = json.load(fh)
-KEY = os.environ.get("UAVFL_API_KEY", "")
+KEY = env.api_key()
 HEADERS = {"Authorization": f"Bearer {KEY}"} if KEY else {}
 WEIGHTS = Q["weights"]
 

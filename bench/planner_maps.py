@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.oracles import disks_outage_fn, train_model
+from uavfl.common.area import inside_area
 from uavfl.planner.core import Planner
 from uavfl.planner.outage_map import OutageMap, build_map, model_outage_fn
 
@@ -42,9 +43,7 @@ class Checker:
     source: str  # what `outage` is, for the table's legend
 
     def inside(self, xy: np.ndarray) -> np.ndarray:
-        x, y = xy[:, 0], xy[:, 1]
-        ok = np.isfinite(xy).all(axis=1)
-        return ok & (x >= 0) & (x <= self.width_m) & (y >= 0) & (y <= self.length_m)
+        return inside_area(xy, self.width_m, self.length_m)
 
 
 @dataclass

@@ -28,6 +28,8 @@ from pathlib import Path
 
 from bench import report
 from bench.load import REPO, bench_model, free_port
+from uavfl.common import env as uenv
+from uavfl.common.processes import stop
 from uavfl.planner.remote import wait_healthy
 
 PHASES = {
@@ -78,12 +80,7 @@ def start_once(model: Path, log: Path, env: dict[str, str], ready_s: float) -> d
         cpu = cpu_seconds(proc.pid)
         settled = settle(proc.pid)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=30)
+        stop(proc, grace_s=30, kill_wait_s=30)
     text = log.read_text(errors="replace")
     row = {"ready": ready, "cpu": cpu, "settled": settled, "load": load}
     for name, rx in PHASES.items():
@@ -106,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     try:
         cache = work / "cache"
-        env = {"UAVFL_CACHE": str(cache), "NUMBA_CACHE_DIR": str(cache / "numba")}
+        env = {uenv.CACHE: str(cache), "NUMBA_CACHE_DIR": str(cache / "numba")}
         for name in ["fresh", "kernels"] + ["cached"] * args.repeat:
             if name == "kernels":
                 shutil.rmtree(cache / "planner", ignore_errors=True)

@@ -1,10 +1,22 @@
-"""Writing a file so that a reader sees the old content or the new, never a torn one."""
+"""Files: whether a folder takes new files, and writing one so that a reader sees the old content
+or the new, never a torn one."""
 
 from __future__ import annotations
 
 import os
 import tempfile
 from pathlib import Path
+
+
+def writable_dir(d: Path) -> bool:
+    """Whether files can be created in folder d (made if missing): tried, not guessed from
+    permission bits (a read-only mount or a full disk says no as well)."""
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=d):
+            return True
+    except OSError:
+        return False
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

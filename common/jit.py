@@ -11,14 +11,7 @@ from typing import Any
 import numba
 from numba.core import config
 
-
-def _writable(d: Path) -> bool:
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=d):
-            return True
-    except OSError:
-        return False
+from uavfl.common.files import writable_dir
 
 
 def _cache_enabled() -> bool:
@@ -27,10 +20,10 @@ def _cache_enabled() -> bool:
     # at all, so point it at a private temporary folder instead, and compile without a cache if
     # even that fails.
     configured = getattr(config, "CACHE_DIR", "")
-    if _writable(Path(configured) if configured else Path(__file__).parent / "__pycache__"):
+    if writable_dir(Path(configured) if configured else Path(__file__).parent / "__pycache__"):
         return True
     fallback = Path(tempfile.gettempdir()) / f"uavfl-numba-{os.getuid()}"
-    if _writable(fallback):
+    if writable_dir(fallback):
         os.environ["NUMBA_CACHE_DIR"] = str(fallback)
         config.reload_config()
         return True

@@ -1,4 +1,4 @@
-"""Process trees on Linux: dying with the parent, descendants from /proc, kill, reap, fork."""
+"""Process trees on Linux: dying with the parent, descendants from /proc, stop, kill, reap, fork."""
 
 from __future__ import annotations
 
@@ -14,7 +14,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+from uavfl.common import env
 
 
 def _load_libc() -> Any:
@@ -32,7 +34,7 @@ _LIBC = _load_libc()  # loaded before any fork: a preexec_fn may only make the p
 CAN_DIE_WITH_PARENT = _LIBC is not None
 # Set by the launcher for a node the zygote forks: the zygote's socket, so that the node's
 # SuperNode and executor are forked by it too (client/zygote.py).
-ZYGOTE_SOCKET_ENV = "UAVFL_ZYGOTE_SOCKET"
+ZYGOTE_SOCKET_ENV = env.ZYGOTE_SOCKET
 
 
 def die_with_parent() -> None:
@@ -78,6 +80,32 @@ def kill_and_reap(pids: set[int], timeout: float = 10.0) -> None:
     for pid in pids:
         while time.monotonic() < deadline and alive(pid):
             time.sleep(0.05)
+
+
+class Stoppable(Protocol):
+    """A child process as `stop` sees it: subprocess.Popen, or a ZygoteChild."""
+
+    def poll(self) -> int | None: ...
+    def terminate(self) -> None: ...
+    def kill(self) -> None: ...
+    def wait(self, timeout: float | None = None) -> int: ...
+
+
+def stop(*procs: Stoppable, grace_s: float = 15.0, kill_wait_s: float = 10.0) -> None:
+    """Stop child processes: SIGTERM to each one still running, then wait for all of them
+    together up to `grace_s`; SIGKILL whichever is still there and reap it (up to
+    `kill_wait_s`). Raises subprocess.TimeoutExpired only if a SIGKILLed process outlives that.
+    """
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=kill_wait_s)
 
 
 def alive(pid: int) -> bool:

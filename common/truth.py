@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from uavfl.common.channel import outage_monte_carlo
+from uavfl.common.env import cache_dir
 from uavfl.common.files import atomic_write_bytes
 from uavfl.common.scenario import Scenario
 
@@ -40,10 +39,6 @@ def grid_axes(scn: Scenario, n: int) -> tuple[np.ndarray, np.ndarray]:
     xs = (np.arange(n) + 0.5) * scn.width_m / n
     ys = (np.arange(n) + 0.5) * scn.length_m / n
     return xs, ys
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("UAVFL_CACHE", Path.home() / ".cache" / "uavfl"))
 
 
 def compute_truth_grid(

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import pickle
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from uavfl.common import env
 
 REPO = Path(__file__).resolve().parents[1]
 TRAIN = [
@@ -145,8 +146,9 @@ def main() -> int:
         win.reshape(n_w, n_w),
         title,
     )
-    if os.environ.get("UAVFL_CITY_FIGURE_DUMP"):  # the inputs, to iterate on the figure alone
-        with open(os.environ["UAVFL_CITY_FIGURE_DUMP"], "wb") as fh:
+    dump = env.city_figure_dump()
+    if dump is not None:  # the inputs, to iterate on the figure alone
+        with open(dump, "wb") as fh:
             pickle.dump(fig_args, fh)
     save_truth_vs_learned_with_path(args.out, *fig_args)
     print(f"model {meta.version} (round {meta.round}) of {meta.scenario_name}")

@@ -23,6 +23,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from uavfl.common.processes import stop
+
 REPO = Path(__file__).resolve().parents[1]
 FLAGS = [
     "--headless",
@@ -56,11 +58,7 @@ def serve(model: str) -> Iterator[str]:
             raise SystemExit(f"the service did not start (exit code {proc.poll()})")
         yield base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc, grace_s=10)
 
 
 def far_pair(base: str, p0: float) -> tuple[list[float], list[float]]:

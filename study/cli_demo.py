@@ -146,7 +146,7 @@ def planning_service(
     `meanwhile`, names the (version, calibrated) to wait for: a service following a file may
     be serving an earlier one (the demo hands it the last round's checkpoint first).
     """
-    from uavfl.common.processes import CAN_DIE_WITH_PARENT
+    from uavfl.common.processes import CAN_DIE_WITH_PARENT, stop
     from uavfl.planner.remote import wait_healthy, wait_model
     from uavfl.server.launcher import free_port
 
@@ -184,12 +184,7 @@ def planning_service(
                 wait_model(url, *serving(), timeout_s=timeout, proc=proc)
             yield url
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+            stop(proc, grace_s=15, kill_wait_s=5)
 
 
 # The demo's service starts with the training and is needed only after it: its start (imports,

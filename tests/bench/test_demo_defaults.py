@@ -33,7 +33,7 @@ def test_fedadam_step_matches_flowers_fedadam(monkeypatch: pytest.MonkeyPatch) -
     rs = RunSettings(strategy="fedadam", server_lr=0.04, min_uavs=2)
     flower, mine = make_strategy(rs), FedAdamStep(rs.server_lr)
     rng = np.random.default_rng(0)
-    w = {"a": rng.normal(size=(3, 2)).astype(np.float32), "b": rng.normal(size=4).astype(np.float32)}
+    w = {k: rng.normal(size=shape).astype(np.float32) for k, shape in (("a", (3, 2)), ("b", 4))}
     m_u = [100, 300]
     for r in (1, 2, 3, 4):
         sent = list(flower.configure_train(r, _record(w), ConfigRecord({}), cast(Grid, _Grid())))

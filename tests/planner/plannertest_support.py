@@ -21,6 +21,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from uavfl.common.processes import stop
+
 REPO = Path(__file__).resolve().parents[2]
 UAVFL = [sys.executable, "-m", "uavfl"]
 TEST_RASTER_M = 25.0  # coarser than the service default (10 m) so each model load stays ~1 s
@@ -175,12 +177,7 @@ def run_server(
             time.sleep(0.2)
         yield srv
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=15)
+        stop(proc, grace_s=15, kill_wait_s=15)
 
 
 # ---------------------------------------------------------------- bad inputs (both API test files)

@@ -21,7 +21,7 @@ import pytest
 
 from uavfl.client.uav import UAV
 from uavfl.common.modelfile import load_model
-from uavfl.common.processes import descendants
+from uavfl.common.processes import descendants, stop
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.evaluate import Evaluator
@@ -230,12 +230,7 @@ def test_a_killed_uav_restarted_by_hand_rejoins(tmp_path: Path, leftover_process
     finally:
         for p in restarted:
             tree = descendants(p.pid)
-            p.terminate()
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
+            stop(p, grace_s=20, kill_wait_s=10)
             for pid in tree:
                 with contextlib.suppress(ProcessLookupError, PermissionError):
                     os.kill(pid, signal.SIGKILL)
