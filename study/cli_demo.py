@@ -47,6 +47,10 @@ MAP_CELLS = 200  # the drawn map's cells along the area's longer side
 #   H = 100, 4,000, batch 250: 0.0333; R = 10, H = 100: 0.0511; bf16 autocast on the UAVs: 0.111;
 #   R = 16, H = 75, 10,000: 0.0434 (server lr 0.03: 0.0272, seed 1 0.0429); R = 14, H = 86,
 #   11,500: 0.0395 (0.03: 0.0440; 0.035: 0.0372)
+# Those were picked on seed 0 and the 40 x 40 grid the MAE is reported on; `python -m
+# bench.demo_defaults` re-checks them on tuning seeds 100-102 and a 37 x 37 grid against H 10 / 30
+# and server lr 0.03 / 0.05 (the defaults had the lowest mean) and reports the MAE on held-out
+# seeds 0-2 (docs/bench/demo_defaults.txt).
 # More measurements per round help more than more steps: a UAV's steps draw from more distinct
 # fading draws. Only the served (last) model is calibrated (calibrate-every 0): the held-out
 # evaluation of every round's model grew to ~2 CPU-s a round by round 20.
