@@ -26,7 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench import report
 from bench.load import REPO, bench_model, free_port
+from uavfl.common import env as uenv
+from uavfl.common.processes import stop
 from uavfl.planner.remote import wait_healthy
 
 PHASES = {
@@ -77,12 +80,7 @@ def start_once(model: Path, log: Path, env: dict[str, str], ready_s: float) -> d
         cpu = cpu_seconds(proc.pid)
         settled = settle(proc.pid)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=30)
+        stop(proc, grace_s=30, kill_wait_s=30)
     text = log.read_text(errors="replace")
     row = {"ready": ready, "cpu": cpu, "settled": settled, "load": load}
     for name, rx in PHASES.items():
@@ -97,13 +95,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--model", default=None, help="model file (default: the bench model)")
     ap.add_argument("--repeat", type=int, default=2, help="cached starts to time (best shown)")
+    report.add_out_option(ap)
     args = ap.parse_args(argv)
+    report.start(args.out, argv)
     model = Path(args.model) if args.model else bench_model()
     work = Path(tempfile.mkdtemp(prefix="uavfl-startup-"))
     rows = []
     try:
         cache = work / "cache"
-        env = {"UAVFL_CACHE": str(cache), "NUMBA_CACHE_DIR": str(cache / "numba")}
+        env = {uenv.CACHE: str(cache), "NUMBA_CACHE_DIR": str(cache / "numba")}
         for name in ["fresh", "kernels"] + ["cached"] * args.repeat:
             if name == "kernels":
                 shutil.rmtree(cache / "planner", ignore_errors=True)
