@@ -208,7 +208,10 @@ def evaluate_holdout(
     if modem is not None:
         if target is None or len(target) != len(pred):
             target = weight = noise = pred = np.empty(0)
-        out["conformal"] = conformal.residual_histogram(pred, target, weight, noise)
+        out["conformal"] = {
+            **conformal.residual_histogram(pred, target, weight, noise),
+            "support": conformal.support_counts(xy, spec.width_m, spec.length_m),
+        }
     return {"count": len(xy), "sq_err": sq_err}, out
 
 

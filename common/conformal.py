@@ -53,6 +53,7 @@ RESIDUAL_BINS = 400  # residual steps of 0.005 over [-1, 1]: the bound rounds up
 COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
+SUPPORT_KEY = "calibration.support"
 
 
 def residual_histogram(
@@ -90,6 +91,27 @@ def residual_histogram(
         "noise_sq": np.bincount(b[have], weights=nz[have] ** 2, minlength=bins),
         "noise_n": np.bincount(b[have], minlength=bins).astype(np.float64),
     }
+
+
+SUPPORT_CELL_M = 200.0
+SUPPORT_MIN = 3  # held-out measurements a 200 m cell needs before it has a bound below 1
+
+
+def support_counts(xy: np.ndarray, width_m: float, length_m: float) -> np.ndarray:
+    """Held-out measurements per SUPPORT_CELL_M cell of the area, (ny, nx): where the UAVs flew.
+
+    The residuals speak for the places the UAVs flew over, nowhere else: a cell with fewer than
+    SUPPORT_MIN of them gets the bound 1 (nothing is known there), like the link mode's kernel
+    bound where no held-out data pools."""
+    ny, nx = support_shape(width_m, length_m)
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    ix = np.clip((pts[:, 0] / width_m * nx).astype(np.int64), 0, nx - 1)
+    iy = np.clip((pts[:, 1] / length_m * ny).astype(np.int64), 0, ny - 1)
+    return np.bincount(iy * nx + ix, minlength=ny * nx).astype(np.float64).reshape(ny, nx)
+
+
+def support_shape(width_m: float, length_m: float) -> tuple[int, int]:
+    return max(1, round(length_m / SUPPORT_CELL_M)), max(1, round(width_m / SUPPORT_CELL_M))
 
 
 DENSITY_CELL_M = 50.0
@@ -131,6 +153,9 @@ class ConformalCalibration:
     round: int  # the model round whose residuals these are
     noise_sq: np.ndarray | None = None  # (PRED_BINS,) sums of squared report differences
     noise_n: np.ndarray | None = None  # (PRED_BINS,) their counts
+    support: np.ndarray | None = None  # (ny, nx) held-out counts per SUPPORT_CELL_M cell
+    width_m: float = 0.0  # the area the support grid covers
+    length_m: float = 0.0
     _margins: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     kind = KIND
@@ -204,13 +229,36 @@ class ConformalCalibration:
         b = np.minimum((p * self.bins).astype(np.int64), self.bins - 1)
         return np.maximum(np.minimum(1.0, p + margin[b]), envelope[b])
 
-    def bound(self, xy: np.ndarray, pred: np.ndarray, confidence: float) -> np.ndarray:
-        """The bound at points (the same interface as common/calibration.Calibration)."""
-        return self.bound_of(np.asarray(pred, dtype=np.float64).reshape(-1), confidence)
+    def known(self, xy: np.ndarray) -> np.ndarray:
+        """True at points whose support cell holds >= SUPPORT_MIN held-out measurements."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if self.support is None:
+            return np.ones(len(pts), dtype=bool)
+        ny, nx = self.support.shape
+        ix = np.clip((pts[:, 0] / self.width_m * nx).astype(np.int64), 0, nx - 1)
+        iy = np.clip((pts[:, 1] / self.length_m * ny).astype(np.int64), 0, ny - 1)
+        return np.asarray(self.support[iy, ix] >= SUPPORT_MIN)
 
-    def margin(self, xy: np.ndarray, pred: np.ndarray, confidence: float) -> np.ndarray:
-        p = np.asarray(pred, dtype=np.float64).reshape(-1)
-        return self.bound_of(p, confidence) - np.clip(p, 0.0, 1.0)
+    def bound(self, xy: np.ndarray, pred: np.ndarray, confidence: float) -> np.ndarray:
+        """The bound at points (the same interface as common/calibration.Calibration): U_c of
+        the prediction where the UAVs flew, 1 elsewhere."""
+        b = self.bound_of(np.asarray(pred, dtype=np.float64).reshape(-1), confidence)
+        return np.where(self.known(xy), b, 1.0)
+
+    def bound_rasters(
+        self, values: np.ndarray, upper: np.ndarray, width_m: float, length_m: float, c: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The bound of a planner's rasters (cells (iy, ix) over the area): U_c of each cell's
+        values and upper, and 1 in a cell any of whose corners is outside the support."""
+        ny, nx = values.shape
+        ex, ey = np.linspace(0.0, width_m, nx + 1), np.linspace(0.0, length_m, ny + 1)
+        gx, gy = np.meshgrid(ex, ey)
+        k = self.known(np.column_stack([gx.ravel(), gy.ravel()])).reshape(ny + 1, nx + 1)
+        cell = k[:-1, :-1] & k[:-1, 1:] & k[1:, :-1] & k[1:, 1:]
+        return (
+            np.where(cell, self.bound_of(values, c), 1.0),
+            np.where(cell, self.bound_of(upper, c), 1.0),
+        )
 
     # --- the model file carries it -------------------------------------------------------
     def to_tensors(self) -> dict[str, np.ndarray]:
@@ -218,10 +266,18 @@ class ConformalCalibration:
         if self.noise_sq is not None and self.noise_n is not None:
             out[NOISE_SQ_KEY] = np.ascontiguousarray(self.noise_sq, dtype=np.float64)
             out[NOISE_N_KEY] = np.ascontiguousarray(self.noise_n, dtype=np.float64)
+        if self.support is not None:
+            out[SUPPORT_KEY] = np.ascontiguousarray(self.support, dtype=np.float64)
         return out
 
     def header(self) -> dict[str, Any]:
-        return {"kind": KIND, "count": self.count, "round": self.round}
+        return {
+            "kind": KIND,
+            "count": self.count,
+            "round": self.round,
+            "width_m": self.width_m,
+            "length_m": self.length_m,
+        }
 
     @classmethod
     def from_parts(
@@ -235,6 +291,13 @@ class ConformalCalibration:
                 round=int(header["round"]),
                 noise_sq=np.asarray(tensors[NOISE_SQ_KEY], dtype=np.float64) if noise else None,
                 noise_n=np.asarray(tensors[NOISE_N_KEY], dtype=np.float64) if noise else None,
+                support=(
+                    np.asarray(tensors[SUPPORT_KEY], dtype=np.float64)
+                    if SUPPORT_KEY in tensors
+                    else None
+                ),
+                width_m=float(header.get("width_m", 0.0)),
+                length_m=float(header.get("length_m", 0.0)),
             )
         except (KeyError, TypeError, ValueError) as err:
             raise ModelFileError(
@@ -243,9 +306,14 @@ class ConformalCalibration:
 
 
 def conformal_from_parts(
-    parts: list[dict[str, np.ndarray]], count: int, model_round: int
+    parts: list[dict[str, np.ndarray]],
+    count: int,
+    model_round: int,
+    width_m: float = 0.0,
+    length_m: float = 0.0,
 ) -> ConformalCalibration:
-    """The ConformalCalibration of summed per-UAV histograms."""
+    """The ConformalCalibration of summed per-UAV sums (a part without "support": none kept,
+    so the bound is the prediction's everywhere; with it, the area's width and length)."""
     if not parts:
         z = np.zeros(PRED_BINS)
         return ConformalCalibration(
@@ -255,10 +323,14 @@ def conformal_from_parts(
     def total(key: str) -> np.ndarray:
         return np.asarray(np.sum([np.asarray(p[key], dtype=np.float64) for p in parts], axis=0))
 
+    support = total("support") if all("support" in p for p in parts) else None
     return ConformalCalibration(
         counts=total("counts"),
         count=int(count),
         round=int(model_round),
         noise_sq=total("noise_sq"),
         noise_n=total("noise_n"),
+        support=support,
+        width_m=float(width_m),
+        length_m=float(length_m),
     )

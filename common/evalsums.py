@@ -15,12 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from uavfl.common.calibration import RELIABILITY_BINS, SUM_KEYS
-from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS
+from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS, support_shape
 from uavfl.common.errors import PackingError
 
 # the RSRP mode's residual histogram and its noise sums, appended
-CONFORMAL_KEYS = ("counts", "noise_sq", "noise_n")
-CONFORMAL_SIZE = PRED_BINS * RESIDUAL_BINS + 2 * PRED_BINS
+CONFORMAL_KEYS = ("counts", "noise_sq", "noise_n", "support")
+CONFORMAL_SIZE = PRED_BINS * RESIDUAL_BINS + 2 * PRED_BINS  # + the support grid's cells
 
 SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
 # A train message may carry the evaluate step of the round that made its weights: its config
@@ -49,12 +49,18 @@ def pack_sums(
 
 
 def split_conformal(
-    flat: np.ndarray, grid_shape: tuple[int, int], bins: int = RELIABILITY_BINS
+    flat: np.ndarray,
+    width_m: float,
+    length_m: float,
+    grid_shape: tuple[int, int],
+    bins: int = RELIABILITY_BINS,
 ) -> tuple[np.ndarray, dict[str, np.ndarray] | None]:
-    """(the link-mode part of a packed vector, the conformal counts or None if it has none)."""
+    """(the link-mode part of a packed vector, the RSRP mode's conformal sums or None if it
+    has none) for an area of width_m x length_m and the calibration anchors' grid_shape."""
     vec = np.asarray(flat).ravel()
     base = len(SUM_KEYS) * int(grid_shape[0]) * int(grid_shape[1]) + len(RELIABILITY_KEYS) * bins
-    if vec.size == base + CONFORMAL_SIZE:
+    sy, sx = support_shape(width_m, length_m)
+    if vec.size == base + CONFORMAL_SIZE + sy * sx:
         tail = np.asarray(vec[base:], dtype=np.float64)
         if not np.all(np.isfinite(tail)) or np.any(tail < 0):
             raise PackingError("evaluate sums: bad conformal counts")
@@ -62,7 +68,8 @@ def split_conformal(
         return vec[:base], {
             "counts": tail[:n].reshape(PRED_BINS, RESIDUAL_BINS),
             "noise_sq": tail[n : n + PRED_BINS],
-            "noise_n": tail[n + PRED_BINS :],
+            "noise_n": tail[n + PRED_BINS : n + 2 * PRED_BINS],
+            "support": tail[n + 2 * PRED_BINS :].reshape(sy, sx),
         }
     return vec, None
 

@@ -2,8 +2,9 @@
 
 Two kinds of calibration: the link mode's kernel margin, a function of position added to the
 mean (common/calibration.py), and the RSRP mode's conformal bound, a nondecreasing function of
-the prediction itself (common/conformal.py). For the second the rasters are mapped through it:
-`upper` stays >= the bound anywhere in a cell because the bound is monotone in the mean.
+the prediction itself (common/conformal.py), 1 outside the places the UAVs flew. For the second
+the rasters are mapped through it: `upper` stays >= the bound anywhere in a cell because the
+bound is monotone in the mean, and a cell with a corner outside the support is 1.
 """
 
 from __future__ import annotations
@@ -35,12 +36,11 @@ def bound_map(omap: OutageMap, calibration: AnyCalibration, confidence: float) -
     the mean's `upper` is >= the mean there (max(a + b) <= max a + max b). No model call.
     """
     if isinstance(calibration, ConformalCalibration):
+        values, upper = calibration.bound_rasters(
+            omap.values, omap.upper, omap.width_m, omap.length_m, confidence
+        )
         return OutageMap(
-            omap.width_m,
-            omap.length_m,
-            calibration.bound_of(omap.values, confidence),
-            calibration.bound_of(omap.upper, confidence),
-            bound_fn(omap.fn, calibration, confidence),
+            omap.width_m, omap.length_m, values, upper, bound_fn(omap.fn, calibration, confidence)
         )
     ny, nx = omap.shape
     edges_x = np.linspace(0.0, omap.width_m, nx + 1)

@@ -114,7 +114,9 @@ def combine(
             continue
         try:
             metrics, arrays = held_out_records(m)
-            base, conf = split_conformal(arrays[SUMS_KEY].numpy(), grid.shape)
+            base, conf = split_conformal(
+                arrays[SUMS_KEY].numpy(), grid.width_m, grid.length_m, grid.shape
+            )
             cal, rel = unpack_sums(base, grid.shape)
             n, sq = int(_num(metrics["holdout-count"])), _num(metrics["holdout-sq-err"])
         except (PackingError, KeyError, TypeError, ValueError) as err:
@@ -147,7 +149,9 @@ def combine(
             len(cal_parts),
         )
     if conf_parts:
-        calibration = conformal_from_parts(conf_parts, count, model_round)
+        calibration = conformal_from_parts(
+            conf_parts, count, model_round, grid.width_m, grid.length_m
+        )
     else:
         calibration = calibration_from_sums(sums, grid, bandwidth_m, count, model_round)
     summary = reliability_summary(hist, count, sq_err, model_round)

@@ -218,7 +218,7 @@ def calibrate(
             "train with the run-config holdout-every > 0"
         )
     if conf_parts:
-        return conformal_from_parts(conf_parts, count, model_round)
+        return conformal_from_parts(conf_parts, count, model_round, scn.width_m, scn.length_m)
     return calibration_from_sums(
         add_sums(parts), grid, rs.calibration_bandwidth, count, model_round
     )

@@ -70,8 +70,13 @@ def test_rsrp_mode_trains_over_flower_and_its_model_serves_every_route(
         assert all(b >= o for b, o in zip(got_out["bound"], got_out["outage"], strict=True))
         plan = {"start": [5000.0, 4900.0], "goal": [5000.0, 5100.0], "p0": 0.9, "confidence": 0.95}
         r = httpx.post(srv.base + "/plan", json=plan, timeout=120)
-        assert r.status_code in (200, 422), r.text  # a path, or a refusal that says why
-        assert ("waypoints" in r.json()) or ("reason" in json.dumps(r.json()))
+        # 2 UAVs x 300 positions leave most of the area unflown, where the bound is 1: a path,
+        # or a refusal that says it is the bound's
+        assert r.status_code in (200, 409), r.text
+        if r.status_code == 409:
+            assert r.json()["detail"]["reason"].endswith("_at_confidence"), r.text
+        r = httpx.post(srv.base + "/plan", json={**plan, "confidence": None}, timeout=120)
+        assert r.status_code in (200, 409), r.text
         r = httpx.get(srv.base + "/map", params={"step_m": 1000, "confidence": 0.95}, timeout=60)
         assert r.status_code == 200, r.text
     assert leftover_processes(str(out)) == []
