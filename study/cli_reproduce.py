@@ -95,6 +95,13 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
         default=argparse.SUPPRESS,
         help="skip re-running the federation in-process to check the baseline harness",
     )
+    p.add_argument(
+        "--no-skies",
+        dest="skies",
+        action="store_false",
+        default=argparse.SUPPRESS,
+        help="skip the skies table (link and RSRP modes on paper-18, uma-av-18 and city-18)",
+    )
     add_config_flag(p, "study keys (the flag names' keys below)")
     add_options(p, STUDY_OPTIONS, full, alt=quick, alt_label="with --quick")
     p.set_defaults(func=run)
@@ -112,6 +119,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     values = merged(base, STUDY_OPTIONS, args)
     if not getattr(args, "fl_check", True):
         values["fl_check"] = False
+    if not getattr(args, "skies", True):
+        values["skies"] = False
     for key in ("out", "work", "command"):
         if key in values:
             raise ConfigError(f"--config: {key!r} is set by the command line only")

@@ -50,6 +50,10 @@ class StudyConfig:
     min_pair_m: float = 500.0
     plan_budget_s: float = 2.0
     quick: bool = False
+    # both measurement modes on the three shipped worlds (study/skies.py): the skies table
+    skies: bool = True
+    sky_points: int = 20_000
+    sky_pairs: int = 15
     command: str = ""
 
     def __post_init__(self) -> None:
@@ -115,6 +119,8 @@ class StudyConfig:
             waypoint_draws=300,
             plan_budget_s=1.0,
             quick=True,
+            sky_points=3_000,
+            sky_pairs=0,
         )
 
 

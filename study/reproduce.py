@@ -5,8 +5,12 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uavfl.study.config import StudyConfig
+
+if TYPE_CHECKING:
+    from uavfl.study.progress import StageProgress
 
 __all__ = ["StudyConfig", "run_study"]
 
@@ -122,5 +126,44 @@ def run_study(cfg: StudyConfig) -> Path:
             load=", ".join(f"{x:.1f}" for x in os.getloadavg()),
         )
     )
+    if cfg.skies:
+        _skies(cfg, report, rep)
     rep.say(f"report written: {report}")
     return report
+
+
+def _skies(cfg: StudyConfig, report: Path, rep: StageProgress) -> None:
+    """Both measurement modes on the three shipped worlds at the study's budget: skies.md, the
+    city figure, and a section of the report that points to them."""
+    from uavfl.study import skies
+    from uavfl.study.config import run_settings
+
+    base = run_settings(cfg, cfg.num_uavs, cfg.local_steps, cfg.rounds, cfg.work / "skies")
+    n = len(skies.WORLDS) * len(skies.MODES)
+    with rep.task("skies: link and RSRP modes on three worlds", n) as adv:
+        runs = skies.run_skies(
+            base,
+            cfg.work / "skies",
+            points=cfg.sky_points,
+            pairs=cfg.sky_pairs,
+            raster_m=cfg.raster_m,
+            budget_s=cfg.plan_budget_s,
+            say=lambda _line: adv(1),
+        )
+    table = skies.markdown(runs)
+    (cfg.out / "skies.md").write_text(table + "\n")
+    fig = skies.save_city_figure(cfg.out / "skies_city.png", runs)
+    section = [
+        "",
+        "## Realistic skies: both measurement modes on the three worlds",
+        "",
+        f"U = {cfg.num_uavs}, R = {cfg.rounds}, H = {cfg.local_steps}, {cfg.measurements} "
+        "measurements per UAV and round, in-process (study/skies.py); truth: the exact Rayleigh "
+        f"outage; coverage at {cfg.sky_points} uniformly random points.",
+        "",
+        table,
+    ]
+    if fig is not None:
+        section += ["", f"![city learned both ways]({fig.name})"]
+    with report.open("a") as fh:
+        fh.write("\n".join(section) + "\n")
