@@ -33,8 +33,8 @@ def row_dtype(report_cells: int = 0) -> np.dtype:
             ("label", "<f4"),
             # the report's outage at each tail fraction of common/rsrp.py TAIL_FRACTIONS
             ("report_outage", "<f4", (TAILS,)),
-            # held-out rows: the same of the training row at the same place (two reports of
-            # one place); training rows: NaN
+            # held-out rows: the same of a second, independent report of the place; training
+            # rows: NaN
             ("twin_outage", "<f4", (TAILS,)),
             ("cells", "<i2", (k,)),
             ("rsrp", "<i2", (k,)),

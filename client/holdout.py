@@ -79,7 +79,6 @@ class Holdout:
         first_index: int,
         every: int,
         server_round: int | None,
-        twins: np.ndarray | None = None,
     ) -> int:
         """Second reports at the every-th positions among xy (training rows first_index...).
 
@@ -92,12 +91,20 @@ class Holdout:
             return 0
         picked = holdout_positions(first_index, len(xy), every)
         pts = np.asarray(xy)[picked]
+        if self.modem is not None:
+            # RSRP mode: the held-out place is half-way from the previous position (the UAV
+            # flies through it 2.5 s earlier), not a training place: a map is checked between
+            # the places it learned, where a planner asks it
+            prev = np.asarray(xy)[np.maximum(picked - 1, 0)]
+            pts = np.where((picked > 0)[:, None], 0.5 * (pts + prev), pts).astype(np.float32)
         labels = sample_labels(self.scn, pts, self.fading) if len(pts) else np.empty(0, np.int64)
         report = None
         if self.modem is not None:
+            # two independent reports of the place: their mean is the target, half their
+            # difference a draw of its noise (common/conformal.py)
             report = rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
-            if twins is not None:
-                report["twin_outage"] = np.asarray(twins, dtype=np.float32)[picked]
+            twin = rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
+            report["twin_outage"] = twin["report_outage"]
         extra: dict[str, Any] = {"fading": self.fading.bit_generator.state}
         if self.modem is not None:
             extra["modem"] = self.modem_rng.bit_generator.state
@@ -151,9 +158,8 @@ def committed_holdout_targets(
     if not len(rows) or not len(train):
         return xy, labels, np.empty(0), np.empty(0), np.empty(0)
     train_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
-    # the held-out target: the mean of the place's two reports (the held-out one and the
-    # training row's), which halves the modem noise's variance in the residuals; one training
-    # row among ~10^5 moves a smooth network by nothing measurable
+    # the held-out target: the mean of the place's two reports, which halves the modem noise's
+    # variance in the residuals
     twin = rows["twin_outage"].astype(np.float64)
     own = rows["report_outage"].astype(np.float64)
     both = np.where(np.isfinite(twin), 0.5 * (own + twin), own)
@@ -166,9 +172,19 @@ def committed_holdout_targets(
         at_xy=xy,
         at_report=both,
     )
-    # the modem's noise: the two reports' outage difference (without the tail, column 0)
-    noise = (rows["report_outage"][:, 0] - rows["twin_outage"][:, 0]).astype(np.float64)
-    return xy, labels, t, conformal.uniform_weights(scn_width, scn_length, train_xy, xy), noise
+    # the modem's noise in the target: half the two reports' difference at the tail fraction
+    # the target uses, which has the law of the two-report mean's own error
+    diff = rsrp.targets(
+        scn_width,
+        scn_length,
+        train_xy,
+        train["label"],
+        train["report_outage"],
+        at_xy=xy,
+        at_report=0.5 * (own - twin),
+        clip=False,
+    )
+    return xy, labels, t, conformal.uniform_weights(scn_width, scn_length, train_xy, xy), diff
 
 
 def evaluate_holdout(

@@ -166,8 +166,7 @@ class UAV:
         if self.modem is not None:
             report = rsrp.log_columns(self.scn, xy, self.modem, self.modem_rng, self.modem_bias_db)
         if holdout_every > 0:
-            twins = None if report is None else report["report_outage"]
-            self.holdout.record(xy, len(self.log), holdout_every, server_round, twins)
+            self.holdout.record(xy, len(self.log), holdout_every, server_round)
         extra = self._rng_state()
         if server_round is not None:
             extra["measured_round"] = server_round

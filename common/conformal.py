@@ -50,6 +50,7 @@ from uavfl.common.errors import ModelFileError
 KIND = "conformal"
 PRED_BINS = 20
 RESIDUAL_BINS = 400  # residual steps of 0.005 over [-1, 1]: the bound rounds up by < 0.005
+DEFLATE = True  # take the targets' measured noise out of the residuals' spread
 COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
@@ -65,11 +66,11 @@ def residual_histogram(
     steps: int = RESIDUAL_BINS,
 ) -> dict[str, np.ndarray]:
     """One UAV's sums: counts (bins, steps) of residuals target - pred, by bin of pred, and
-    the sum and count of squared report differences (two reports of one place) per bin.
+    the sum and count of squared noise samples per bin.
 
     `weights` (mean 1): each residual's weight, e.g. `uniform_weights` (covariate shift).
-    `noise`: per residual, the difference of two independent reports' outages at its place
-    (NaN: none); half its mean square is the variance the modem's error adds to a target.
+    `noise`: per residual, a draw of its target's own noise (half the difference of the two
+    reports' outages at its place, which has the law of their mean's error; NaN: none).
     """
     p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 0.0, 1.0)
     t = np.clip(np.asarray(target, dtype=np.float64).ravel(), 0.0, 1.0)
@@ -204,7 +205,7 @@ class ConformalCalibration:
                 h = self.counts[lo : hi + 1].sum(axis=0)
                 cum = np.cumsum(h)
                 q = float(edges[int(np.searchsorted(cum, rank))])
-                margin[b] = max(0.0, q)
+                margin[b] = max(0.0, self._deflate(h, q, lo, hi) if DEFLATE else q)
         upper_edge = np.arange(1, nb + 1) / nb
         top = np.minimum(1.0, upper_edge + margin)
         envelope = np.concatenate([[0.0], np.maximum.accumulate(top)[:-1]])
@@ -213,6 +214,27 @@ class ConformalCalibration:
         self._margins[key] = (margin, envelope)
         return margin, envelope
 
+    def _deflate(self, h: np.ndarray, q: float, lo: int, hi: int) -> float:
+        """The residual quantile q with the targets' own noise taken out of its spread: the
+        residual is e + nu (the map's error plus the target's noise, independent), Var(e) =
+        Var(d) - Var(nu), Var(nu) from the noise draws; q's distance from the median is scaled
+        by sqrt(Var(e) / Var(d)) (exact for normal laws)."""
+        if self.noise_sq is None or self.noise_n is None:
+            return q
+        n_noise = float(self.noise_n[lo : hi + 1].sum())
+        if n_noise < 30:
+            return q  # too few noise draws to say: keep the wider quantile
+        var_nu = float(self.noise_sq[lo : hi + 1].sum()) / n_noise
+        steps = h.size
+        centres = -1.0 + 2.0 * (np.arange(steps) + 0.5) / steps
+        total = float(h.sum())
+        mean = float((h * centres).sum()) / total
+        var_d = float((h * (centres - mean) ** 2).sum()) / total
+        if var_d <= 0.0:
+            return q
+        med = float(centres[int(np.searchsorted(np.cumsum(h), 0.5 * total))])
+        return med + math.sqrt(max(0.0, 1.0 - var_nu / var_d)) * (q - med)
+
     @property
     def noise_std(self) -> float:
         """The modem noise's standard deviation in one report's outage (from pairs of reports
@@ -220,7 +242,7 @@ class ConformalCalibration:
         held-out target averages two reports, so its noise is this / sqrt(2)."""
         if self.noise_sq is None or self.noise_n is None or self.noise_n.sum() == 0:
             return float("nan")
-        return math.sqrt(float(self.noise_sq.sum()) / float(self.noise_n.sum()) / 2.0)
+        return math.sqrt(float(self.noise_sq.sum()) / float(self.noise_n.sum()))
 
     def bound_of(self, pred: np.ndarray, confidence: float) -> np.ndarray:
         """U_c at predictions `pred` (any shape): nondecreasing in pred, >= pred."""

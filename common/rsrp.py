@@ -259,6 +259,7 @@ def targets(
     report_outages: np.ndarray,
     at_xy: np.ndarray | None = None,
     at_report: np.ndarray | None = None,
+    clip: bool = True,
 ) -> np.ndarray:
     """The soft outage targets of rows (default: the rows the tail is estimated on): each
     report's outage with the unreported cells at the locally matched tail fraction.
@@ -268,7 +269,8 @@ def targets(
     grid, phi = tail_index(width_m, length_m, xy, bits, r)
     pts = xy if at_xy is None else at_xy
     base = r if at_report is None else np.asarray(at_report, dtype=np.float64)
-    return np.clip(at_tail(base, bilinear(grid, phi, pts)), 0.0, 1.0)
+    got = at_tail(base, bilinear(grid, phi, pts))
+    return np.clip(got, 0.0, 1.0) if clip else got
 
 
 def modem_of(spec: ModelSpec) -> RsrpSpec | None:

@@ -93,6 +93,8 @@ class RunSettings:
     rsrp_error_db: float = _D["rsrp-error-db"]
     rsrp_bias_db: float = _D["rsrp-bias-db"]
     rsrp_floor_dbm: float = _D["rsrp-floor-dbm"]
+    rsrp_fourier_features: int = _D["rsrp-fourier-features"]
+    rsrp_fourier_scale: float = _D["rsrp-fourier-scale"]
     seed: int = _D["seed"]
     scenario: str = _D["scenario"]
     out_dir: str = _D["out-dir"]
@@ -128,6 +130,11 @@ class RunSettings:
         need(self.measurements_per_round >= 1, "measurements-per-round must be >= 1")
         need(self.measurement in MEASUREMENTS, f"measurement must be one of {MEASUREMENTS}")
         need(1 <= self.rsrp_cells <= 64, "rsrp-cells must be in [1, 64]")
+        need(1 <= self.rsrp_fourier_features <= 4096, "rsrp-fourier-features in [1, 4096]")
+        need(
+            math.isfinite(self.rsrp_fourier_scale) and self.rsrp_fourier_scale > 0,
+            "rsrp-fourier-scale must be > 0",
+        )
         need(
             all(math.isfinite(v) and 0 <= v <= 20 for v in (self.rsrp_error_db, self.rsrp_bias_db)),
             "rsrp-error-db and rsrp-bias-db must be in [0, 20] dB",
@@ -212,12 +219,13 @@ class RoundConfig:
     def build(
         cls, rs: RunSettings, width_m: float, length_m: float, server_round: int
     ) -> RoundConfig:
+        rsrp = rs.measurement == "rsrp"  # its targets carry far less noise: a finer encoding
         spec = ModelSpec(
             width_m=width_m,
             length_m=length_m,
             encoding=rs.encoding,
-            fourier_features=rs.fourier_features,
-            fourier_scale=rs.fourier_scale,
+            fourier_features=rs.rsrp_fourier_features if rsrp else rs.fourier_features,
+            fourier_scale=rs.rsrp_fourier_scale if rsrp else rs.fourier_scale,
             encoding_seed=rs.seed,
             measurement=rs.measurement,
             rsrp_cells=rs.rsrp_cells,
@@ -314,6 +322,19 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
         "--rsrp-bias-db",
         "rsrp mode: per-UAV RSRP offset sigma, dB (absolute accuracy +/-6 dB as 2 sigma)",
         "DB",
+    ),
+    Option(
+        "rsrp-fourier-features",
+        "--rsrp-fourier-features",
+        "rsrp mode: Fourier frequencies of its encoding (its targets carry ~10x less noise than "
+        "a link bit, so a finer map pays; the link mode uses --fourier-features)",
+        "N",
+    ),
+    Option(
+        "rsrp-fourier-scale",
+        "--rsrp-fourier-scale",
+        "rsrp mode: std of its Fourier frequencies (per area/2)",
+        "S",
     ),
     Option(
         "rsrp-floor-dbm",
