@@ -169,6 +169,18 @@ class DataLog:
         atomic_write_bytes(self.state_path, json.dumps(self.state).encode())
 
 
+def logged_cells(state: dict[str, Any]) -> int:
+    """K of the RSRP reports a log's rows carry, from its state's identity (0: a link log)."""
+    ident = state.get("identity")
+    modem = ident.get("modem") if isinstance(ident, dict) else None
+    if not isinstance(modem, dict):
+        return 0
+    try:
+        return int(modem["cells"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise DataLogError(f"a log's modem identity is unreadable ({err})") from None
+
+
 def read_committed_reports(folder: str | Path, report_cells: int) -> np.ndarray:
     """The committed rows of an RSRP log as structured records (row_dtype(report_cells))."""
     path = Path(folder)
@@ -203,7 +215,8 @@ def read_committed(folder: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str
     except (OSError, json.JSONDecodeError) as err:
         raise DataLogError(f"{path / 'state.json'}: unreadable ({err})") from err
     count = int(state.get("count", 0))
-    raw = np.fromfile(path / "measurements.bin", dtype=_ROW, count=count) if count else None
+    dt = row_dtype(logged_cells(state))
+    raw = np.fromfile(path / "measurements.bin", dtype=dt, count=count) if count else None
     if raw is None:
         return np.empty((0, 2), np.float32), np.empty(0, np.int64), state
     if len(raw) < count:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from uavfl.client.dataset import DataLog, read_committed, read_committed_reports
+from uavfl.client.dataset import DataLog, logged_cells, read_committed, read_committed_reports
 from uavfl.common import conformal, rsrp
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.channel import sample_labels
@@ -57,13 +57,20 @@ class Holdout:
         seed: int,
         uav_id: int,
         modem: rsrp.RsrpSpec | None = None,
+        between: bool = False,
     ) -> None:
+        """`modem`: the report held-out rows carry beside their bit (None: bits only);
+        `between`: held-out places half-way between training places (the RSRP mode)."""
         self.scn = scn
         self.modem = modem
+        self.between = between
+        ident = {**identity, "log": "holdout"}
+        if modem is not None:
+            from dataclasses import asdict
+
+            ident["modem"] = asdict(modem)
         self.log = DataLog(
-            Path(data_dir) / HOLDOUT_DIR,
-            {**identity, "log": "holdout"},
-            modem.cells if modem is not None else 0,
+            Path(data_dir) / HOLDOUT_DIR, ident, modem.cells if modem is not None else 0
         )
         self.fading = np.random.default_rng([seed, uav_id, STREAM])
         if "fading" in self.log.state:
@@ -91,7 +98,7 @@ class Holdout:
             return 0
         picked = holdout_positions(first_index, len(xy), every)
         pts = np.asarray(xy)[picked]
-        if self.modem is not None:
+        if self.between:
             # RSRP mode: the held-out place is half-way from the previous position (the UAV
             # flies through it 2.5 s earlier), not a training place: a map is checked between
             # the places it learned, where a planner asks it
@@ -139,10 +146,13 @@ def committed_holdout_targets(
     up_to_round: int | None,
     modem: rsrp.RsrpSpec,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """RSRP mode: (positions, labels, soft targets, uniform weights, report differences) of the
-    held-out rows up to the round; the targets' censoring bias and the weights' flight density
-    come from the UAV's committed training rows (read only); the differences are the held-out
-    report's outage minus the training report's at the same place (NaN where there is none)."""
+    """(positions, labels, soft targets, uniform weights, noise draws) of the held-out rows up to
+    the round, read only. A target is the mean of the place's two reports' outages at the local
+    tail fraction (common/rsrp.py `targets`), matched to the UAV's training rows' bits and
+    reports in the RSRP mode, to the held-out rows' own in the link mode (whose training rows
+    carry no report); a noise draw is half the two reports' difference at that fraction, which
+    has the law of the mean's own error; the weights make the held-out places stand for
+    uniformly random ones (common/conformal.py `uniform_weights`, from their own density)."""
     import json
 
     folder = Path(data_dir)
@@ -152,39 +162,39 @@ def committed_holdout_targets(
     except FileNotFoundError:
         state = {}
     rows = rows[: _round_end(state, up_to_round, len(rows))]
-    train = read_committed_reports(folder, modem.cells)
     xy = np.column_stack([rows["x"], rows["y"]]).astype(np.float64)
     labels = rows["label"].astype(np.int64)
-    if not len(rows) or not len(train):
+    if not len(rows):
         return xy, labels, np.empty(0), np.empty(0), np.empty(0)
-    train_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
-    # the held-out target: the mean of the place's two reports, which halves the modem noise's
-    # variance in the residuals
+    try:
+        train_state = json.loads((folder / "state.json").read_text())
+    except (OSError, ValueError):
+        train_state = {}
+    if logged_cells(train_state) == modem.cells:
+        train = read_committed_reports(folder, modem.cells)
+        ref_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
+        ref_labels, ref_out = train["label"], train["report_outage"]
+    else:
+        ref_xy, ref_labels, ref_out = xy, labels, rows["report_outage"]
     twin = rows["twin_outage"].astype(np.float64)
     own = rows["report_outage"].astype(np.float64)
     both = np.where(np.isfinite(twin), 0.5 * (own + twin), own)
-    t = rsrp.targets(
-        scn_width,
-        scn_length,
-        train_xy,
-        train["label"],
-        train["report_outage"],
-        at_xy=xy,
-        at_report=both,
-    )
-    # the modem's noise in the target: half the two reports' difference at the tail fraction
-    # the target uses, which has the law of the two-report mean's own error
-    diff = rsrp.targets(
-        scn_width,
-        scn_length,
-        train_xy,
-        train["label"],
-        train["report_outage"],
-        at_xy=xy,
-        at_report=0.5 * (own - twin),
-        clip=False,
-    )
-    return xy, labels, t, conformal.uniform_weights(scn_width, scn_length, train_xy, xy), diff
+    half_diff = np.where(np.isfinite(twin), 0.5 * (own - twin), np.nan)
+
+    def at(reports: np.ndarray, clip: bool) -> np.ndarray:
+        return rsrp.targets(
+            scn_width,
+            scn_length,
+            ref_xy,
+            ref_labels,
+            ref_out,
+            at_xy=xy,
+            at_report=reports,
+            clip=clip,
+        )
+
+    weights = conformal.uniform_weights(scn_width, scn_length, xy, xy)
+    return xy, labels, at(both, True), weights, at(half_diff, False)
 
 
 def evaluate_holdout(
@@ -202,7 +212,7 @@ def evaluate_holdout(
     """
     from uavfl.common.model import predict_outage, set_weights  # torch: the trainer has it
 
-    modem = rsrp.modem_of(spec)
+    modem = rsrp.holdout_modem_of(spec)
     target = weight = noise = None
     if modem is None:
         xy, labels = committed_holdout(data_dir, server_round)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from uavfl.client.dataset import DataLog
-from uavfl.client.holdout import Holdout
+from uavfl.client.holdout import HOLDOUT_DIR, Holdout
 from uavfl.common import rsrp
 from uavfl.common.channel import sample_labels
 from uavfl.common.errors import DataLogError
@@ -24,6 +24,13 @@ if TYPE_CHECKING:  # torch is imported on first training, not to open a UAV
 
 def dataclass_dict(obj: Any) -> dict[str, Any]:
     return asdict(obj)
+
+
+def _has_rows(folder: Path) -> bool:
+    try:
+        return int(json.loads((folder / "state.json").read_text()).get("count", 0)) > 0
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _logged_modem(folder: Path) -> rsrp.RsrpSpec | None:
@@ -76,6 +83,9 @@ class UAV:
             modem = _logged_modem(Path(data_dir))
         self._base_identity = identity
         self.modem = modem
+        # what the held-out log reports: the modem's report in the RSRP mode, and in the link
+        # mode when the run's holdout-report asks for it (an existing held-out log says)
+        self.holdout_modem = modem or _logged_modem(Path(data_dir) / HOLDOUT_DIR)
         self.log = self._open_log(data_dir, modem)
         identity = self.log.identity
         self._identity = identity
@@ -104,12 +114,25 @@ class UAV:
             identity["modem"] = dataclass_dict(modem)
         return DataLog(data_dir, identity, modem.cells if modem is not None else 0)
 
-    def use_modem(self, modem: rsrp.RsrpSpec | None) -> None:
+    def use_modem(
+        self, modem: rsrp.RsrpSpec | None, holdout_modem: rsrp.RsrpSpec | None = None
+    ) -> None:
         """Measure in this mode from now on: a UAV learns its mode from its first round's spec.
 
         A log that already holds rows of another mode is refused (its rows have no reports, or
         reports of another modem): the UAV needs an empty data folder for a run in a new mode.
+        The held-out log's report (`holdout_modem`, the modem itself in the RSRP mode) likewise.
         """
+        holdout_modem = modem or holdout_modem
+        if holdout_modem != self.holdout_modem:
+            held = Path(self.log.folder) / HOLDOUT_DIR
+            if self._holdout is not None and len(self._holdout.log) or _has_rows(held):
+                raise DataLogError(
+                    f"{held} holds held-out rows of another report than this run's "
+                    f"(holdout-report): give this UAV an empty --data-dir"
+                )
+            self.holdout_modem = holdout_modem
+            self._holdout = None
         if modem == self.modem:
             return
         if len(self.log):
@@ -139,7 +162,13 @@ class UAV:
         """The held-out log (client/holdout.py), opened on first use."""
         if self._holdout is None:
             self._holdout = Holdout(
-                self.scn, self.log.folder, self._identity, self.seed, self.uav_id, self.modem
+                self.scn,
+                self.log.folder,
+                self._identity,
+                self.seed,
+                self.uav_id,
+                self.holdout_modem,
+                between=self.modem is not None,
             )
         return self._holdout
 
@@ -212,7 +241,7 @@ class UAV:
         The cost is O(new measurements + H x batch): the log is appended in place and the
         trainer draws its mini-batches from views of it.
         """
-        self.use_modem(rsrp.modem_of(spec))
+        self.use_modem(rsrp.modem_of(spec), rsrp.holdout_modem_of(spec))
         added = self.measure(new_measurements, server_round, holdout_every)
         start = self.log.state.get("round_sampler")
         if (

@@ -35,8 +35,14 @@ class ModelSpec:
     rsrp_error_db: float = 1.0
     rsrp_bias_db: float = 3.0
     rsrp_floor_dbm: float = -140.0
+    # what the held-out log reports in the link mode: "rsrp" (the modem's report beside the
+    # second link bit: the conformal bound, common/conformal.py) or "link" (bits only: the
+    # kernel bound, common/calibration.py); the RSRP mode's held-out log always reports RSRP
+    holdout_report: str = "link"
 
     def __post_init__(self) -> None:
+        if self.holdout_report not in MEASUREMENTS:
+            raise ValueError(f"holdout_report must be one of {MEASUREMENTS}")
         if self.measurement not in MEASUREMENTS:
             raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {self.measurement!r}")
         if self.encoding not in ENCODINGS:
@@ -45,12 +51,17 @@ class ModelSpec:
             raise ValueError("fourier_features must be in [1, 4096]")
 
     def to_dict(self) -> dict[str, float | int | str]:
-        """The spec's fields; a link-mode spec leaves out the rsrp ones (it never reads them), so
-        its dict, its model files and its function digest are exactly those of before the mode."""
+        """The spec's fields; a link-mode spec whose held-out log reports bits leaves out the rsrp
+        ones (it never reads them), so its dict, model files and function digest are exactly
+        those of before the mode."""
         out = asdict(self)
         if self.measurement == "link":
-            for k in ("measurement", *RSRP_FIELDS):
-                out.pop(k)
+            out.pop("measurement")
+            if self.holdout_report == "link":
+                for k in ("holdout_report", *RSRP_FIELDS):
+                    out.pop(k)
+        else:
+            out.pop("holdout_report")
         return out
 
     @property

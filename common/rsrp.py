@@ -285,6 +285,19 @@ def modem_of(spec: ModelSpec) -> RsrpSpec | None:
     )
 
 
+def holdout_modem_of(spec: ModelSpec) -> RsrpSpec | None:
+    """The report the held-out log carries: the RSRP mode's modem, or in the link mode the
+    modem the spec's `holdout_report = "rsrp"` asks for (None: held-out bits only)."""
+    if spec.measurement == "rsrp" or spec.holdout_report == "rsrp":
+        return RsrpSpec(
+            cells=spec.rsrp_cells,
+            error_db=spec.rsrp_error_db,
+            bias_db=spec.rsrp_bias_db,
+            floor_dbm=spec.rsrp_floor_dbm,
+        )
+    return None
+
+
 def log_columns(
     scn: Scenario, xy: np.ndarray, modem: RsrpSpec, rng: np.random.Generator, bias_db: float
 ) -> dict[str, np.ndarray]:

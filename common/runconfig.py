@@ -93,6 +93,7 @@ class RunSettings:
     rsrp_error_db: float = _D["rsrp-error-db"]
     rsrp_bias_db: float = _D["rsrp-bias-db"]
     rsrp_floor_dbm: float = _D["rsrp-floor-dbm"]
+    holdout_report: str = _D["holdout-report"]
     rsrp_fourier_features: int = _D["rsrp-fourier-features"]
     rsrp_fourier_scale: float = _D["rsrp-fourier-scale"]
     seed: int = _D["seed"]
@@ -129,6 +130,7 @@ class RunSettings:
         need(self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}")
         need(self.measurements_per_round >= 1, "measurements-per-round must be >= 1")
         need(self.measurement in MEASUREMENTS, f"measurement must be one of {MEASUREMENTS}")
+        need(self.holdout_report in MEASUREMENTS, f"holdout-report must be one of {MEASUREMENTS}")
         need(1 <= self.rsrp_cells <= 64, "rsrp-cells must be in [1, 64]")
         need(1 <= self.rsrp_fourier_features <= 4096, "rsrp-fourier-features in [1, 4096]")
         need(
@@ -232,6 +234,7 @@ class RoundConfig:
             rsrp_error_db=rs.rsrp_error_db,
             rsrp_bias_db=rs.rsrp_bias_db,
             rsrp_floor_dbm=rs.rsrp_floor_dbm,
+            holdout_report=rs.holdout_report if rs.holdout_every > 0 else "link",
         )
         train = TrainConfig(
             local_steps=rs.local_steps,
@@ -322,6 +325,14 @@ TRAIN_OPTIONS: tuple[Option, ...] = (
         "--rsrp-bias-db",
         "rsrp mode: per-UAV RSRP offset sigma, dB (absolute accuracy +/-6 dB as 2 sigma)",
         "DB",
+    ),
+    Option(
+        "holdout-report",
+        "--holdout-report",
+        "link mode: what the held-out log reports beside its second link bit: rsrp (the "
+        "modem's report: a conformal bound that holds point by point) | link (bits only: the "
+        "kernel bound); the rsrp mode's held-out log always reports RSRP",
+        "MODE",
     ),
     Option(
         "rsrp-fourier-features",

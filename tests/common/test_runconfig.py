@@ -34,6 +34,7 @@ OTHER_VALUES: dict[str, Any] = {
     "rsrp-error-db": 2.0,
     "rsrp-bias-db": 0.0,
     "rsrp-floor-dbm": -120.0,
+    "holdout-report": "link",
     "rsrp-fourier-features": 32,
     "rsrp-fourier-scale": 2.0,
     "seed": 11,
