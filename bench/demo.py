@@ -2,9 +2,10 @@
 
 Runs `python -m uavfl demo --out DIR [DEMO ARGS]` as a child process (a fresh folder each time),
 prints the demo's own timeline (each line carries its seconds since the demo started) and then a
-summary: wall and CPU seconds of the demo and all its processes, the final MAE vs the 40 x 40
-truth, and the per-round seconds from DIR/metrics.jsonl. Both cores are busy from start to end,
-so the wall time follows the machine's load (in the header and the last line).
+summary: wall seconds, the CPU seconds of the demo and every process under it (sampled from
+/proc every 0.5 s, as bench.fl_scale does: a process's last half second is missed), the final
+MAE vs the 40 x 40 truth, and the per-round seconds from DIR/metrics.jsonl. Both cores are busy
+from start to end, so the wall time follows the machine's load (in the header and last line).
 
     python -m bench.demo [--out docs/bench/demo.txt] [-- --rounds 5 ...]
 """
@@ -13,15 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from bench import report
+from bench.fl_scale import sample
+from uavfl.common.processes import descendants
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -37,7 +41,16 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="uavfl-bench-demo-") as tmp:
         out = Path(tmp) / "demo"
         cmd = [sys.executable, "-m", "uavfl", "demo", "--out", str(out), *args.demo_args]
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu: dict[int, float] = {}
+        pss: dict[int, dict[str, int]] = {}
+        kinds: dict[int, str] = {}
+        stop = threading.Event()
+
+        def sampler() -> None:
+            while not stop.wait(0.5):
+                sample(descendants(os.getpid()), cpu, pss, kinds)
+
+        threading.Thread(target=sampler, daemon=True).start()
         t0 = time.monotonic()
         proc = subprocess.Popen(
             cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
@@ -50,12 +63,17 @@ def main(argv: list[str] | None = None) -> int:
                 mae = float(line.split("ground truth")[1].split()[0])
         code = proc.wait()
         wall = time.monotonic() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        stop.set()
         metrics = out / "metrics.jsonl"
         rows = [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    print(f"\nexit code {code}; wall {wall:.1f} s; CPU {cpu:.1f} s (the demo and every process it "
-          f"started, reaped); MAE after {len(rows)} rounds: {mae}")  # fmt: skip
+    print(f"\nexit code {code}; wall {wall:.1f} s; CPU {sum(cpu.values()):.1f} s (the demo and "
+          f"every process under it); MAE after {len(rows)} rounds: {mae}")  # fmt: skip
+    by: dict[str, float] = {}
+    for pid, k in kinds.items():
+        by[k] = by.get(k, 0.0) + cpu.get(pid, 0.0)
+    print("| process kind | CPU s |\n|---|---|")
+    for k, v in sorted(by.items(), key=lambda kv: -kv[1]):
+        print(f"| {k} | {v:.1f} |")
     secs = [float(r["round_s"]) for r in rows if "round_s" in r]
     if secs:
         print(f"seconds per round: median {statistics.median(secs):.1f}, min {min(secs):.1f}, "
