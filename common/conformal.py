@@ -25,8 +25,13 @@ outage per report). That noise is independent of the model's error and widens th
 spread, so the bound errs on the safe side of nominal. To keep that small the held-out target
 is the mean of two reports of the same place (the held-out one and the training row's), which
 halves the noise's variance (measured on paper-18, 20 rounds: coverage 0.957 / 0.987 / 0.998 at
-0.9 / 0.95 / 0.99 with one report, 0.909 / 0.962 / 0.995 with two; deflating the quantile by
-the measured noise variance instead under-covered, 0.81 / 0.88 / 0.96, and is not used).
+0.9 / 0.95 / 0.99 with one report, 0.909 / 0.962 / 0.995 with two). Tried and not kept:
+shrinking each quantile's distance from the median by sqrt(1 - Var(noise) / Var(residual)),
+the noise measured from the two reports' difference: at 20 rounds it changed little, at 200
+(paper-18, map MAE 0.010, noise 0.045) it gave 0.72 / 0.76 / 0.82, so the targets and the map
+share an error the residuals cannot see, and the noise's width is what covers it. So where the
+map is far better than one report (paper-18 at R = 200) the bound is conservative (0.995 at
+0.9, mean margin 0.06); the held-out places' bits could measure that shared error (a next step).
 
 The held-out places are where the UAVs flew, not uniformly random places: a random-waypoint
 flight spends more time in the middle of its mission area, where its map is best. Each residual
@@ -50,7 +55,6 @@ from uavfl.common.errors import ModelFileError
 KIND = "conformal"
 PRED_BINS = 20
 RESIDUAL_BINS = 400  # residual steps of 0.005 over [-1, 1]: the bound rounds up by < 0.005
-DEFLATE = True  # take the targets' measured noise out of the residuals' spread
 COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
@@ -205,7 +209,7 @@ class ConformalCalibration:
                 h = self.counts[lo : hi + 1].sum(axis=0)
                 cum = np.cumsum(h)
                 q = float(edges[int(np.searchsorted(cum, rank))])
-                margin[b] = max(0.0, self._deflate(h, q, lo, hi) if DEFLATE else q)
+                margin[b] = max(0.0, q)
         upper_edge = np.arange(1, nb + 1) / nb
         top = np.minimum(1.0, upper_edge + margin)
         envelope = np.concatenate([[0.0], np.maximum.accumulate(top)[:-1]])
@@ -213,27 +217,6 @@ class ConformalCalibration:
         envelope.setflags(write=False)
         self._margins[key] = (margin, envelope)
         return margin, envelope
-
-    def _deflate(self, h: np.ndarray, q: float, lo: int, hi: int) -> float:
-        """The residual quantile q with the targets' own noise taken out of its spread: the
-        residual is e + nu (the map's error plus the target's noise, independent), Var(e) =
-        Var(d) - Var(nu), Var(nu) from the noise draws; q's distance from the median is scaled
-        by sqrt(Var(e) / Var(d)) (exact for normal laws)."""
-        if self.noise_sq is None or self.noise_n is None:
-            return q
-        n_noise = float(self.noise_n[lo : hi + 1].sum())
-        if n_noise < 30:
-            return q  # too few noise draws to say: keep the wider quantile
-        var_nu = float(self.noise_sq[lo : hi + 1].sum()) / n_noise
-        steps = h.size
-        centres = -1.0 + 2.0 * (np.arange(steps) + 0.5) / steps
-        total = float(h.sum())
-        mean = float((h * centres).sum()) / total
-        var_d = float((h * (centres - mean) ** 2).sum()) / total
-        if var_d <= 0.0:
-            return q
-        med = float(centres[int(np.searchsorted(np.cumsum(h), 0.5 * total))])
-        return med + math.sqrt(max(0.0, 1.0 - var_nu / var_d)) * (q - med)
 
     @property
     def noise_std(self) -> float:

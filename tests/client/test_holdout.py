@@ -18,7 +18,7 @@ from uavfl.client.uav import UAV
 from uavfl.client.worker import serve
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.errors import PackingError
-from uavfl.common.evalsums import SUMS_KEY, pack_sums, unpack_sums
+from uavfl.common.evalsums import SUMS_KEY, pack_sums, split_conformal, unpack_sums
 from uavfl.common.model import ModelSpec, build_model, get_weights, predict_outage, set_weights
 from uavfl.common.runconfig import RoundConfig, RunSettings, TrainConfig
 from uavfl.common.scenario import load_scenario
@@ -139,8 +139,11 @@ def test_worker_evaluate_op_answers_the_sums(tmp_path: Path) -> None:
     direct, sums = evaluate_holdout(Trainer(), rc.spec, w, tmp_path, 1, grid, 250.0)
     assert direct["count"] == 10 and float(sums["calibration"]["weight"].sum()) > 0
     # the very numbers the UAV computed, rounded once to float32
+    # (the held-out log reports RSRP by default: holdout-report = rsrp, the conformal sums)
     np.testing.assert_array_equal(
-        out[SUMS_KEY], pack_sums(sums["calibration"], sums["reliability"])
+        out[SUMS_KEY], pack_sums(sums["calibration"], sums["reliability"], sums["conformal"])
     )
+    base, conf = split_conformal(out[SUMS_KEY], scn.width_m, scn.length_m, grid.shape)
+    assert conf is not None and float(conf["counts"].sum()) == pytest.approx(10.0)
     with pytest.raises(PackingError, match="expected"):
-        unpack_sums(out[SUMS_KEY][:-1], grid.shape)
+        unpack_sums(base[:-1], grid.shape)
