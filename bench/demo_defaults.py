@@ -26,47 +26,18 @@ import argparse
 import statistics
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from bench import report
+from uavfl.study.emulate import server_step
 
 Weights = dict[str, np.ndarray]
 
 TUNE_GRID = 37  # the tuning truth grid: no point of it is a point of the 40 x 40 grid
 REPORT_GRID = 40  # the demo's (and the ServerApp's) evaluation grid
-
-
-@dataclass
-class FedAdamStep:
-    """Flower 1.42's FedAdam server step on the round's m_u-weighted mean (its formulas)."""
-
-    eta: float
-    beta_1: float = 0.9
-    beta_2: float = 0.99
-    tau: float = 1e-3
-
-    def __post_init__(self) -> None:
-        self.m: Weights = {}
-        self.v: Weights = {}
-
-    def __call__(self, server_round: int, current: Weights, mean: Weights) -> Weights:
-        delta = {k: mean[k] - current[k] for k in current}
-        if not self.m:
-            self.m = {k: np.zeros_like(d) for k, d in delta.items()}
-            self.v = {k: np.zeros_like(d) for k, d in delta.items()}
-        self.m = {k: self.beta_1 * self.m[k] + (1 - self.beta_1) * delta[k] for k in delta}
-        self.v = {k: self.beta_2 * self.v[k] + (1 - self.beta_2) * delta[k] ** 2 for k in delta}
-        eta_norm = (
-            self.eta
-            * np.sqrt(1 - np.power(self.beta_2, server_round + 1.0))
-            / (1 - np.power(self.beta_1, server_round + 1.0))
-        )
-        return {
-            k: current[k] + eta_norm * self.m[k] / (np.sqrt(self.v[k]) + self.tau) for k in current
-        }
 
 
 def train(rs: object, root: Path) -> tuple[object, Weights]:
@@ -80,7 +51,7 @@ def train(rs: object, root: Path) -> tuple[object, Weights]:
     scn = load_scenario(rs.scenario or None)
     uavs = _uavs(scn, rs, root, Trainer())
     rc, w = initial_model(scn, rs)
-    step = FedAdamStep(rs.server_lr) if rs.strategy == "fedadam" else None
+    step = server_step(rs)
     for r in range(1, rs.num_server_rounds + 1):
         rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
         res = [

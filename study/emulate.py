@@ -53,6 +53,56 @@ def initial_model(scn: Scenario, rs: RunSettings) -> tuple[RoundConfig, Weights]
     return rc, get_weights(build_model(rc.spec, init_seed=rs.seed))
 
 
+@dataclass
+class ServerStep:
+    """Flower 1.42's FedAdam / FedYogi server step on the round's m_u-weighted mean, with its
+    defaults (beta_1 0.9, beta_2 0.99, tau 1e-3; FedAdam's learning rate bias-corrected)
+    (flwr.serverapp.strategy.FedAdam / FedYogi; tests/bench/test_demo_defaults.py checks FedAdam
+    against Flower's own class). The run's `strategy` and `server-lr`, as the ServerApp's."""
+
+    strategy: str
+    eta: float
+    beta_1: float = 0.9
+    beta_2: float = 0.99
+    tau: float = 1e-3
+    m: Weights = field(default_factory=dict)
+    v: Weights = field(default_factory=dict)
+
+    def __call__(self, server_round: int, current: Weights, mean: Weights) -> Weights:
+        delta = {k: mean[k] - current[k] for k in current}
+        if not self.m:
+            self.m = {k: np.zeros_like(d) for k, d in delta.items()}
+            self.v = {k: np.zeros_like(d) for k, d in delta.items()}
+        self.m = {k: self.beta_1 * self.m[k] + (1 - self.beta_1) * delta[k] for k in delta}
+        if self.strategy == "fedyogi":
+            self.v = {
+                k: self.v[k]
+                - (1 - self.beta_2) * delta[k] ** 2 * np.sign(self.v[k] - delta[k] ** 2)
+                for k in delta
+            }
+        else:
+            self.v = {k: self.beta_2 * self.v[k] + (1 - self.beta_2) * delta[k] ** 2 for k in delta}
+        # FedAdam corrects its moments' bias in the learning rate; FedYogi does not
+        eta_norm = (
+            self.eta
+            * np.sqrt(1 - np.power(self.beta_2, server_round + 1.0))
+            / (1 - np.power(self.beta_1, server_round + 1.0))
+            if self.strategy == "fedadam"
+            else self.eta
+        )
+        return {
+            k: (current[k] + eta_norm * self.m[k] / (np.sqrt(self.v[k]) + self.tau)).astype(
+                np.float32
+            )
+            for k in current
+        }
+
+
+def server_step(rs: RunSettings) -> ServerStep | None:
+    """The run's server optimiser, or None for FedAvg (the global model is the mean)."""
+    return None if rs.strategy == "fedavg" else ServerStep(rs.strategy, rs.server_lr)
+
+
 def federated(
     scn: Scenario,
     rs: RunSettings,
@@ -60,11 +110,13 @@ def federated(
     on_round: Callable[[int], None] | None = None,
     on_weights: Callable[[int, ModelSpec, Weights], None] | None = None,
 ) -> Trained:
-    """FedAvg exactly as the ServerApp does it (m_u / M weights), without Flower; `on_weights`
+    """The rounds exactly as the ServerApp aggregates them (the m_u / M-weighted mean, then the
+    run's strategy: FedAvg, or Flower's FedAdam / FedYogi step), without Flower; `on_weights`
     sees each round's global model (outside the timed round)."""
     trainer = Trainer()
     uavs = _uavs(scn, rs, root, trainer)
     rc, w = initial_model(scn, rs)
+    step = server_step(rs)
     losses: list[float] = []
     round_s: list[float] = []
     for r in range(1, rs.num_server_rounds + 1):
@@ -76,12 +128,13 @@ def federated(
         ]
         m = np.array([x.num_examples for x in res], dtype=np.float64)
         frac = m / m.sum()
-        w = {
+        mean = {
             k: np.sum([f * x.weights[k] for f, x in zip(frac, res, strict=True)], axis=0).astype(
                 np.float32
             )
             for k in w
         }
+        w = mean if step is None else step(r, w, mean)
         losses.append(float(np.dot(frac, [x.train_loss for x in res])))
         round_s.append(time.monotonic() - t0)
         if on_weights:

@@ -69,8 +69,10 @@ def train(scn: Scenario, rs: RunSettings, folder: Path) -> SkyRun:
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     tr = emulate.federated(scn, rs, folder / "uavs")
-    dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
-    cal = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, rs.num_server_rounds)
+    cal = tr.calibration  # federated() calibrates the last round's model (held-out rows on)
+    if cal is None:
+        dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
+        cal = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, rs.num_server_rounds)
     secs = time.monotonic() - t0
     meta = ModelMeta(rs.num_server_rounds, scn.name, scn.sha256, tr.spec, calibration=cal)
     save_model(folder / "global_model.safetensors", tr.weights, meta)

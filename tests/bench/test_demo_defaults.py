@@ -1,4 +1,5 @@
-"""bench.demo_defaults' in-process FedAdam is Flower's: the same weights, round after round."""
+"""The emulation's FedAdam / FedYogi (study/emulate.py, which bench.demo_defaults and the study
+use) is Flower's: the same weights, round after round."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import pytest
 from flwr.app import Array, ArrayRecord, ConfigRecord, Message, MetricRecord, RecordDict
 from flwr.serverapp import Grid
 
-from bench.demo_defaults import FedAdamStep, candidates
+from bench.demo_defaults import candidates
 from uavfl.common.runconfig import RunSettings
 from uavfl.server.app import make_strategy
+from uavfl.study.emulate import ServerStep
 
 
 class _Grid:
@@ -23,15 +25,18 @@ def _record(w: dict[str, np.ndarray]) -> ArrayRecord:
     return ArrayRecord({k: Array(v) for k, v in w.items()})
 
 
-def test_fedadam_step_matches_flowers_fedadam(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("strategy", ["fedadam", "fedyogi"])
+def test_the_emulations_server_step_matches_flowers(
+    strategy: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from flwr.supercore.task_identity import TaskIdentity
 
     # a Message needs the process's task identity, which Flower sets in the ServerApp process
     monkeypatch.setattr(TaskIdentity, "_run_id", 1)
     monkeypatch.setattr(TaskIdentity, "_node_id", 0)
     monkeypatch.setattr(TaskIdentity, "_task_id", 1)
-    rs = RunSettings(strategy="fedadam", server_lr=0.04, min_uavs=2)
-    flower, mine = make_strategy(rs), FedAdamStep(rs.server_lr)
+    rs = RunSettings(strategy=strategy, server_lr=0.04, min_uavs=2)
+    flower, mine = make_strategy(rs), ServerStep(strategy, rs.server_lr)
     rng = np.random.default_rng(0)
     w = {k: rng.normal(size=shape).astype(np.float32) for k, shape in (("a", (3, 2)), ("b", 4))}
     m_u = [100, 300]
