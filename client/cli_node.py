@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.client import doorbell
+from uavfl.common import env as uavfl_env
 from uavfl.common.flower import EXECUTORS
-from uavfl.common.processes import ZYGOTE_SOCKET_ENV, die_with_parent
+from uavfl.common.processes import die_with_parent
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -136,7 +137,7 @@ def start_part(name: str, cmd: list[str], env: dict[str, str], executor: str) ->
     """
     from uavfl.common.processes import ZygoteChild
 
-    sock = os.environ.get(ZYGOTE_SOCKET_ENV)
+    sock = uavfl_env.zygote_socket()
     if not sock or executor != "warm":
         return subprocess.Popen(cmd, env=env, preexec_fn=die_with_parent)
     # argv after the program: `flower-supernode ARGS`, `python -m uavfl.client.executor ARGS`
@@ -195,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.05)
         env = flower_env(FLWR_SUPEREXEC_TASK_POLL_INTERVAL=str(args.exec_poll_interval))
         env.pop(doorbell.DOORBELL_ENV, None)  # a doorbell is this node's own, never inherited
-        if args.executor == "warm" and os.environ.get(ZYGOTE_SOCKET_ENV) and doorbell.AVAILABLE:
+        if args.executor == "warm" and uavfl_env.zygote_socket() and doorbell.AVAILABLE:
             # both forked: the SuperNode (Flower's loop, paced) rings the executor per task
             env[doorbell.DOORBELL_ENV] = doorbell.new_name()
         named = [("SuperNode", supernode_command(args, node_config))]
@@ -221,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     stopping = threading.Event()
     # Belt and braces next to the launcher's PR_SET_PDEATHSIG: a node started by a process
     # (not a login shell or an init) follows it; `uavfl node` run by hand stays up.
-    if os.getppid() > 1 and os.environ.get("UAVFL_NODE_FOLLOW_PARENT") == "1":
+    if os.getppid() > 1 and uavfl_env.follows_parent():
         threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
     if not args.worker_only:
         threading.Thread(target=start_node_when_ready, daemon=True).start()

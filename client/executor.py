@@ -41,6 +41,7 @@ from types import FrameType
 from typing import Any
 
 from uavfl.client.doorbell import DOORBELL_ENV, Doorbell
+from uavfl.common import env
 from uavfl.common import flower_compat as fc
 
 _LOG = logging.getLogger("uavfl.executor")
@@ -278,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     if args.doorbell is None:
-        args.doorbell = os.environ.get(DOORBELL_ENV) or None
+        args.doorbell = env.task_doorbell()
     if not fc.internals_usable():  # checked before any Flower internal is imported
         print("executor:", fc.unsupported_message("uavfl's warm executor"), file=sys.stderr)
         return 2

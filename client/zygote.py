@@ -45,6 +45,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from uavfl.common import env
 from uavfl.common import flower_compat as fc
 from uavfl.common.processes import alive, die_with_parent, exit_once_gone, set_name
 
@@ -135,9 +136,7 @@ def _child(
         _follow(int(follow))
     try:
         if what == "supernode":
-            from uavfl.client.doorbell import DOORBELL_ENV
-
-            run_supernode(args, doorbell=os.environ.get(DOORBELL_ENV))
+            run_supernode(args, doorbell=env.task_doorbell())
         elif what == "executor":
             from uavfl.client.executor import main as executor_main
 

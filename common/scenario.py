@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from uavfl.common.antenna import Antenna
+from uavfl.common.area import inside_area
 from uavfl.common.city import CitySpec, build_city
 from uavfl.common.errors import ScenarioError
 from uavfl.common.scenario_tables import (
@@ -187,15 +188,8 @@ class Scenario:
         return hashlib.sha256(blob.encode()).hexdigest()
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
-        """Boolean mask of points inside the area (closed rectangle)."""
-        xy = np.asarray(xy, dtype=np.float64)
-        return (
-            np.isfinite(xy).all(axis=-1)
-            & (xy[..., 0] >= 0.0)
-            & (xy[..., 0] <= self.width_m)
-            & (xy[..., 1] >= 0.0)
-            & (xy[..., 1] <= self.length_m)
-        )
+        """Boolean mask of points inside the area (closed rectangle; common/area.py)."""
+        return inside_area(xy, self.width_m, self.length_m)
 
 
 # Allowed keys per table, with the Scenario field each one maps to.

@@ -82,12 +82,12 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.budget is not None:
         body["time_budget_s"] = args.budget
-    import os
     from pathlib import Path
 
+    from uavfl.common import env
     from uavfl.common.errors import ConfigError
 
-    key = os.environ.get("UAVFL_API_KEY", "")
+    key = env.api_key()
     if args.api_key_file:
         try:
             key = Path(args.api_key_file).read_text().splitlines()[0].strip()

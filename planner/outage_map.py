@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uavfl.common.area import inside_area
+
 # (n, 2) points in metres -> (n,) predicted outage probabilities
 OutageFn = Callable[[np.ndarray], np.ndarray]
 
@@ -61,14 +63,8 @@ class OutageMap:
         return np.asarray(self.fn(pts), dtype=np.float64).reshape(-1)
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
-        xy = np.asarray(xy, dtype=np.float64)
-        return (
-            np.isfinite(xy).all(axis=-1)
-            & (xy[..., 0] >= 0.0)
-            & (xy[..., 0] <= self.width_m)
-            & (xy[..., 1] >= 0.0)
-            & (xy[..., 1] <= self.length_m)
-        )
+        """Boolean mask of points inside the area (common/area.py, the one definition)."""
+        return inside_area(xy, self.width_m, self.length_m)
 
     def cell_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(iy, ix) of the cells holding the points (the far edges belong to the last cells)."""

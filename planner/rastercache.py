@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavfl.common import env
+from uavfl.common.files import writable_dir
 from uavfl.planner.connectivity import Connectivity
 from uavfl.planner.outage_map import OutageFn, OutageMap
 
@@ -34,19 +36,10 @@ KEEP = 4
 def default_cache_dir() -> Path:
     """$UAVFL_CACHE (the project's cache folder), else ~/.cache/uavfl; the temporary folder when
     neither is writable (a non-root container without a home)."""
-    base = Path(os.environ.get("UAVFL_CACHE") or Path.home() / ".cache" / "uavfl")
-    if _writable(base):
+    base = env.cache_dir()
+    if writable_dir(base):
         return base
     return Path(tempfile.gettempdir()) / f"uavfl-cache-{os.getuid()}"
-
-
-def _writable(d: Path) -> bool:
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=d):
-            return True
-    except OSError:
-        return False
 
 
 def file_sha256(path: Path) -> str:
@@ -76,7 +69,7 @@ def cached_map(
     build: Callable[[], OutageMap],
 ) -> tuple[OutageMap, Connectivity, bool]:
     """(map, connectivity, hit): from the cache when there, else built and stored."""
-    if cache_dir is None or not _writable(cache_dir / "planner"):
+    if cache_dir is None or not writable_dir(cache_dir / "planner"):
         omap = build()
         return omap, Connectivity(omap, step_m), False
     d = cache_dir / "planner"
