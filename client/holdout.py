@@ -38,6 +38,11 @@ if TYPE_CHECKING:
 
 HOLDOUT_DIR = "holdout"
 STREAM = 0xCA1  # the held-out fading stream: np.random.default_rng([seed, uav_id, STREAM])
+# RSRP reports per held-out place: the modem's L3 reports (one per 200 ms measurement period)
+# over the 1.6 s the UAV takes to pass it, all put at the place itself (the UAV moves 8 m in
+# that time). Their mean's noise is what widens the conformal bound beyond the map's own error:
+# 2 reports gave coverage 0.98 at nominal 0.9 on paper-18 after 40 rounds (measured).
+HOLDOUT_REPORTS = 8
 
 
 def holdout_positions(first_index: int, n: int, every: int) -> np.ndarray:
@@ -107,11 +112,18 @@ class Holdout:
         labels = sample_labels(self.scn, pts, self.fading) if len(pts) else np.empty(0, np.int64)
         report = None
         if self.modem is not None:
-            # two independent reports of the place: their mean is the target, half their
-            # difference a draw of its noise (common/conformal.py)
-            report = rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
-            twin = rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
-            report["twin_outage"] = twin["report_outage"]
+            # HOLDOUT_REPORTS independent reports of the place, in two halves: the mean of all
+            # is the target, half the halves' difference a draw of its noise (conformal.py)
+            halves = []
+            for _ in range(2):
+                cols = [
+                    rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
+                    for _ in range(HOLDOUT_REPORTS // 2)
+                ]
+                halves.append(cols)
+            report = dict(halves[0][0])  # the first report's cells and steps are kept
+            for key, half in (("report_outage", halves[0]), ("twin_outage", halves[1])):
+                report[key] = np.mean([c["report_outage"] for c in half], axis=0).astype(np.float32)
         extra: dict[str, Any] = {"fading": self.fading.bit_generator.state}
         if self.modem is not None:
             extra["modem"] = self.modem_rng.bit_generator.state
