@@ -26,7 +26,7 @@ from uavfl.common.calibration import Calibration
 from uavfl.common.errors import UavflError
 from uavfl.study.methods import CONFIDENCES, DEFAULT_CONFIDENCE, MARGIN_GRID
 from uavfl.study.pairs import SLACK, SLACK_PAIR_M
-from uavfl.study.safety import Tradeoff
+from uavfl.study.tradeoff import Tradeoff
 from uavfl.study.verdicts import TradeoffRow, tradeoff_cells, verdicts
 
 
@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     from uavfl.common.truth import truth_grid
     from uavfl.study import emulate
     from uavfl.study.methods import build_planner_set
-    from uavfl.study.safety import safety_tradeoff
+    from uavfl.study.tradeoff import safety_tradeoff
 
     if args.pairs < 1 or not all(0.05 < p < 1 for p in args.p0):
         raise ValueError("--pairs >= 1 and every --p0 in (0.05, 1)")

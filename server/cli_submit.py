@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uavfl.common.runconfig import add_training_options, settings_from_args
+from uavfl.common.train_options import add_training_options, settings_from_args
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:

@@ -8,7 +8,8 @@ from dataclasses import replace
 from typing import Any
 
 from uavfl.common.flower import EXECUTORS
-from uavfl.common.runconfig import RunSettings, add_training_options, settings_from_args
+from uavfl.common.runconfig import RunSettings
+from uavfl.common.train_options import add_training_options, settings_from_args
 from uavfl.server.launcher import ENGINES
 
 
@@ -117,7 +118,7 @@ def _resume_settings(args: argparse.Namespace) -> RunSettings:
     from pathlib import Path
 
     from uavfl.common.errors import ConfigError
-    from uavfl.common.runconfig import TRAIN_OPTIONS
+    from uavfl.common.train_options import TRAIN_OPTIONS
     from uavfl.server.output import read_run_config
 
     # Where the run computes is given again, like --engine; what it computes comes from OUT.

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from uavfl.common.calibration import DEFAULT_CONFIDENCE
-from uavfl.common.runconfig import RunSettings, add_training_options, settings_from_args
+from uavfl.common.runconfig import RunSettings
+from uavfl.common.train_options import add_training_options, settings_from_args
 from uavfl.planner.cli_plan import confidence_arg
 
 # A pair that is connected at P0 = 0.4 on the default layout: from GBS 9 (1.0, 3.4 km) along

@@ -29,7 +29,8 @@ def run_study(cfg: StudyConfig) -> Path:
     from uavfl.study.progress import StageProgress
     from uavfl.study.report import write_report
     from uavfl.study.results import StudyResults
-    from uavfl.study.safety import fig5_paths, safety_study, safety_tradeoff
+    from uavfl.study.safety import fig5_paths, safety_study
+    from uavfl.study.tradeoff import safety_tradeoff
     from uavfl.study.training import compare_training, predict, run_sweeps, train_curve
     from uavfl.study.yardstick import Yardstick
 

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 from uavfl.common.scenario import Scenario
 from uavfl.study.config import StudyConfig
-from uavfl.study.safety import Fig5Path, SafetyStudy, Tradeoff
+from uavfl.study.safety import Fig5Path, SafetyStudy
+from uavfl.study.tradeoff import Tradeoff
 from uavfl.study.training import Comparison, Curve
 
 

@@ -11,7 +11,8 @@ from typing import Any
 
 import pytest
 
-from uavfl.common.runconfig import TRAIN_OPTIONS, RunSettings
+from uavfl.common.runconfig import RunSettings
+from uavfl.common.train_options import TRAIN_OPTIONS
 from uavfl.study.cli_reproduce import STUDY_OPTIONS
 from uavfl.study.config import StudyConfig
 

@@ -14,8 +14,8 @@ import pytest
 
 from uavfl.cli import build_parser
 from uavfl.client.claim import ENV_VAR, PLACEHOLDER, substitute
-from uavfl.common.runconfig import settings_from_args
 from uavfl.common.scenario import DEFAULT_SCENARIO_NAME, EMBEDDED
+from uavfl.common.train_options import settings_from_args
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "docker-compose.yml"

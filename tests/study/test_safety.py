@@ -21,7 +21,7 @@ from uavfl.planner.outage_map import build_map
 from uavfl.study import emulate
 from uavfl.study.methods import CONFIDENCES, PlannerSet
 from uavfl.study.pairs import SLACK, slack_pairs, truth_components
-from uavfl.study.safety import safety_tradeoff
+from uavfl.study.tradeoff import safety_tradeoff
 
 REPO = Path(__file__).resolve().parents[2]
 BIAS = 0.1  # the test model is this much too optimistic everywhere (more than the slack)
@@ -148,7 +148,17 @@ def test_emulated_calibration_is_the_uavs_evaluate_step(tmp_path: Path) -> None:
     assert [len(h) for h in held] == [2 * 300 // rs.holdout_every] * 2
     assert tr.calibration is not None and tr.calibration.count == sum(len(h) for h in held)
     again = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, 2)
-    np.testing.assert_allclose(again.sums["weight"], tr.calibration.sums["weight"])
+    # the default held-out report is RSRP: the conformal bound's residual counts
+    np.testing.assert_allclose(
+        again.to_tensors()["calibration.residual_counts"],
+        tr.calibration.to_tensors()["calibration.residual_counts"],
+    )
+    kernel = replace(rs, holdout_report="link")  # bits only: the kernel bound's sums
+    tk = emulate.federated(scn, kernel, tmp_path / "kernel")
+    again_k = emulate.calibrate(
+        scn, kernel, tk.spec, tk.weights, emulate.uav_dirs(tmp_path / "kernel", 2), 2
+    )
+    np.testing.assert_allclose(again_k.sums["weight"], tk.calibration.sums["weight"])
     off = replace(rs, holdout_every=0)
     tr_off = emulate.federated(scn, off, tmp_path / "off")
     assert tr_off.calibration is None
