@@ -17,7 +17,7 @@ from typing import Any
 from uavfl.client import doorbell
 from uavfl.common import env as uavfl_env
 from uavfl.common.flower import EXECUTORS
-from uavfl.common.processes import die_with_parent
+from uavfl.common.processes import die_with_parent, stop
 
 
 def add_parser(sub: Any, name: str, help_text: str) -> None:
@@ -241,16 +241,7 @@ def run(args: argparse.Namespace) -> int:
         ready.unlink(missing_ok=True)
         # Executor and SuperNode together (the node's work is over), bounded: 2 s, then
         # SIGKILL, so a node told to stop is gone within seconds.
-        for child in reversed(children):
-            if child.poll() is None:
-                child.terminate()
-        deadline = time.monotonic() + 2.0
-        for child in reversed(children):
-            try:
-                child.wait(timeout=max(0.05, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                child.kill()
-                child.wait()
+        stop(*reversed(children), grace_s=2.0, kill_wait_s=30.0)
     if failure:
         print(f"uavfl node {args.uav_id}: {failure[0]}", file=sys.stderr)
         return 1
