@@ -73,7 +73,7 @@ ENGINES = {
 
 
 def engine_round(rs, engine: str, executor: str, windows=()):  # type: ignore[no-untyped-def]
-    from uavfl.server.launcher import train_local
+    from uavfl.server.local_run import train_local
 
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / engine)

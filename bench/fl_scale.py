@@ -113,7 +113,7 @@ def round_one(row: dict, t0_unix: float) -> None:
 def main() -> None:
     from uavfl.common.processes import descendants
     from uavfl.common.runconfig import RunSettings
-    from uavfl.server.launcher import train_local
+    from uavfl.server.local_run import train_local
     from uavfl.study.cli_demo import DEMO_SETTINGS
 
     ap = argparse.ArgumentParser(description=__doc__)

@@ -72,7 +72,7 @@ def add_parser(sub: Any, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from uavfl.common.scenario import load_scenario
-    from uavfl.server.launcher import train_local
+    from uavfl.server.local_run import train_local
     from uavfl.server.progress import RoundProgress
 
     rs = _resume_settings(args) if args.resume is not None else settings_from_args(args)

@@ -249,7 +249,8 @@ def run(args: argparse.Namespace) -> int:
     from uavfl.common.modelfile import ModelMeta, decode_model
     from uavfl.common.scenario import load_scenario
     from uavfl.planner.remote import plan_table, request_map, request_plan
-    from uavfl.server.launcher import TrainResult, train_local
+    from uavfl.server.launcher import TrainResult
+    from uavfl.server.local_run import train_local
     from uavfl.server.progress import RoundProgress
 
     base = PAPER_SETTINGS if args.paper else DEMO_SETTINGS

@@ -75,7 +75,7 @@ def train_curve(
     Calibration (in the curve)."""
     from uavfl.common.model import get_weights
     from uavfl.common.modelfile import load_model
-    from uavfl.server.launcher import train_local
+    from uavfl.server.local_run import train_local
     from uavfl.study import emulate
     from uavfl.study.yardstick import score_round_files
 

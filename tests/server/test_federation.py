@@ -31,7 +31,8 @@ from uavfl.common.modelfile import decode_model, load_model
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.evaluate import Evaluator
-from uavfl.server.launcher import LaunchError, LocalFederation, train_local
+from uavfl.server.launcher import LaunchError, LocalFederation
+from uavfl.server.local_run import train_local
 from uavfl.server.output import OutputFolder, read_metrics
 from uavfl.study import emulate
 

@@ -121,7 +121,8 @@ def test_an_untested_flower_trains_on_flowers_own_superlink_and_superexec(
     """A whole (small) run with the launcher seeing an untested Flower: the SuperLink is the
     `flower-superlink` executable, each ClientApp message a new flwr-clientapp process."""
     from uavfl.common.runconfig import RunSettings
-    from uavfl.server.launcher import LocalFederation, train_local
+    from uavfl.server.launcher import LocalFederation
+    from uavfl.server.local_run import train_local
 
     caplog.set_level(logging.WARNING)
     out = tmp_path / "run"

@@ -26,7 +26,8 @@ from uavfl.common.processes import descendants, stop
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import load_scenario
 from uavfl.server.evaluate import Evaluator
-from uavfl.server.launcher import LocalFederation, free_port, train_local
+from uavfl.server.launcher import LocalFederation, free_port
+from uavfl.server.local_run import train_local
 from uavfl.server.output import read_metrics
 from uavfl.server.superlink import SUPERLINK_CMD
 from uavfl.study import emulate

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from uavfl.common.runconfig import RunSettings
-from uavfl.server.launcher import train_local
+from uavfl.server.local_run import train_local
 
 pytestmark = pytest.mark.federation
 
