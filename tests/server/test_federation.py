@@ -39,6 +39,9 @@ from uavfl.study import emulate
 pytestmark = pytest.mark.federation
 
 SMALL = dict(
+    # held-out bits only: these tests check the kernel bound's sums exactly (the default
+    # held-out RSRP report and its conformal bound: test_rsrp_federation.py, test_demo.py)
+    holdout_report="link",
     local_steps=3,
     measurements_per_round=200,
     eval_grid=16,
