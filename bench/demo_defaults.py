@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from bench import report
-from uavfl.study.emulate import server_step
 
 Weights = dict[str, np.ndarray]
 
@@ -41,33 +40,19 @@ REPORT_GRID = 40  # the demo's (and the ServerApp's) evaluation grid
 
 
 def train(rs: object, root: Path) -> tuple[object, Weights]:
-    """The federation's rounds in this process; the final global (spec, weights)."""
-    from uavfl.client.trainer import Trainer
-    from uavfl.common.runconfig import RoundConfig, RunSettings
+    """The federation's rounds in this process (study/emulate.py `federated`: the run's
+    strategy, FedAdam here, as the ServerApp runs it); the final global (spec, weights).
+    Held-out reports are off: they never change the training rows, only cost time here."""
+    from dataclasses import replace as _replace
+
+    from uavfl.common.runconfig import RunSettings
     from uavfl.common.scenario import load_scenario
-    from uavfl.study.emulate import _uavs, initial_model
+    from uavfl.study.emulate import federated
 
     assert isinstance(rs, RunSettings)
     scn = load_scenario(rs.scenario or None)
-    uavs = _uavs(scn, rs, root, Trainer())
-    rc, w = initial_model(scn, rs)
-    step = server_step(rs)
-    for r in range(1, rs.num_server_rounds + 1):
-        rc = RoundConfig.build(rs, scn.width_m, scn.length_m, r)
-        res = [
-            u.train_round(rc.spec, w, rc.train, rc.measurements_per_round, r, rs.holdout_every)
-            for u in uavs
-        ]
-        m = np.array([x.num_examples for x in res], dtype=np.float64)
-        frac = m / m.sum()
-        mean = {
-            k: np.sum([f * x.weights[k] for f, x in zip(frac, res, strict=True)], axis=0).astype(
-                np.float32
-            )
-            for k in w
-        }
-        w = mean if step is None else {k: v.astype(np.float32) for k, v in step(r, w, mean).items()}
-    return rc.spec, w
+    tr = federated(scn, _replace(rs, holdout_every=0), root)
+    return tr.spec, tr.weights
 
 
 def mae(spec: object, w: Weights, n: int, draws: int) -> float:
