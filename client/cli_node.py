@@ -156,6 +156,9 @@ def _watch_parent(parent: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`uavfl node`: check the flags, start the UAV's SuperNode and executor, serve its worker
+    until told to stop, then stop them. One function on purpose (~90 lines): the children it
+    starts are stopped in its own finally, whatever failed."""
     from uavfl.client.worker import serve
     from uavfl.common.errors import ConfigError
     from uavfl.common.flower import executor_for, flower_env

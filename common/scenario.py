@@ -219,6 +219,9 @@ def scenario_from_dict(
     """Validate a parsed TOML document and build a Scenario; errors name the key.
 
     base_dir: the folder relative paths (city.buildings_file) are read from.
+
+    One function on purpose: one pass over the document, table by table, so that every error
+    names its key and the collected keywords never cross a function boundary.
     """
     kwargs: dict[str, Any] = {}
     unknown = set(data) - set(_TABLES) - set(SUBTABLES) - {"name", "gbs"}

@@ -154,7 +154,9 @@ class Planner:
         seed: int = 0,
         budget_s: float = 2.0,
     ) -> PlanResult:
-        """A verified path or PlanFailure; deterministic in seed unless the budget cuts it short."""
+        """A verified path or PlanFailure; deterministic in seed unless the budget cuts it short.
+        Read top to bottom it is the pipeline (checks, certificate, search, verify); its
+        stages share ~10 locals, which is why it stays one method (~100 lines)."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}")
         t0 = time.perf_counter()

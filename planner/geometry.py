@@ -41,7 +41,9 @@ def _blocked_prefix(
     Returns 2.0 when no touched cell is blocked, -1.0 when the first cell is blocked, else the
     segment parameter t in [0, 1] at which the first blocked cell is entered. Where the segment
     passes exactly through a cell corner both side cells must be free (conservative).
-    """
+
+    One loop on purpose: a numba kernel of the planner's hottest path, where a call per cell
+    would cost more than the walk."""
     ny, nx = grid.shape
     gx0 = min(max(x0 / cx, 0.0), nx - _EDGE)
     gy0 = min(max(y0 / cy, 0.0), ny - _EDGE)

@@ -47,6 +47,9 @@ class Guard:
         await send({"type": "http.response.body", "body": payload})
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        """Method, API key, body size, then the app, in that order for every request. One pure
+        ASGI method on purpose (~85 lines): it reads the body once, counting as it goes, and a
+        BaseHTTPMiddleware or a call per check would cost every request (docs/design/)."""
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return

@@ -171,7 +171,9 @@ def _parent_lazy(free, cx, cy, px, py, cost, near, cc, k, tx, ty, nn):  # type: 
 
 def _skeleton(fast: bool):  # type: ignore[no-untyped-def]
     """The RRT* iteration kernel of one mode. `fast` is a closure constant, so numba compiles
-    (and caches) each mode's kernel with only its own policies: no per-iteration mode test."""
+    (and caches) each mode's kernel with only its own policies: no per-iteration mode test.
+    `grow` is one ~100-line loop on purpose: numba compiles it as one kernel; split into calls,
+    each iteration would pay them."""
 
     def grow(
         free,

@@ -45,7 +45,9 @@ def train_local(
     ServerApp reloads that round's model; each UAV reopens its flight and data log there).
     `zygote` (deployment, Linux; the default): fork the UAV processes from one that imported
     torch once (client/zygote.py) instead of starting a new interpreter for each.
-    """
+
+    One function on purpose (~125 lines): it is the run's try/finally, and everything it starts
+    (SuperLink, zygote, nodes, the submitted run) is stopped in that finally, whatever failed."""
     if engine not in ENGINES:
         raise LaunchError(f"engine must be one of {ENGINES}, got {engine!r}")
     if executor not in EXECUTORS:

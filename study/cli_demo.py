@@ -241,6 +241,9 @@ def serve_last_checkpoint(out: Path, served: Path, last_round: int, stop: thread
 
 
 def run(args: argparse.Namespace) -> int:
+    """`uavfl demo`: train, serve, plan, draw, stop. One function on purpose (~135 lines): the
+    planning service it starts dies with it in its finally, and the demo's timeline (what
+    runs beside what) reads top to bottom here."""
     import httpx
     import numpy as np
 

@@ -16,7 +16,9 @@ __all__ = ["StudyConfig", "run_study"]
 
 
 def run_study(cfg: StudyConfig) -> Path:
-    """Train, compare, plan, draw; returns the report path. Every number is computed here."""
+    """Train, compare, plan, draw; returns the report path. Every number is computed here.
+    One function on purpose (~115 lines): the study's script, each stage feeding the next in
+    the order written, so the report's numbers can be traced here top to bottom."""
     import numpy as np
 
     from uavfl.common.flight import mission_areas

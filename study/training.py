@@ -194,7 +194,9 @@ def compare_training(
     """FL vs centralised vs local-only on the same data streams and seeds: centralised at the
     federation's per-model steps (R x H), at its total steps (U x R x H) and at its measured
     wall time; the best local-only UAV picked by its own held-out data and, labelled as an
-    oracle, by the truth."""
+    oracle, by the truth.
+    One function so that the baselines' order (and with it their seeds and data streams) is
+    visible in one place."""
     from uavfl.common.flight import mission_areas
     from uavfl.common.truth import map_errors
     from uavfl.study import emulate
