@@ -11,7 +11,7 @@
     ├── FederationError           the Flower side
     │   ├── LaunchError           a local federation process failed to start or died
     │   ├── FlowerCommandError    the `flwr` CLI failed (e.g. the SuperLink is unreachable)
-    │   ├── UnsupportedFlowerError  Flower internals the warm executor mirrors have changed
+    │   ├── UnsupportedFlowerError  not a Flower release uavfl was tested on (flower_compat)
     │   └── RoundFailed           a round got too few answers (the last model is kept)
     ├── PlanFailure               no path for this request (reason + least feasible P0)
     └── ModelUnavailable          the planning service has no model to serve yet
@@ -75,7 +75,8 @@ class FlowerCommandError(FederationError):
 
 
 class UnsupportedFlowerError(FederationError):
-    """The installed Flower is not the version whose internals the warm executor mirrors."""
+    """The installed Flower is not a release uavfl was tested on (common/flower_compat.py
+    TESTED_FLOWER): its internals may differ, so the warm executor refuses to start."""
 
 
 class RoundFailed(FederationError):
