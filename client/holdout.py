@@ -135,6 +135,17 @@ class Holdout:
         return len(pts)
 
 
+def _logged_report(data_dir: str | Path) -> bool:
+    """Whether the held-out log's rows carry RSRP reports (its identity names a modem)."""
+    import json
+
+    try:
+        state = json.loads((Path(data_dir) / HOLDOUT_DIR / "state.json").read_text())
+    except (OSError, ValueError):
+        return True  # no log yet: nothing to read either way
+    return logged_cells(state) > 0
+
+
 def _round_end(state: dict[str, Any], up_to_round: int | None, count: int) -> int:
     if up_to_round is None:
         return count
@@ -225,6 +236,8 @@ def evaluate_holdout(
     from uavfl.common.model import predict_outage, set_weights  # torch: the trainer has it
 
     modem = rsrp.holdout_modem_of(spec)
+    if modem is not None and spec.measurement == "link" and not _logged_report(data_dir):
+        modem = None  # the UAV's world allows no RSRP outage (Rician): its rows are bits only
     target = weight = noise = None
     if modem is None:
         xy, labels = committed_holdout(data_dir, server_round)

@@ -241,7 +241,10 @@ class UAV:
         The cost is O(new measurements + H x batch): the log is appended in place and the
         trainer draws its mini-batches from views of it.
         """
-        self.use_modem(rsrp.modem_of(spec), rsrp.holdout_modem_of(spec))
+        held = rsrp.holdout_modem_of(spec)
+        if spec.measurement == "link" and held is not None and not rsrp.world_allows(self.scn):
+            held = None  # no closed form here (Rician): the held-out log reports bits only
+        self.use_modem(rsrp.modem_of(spec), held)
         added = self.measure(new_measurements, server_round, holdout_every)
         start = self.log.state.get("round_sampler")
         if (

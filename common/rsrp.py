@@ -155,6 +155,11 @@ def report_powers(
     return s
 
 
+def world_allows(scn: Scenario) -> bool:
+    """Whether the RSRP mode can compute this world's outage from gains exactly."""
+    return scn.fading == "rayleigh" and scn.gamma_th >= 0.5
+
+
 def check_world(scn: Scenario) -> None:
     """ConfigError unless the RSRP mode can compute this world's outage from gains exactly."""
     if scn.fading != "rayleigh":

@@ -78,7 +78,11 @@ def run(args: argparse.Namespace) -> int:
     rs = _resume_settings(args) if args.resume is not None else settings_from_args(args)
     if args.resume is None and args.out_dir is None and rs.out_dir == RunSettings().out_dir:
         rs = replace(rs, out_dir=f"runs/train-{time.strftime('%Y%m%d-%H%M%S')}")
-    load_scenario(rs.scenario or None)  # a bad scenario fails here, before any process starts
+    scn = load_scenario(rs.scenario or None)  # a bad scenario fails here, before any process
+    if rs.measurement == "rsrp":  # and one the RSRP mode cannot compute outage on
+        from uavfl.common.rsrp import check_world
+
+        check_world(scn)
     with RoundProgress(rs.num_server_rounds, f"training ({args.engine})") as progress:
         res = train_local(
             rs,

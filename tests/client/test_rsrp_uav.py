@@ -94,3 +94,43 @@ def test_the_evaluate_step_sends_conformal_sums_only_in_the_rsrp_mode(tmp_path: 
         if mode is not None:
             assert float(sums["conformal"]["counts"].sum()) == pytest.approx(100.0)
             assert float(sums["conformal"]["support"].sum()) == 100.0
+
+
+def test_a_rician_world_keeps_link_mode_held_out_bits_and_refuses_the_rsrp_mode(
+    tmp_path: Path,
+) -> None:
+    import subprocess
+    import sys
+    from dataclasses import replace
+
+    pytest.importorskip("torch")
+    from uavfl.client.trainer import Trainer
+    from uavfl.common.model import build_model, get_weights
+    from uavfl.common.runconfig import RoundConfig, RunSettings
+
+    scn = replace(load_scenario("uma-av-18"), fading="rician")
+    rs = RunSettings(local_steps=1, measurements_per_round=100, holdout_every=5)
+    rc = RoundConfig.build(rs, scn.width_m, scn.length_m, 1)
+    assert rc.spec.holdout_report == "rsrp"  # the default asks for RSRP held-out reports
+    u = UAV(scn, 0, 10, tmp_path / "u", seed=0)
+    w = get_weights(build_model(rc.spec))
+    u.train_round(rc.spec, w, rc.train, 100, 1, 5)  # no closed form: held-out bits only
+    assert u.holdout_modem is None and len(u.holdout.log) == 20
+    header, sums = evaluate_holdout(
+        Trainer(),
+        rc.spec,
+        w,
+        tmp_path / "u",
+        1,
+        AnchorGrid(scn.width_m, scn.length_m, 500.0),
+        250.0,
+    )
+    assert header["count"] == 20 and "conformal" not in sums  # the kernel bound's sums
+    # the RSRP mode itself says at once that it cannot run there
+    toml = tmp_path / "rician.toml"
+    text = (Path(__file__).parents[2] / "common" / "scenarios" / "uma_av18.toml").read_text()
+    toml.write_text(text.replace('model = "uma-av"', 'model = "uma-av"\nfading = "rician"'))
+    cmd = [sys.executable, "-m", "uavfl", "train", "--measurement", "rsrp", "--scenario"]
+    cmd += [str(toml), "--rounds", "1", "--out", str(tmp_path / "out")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Rayleigh fading only" in proc.stderr, proc.stderr
