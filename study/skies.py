@@ -278,15 +278,15 @@ def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Pat
     ps = build_planner_set(rsrp_run.spec, rsrp_run.weights, scn, 20.0, rsrp_run.calibration)
     truth = TruthGrid(xs, ys, panels[0][1].reshape(200, 200), np.zeros((200, 200)))
     route = None
-    for a, b in slack_pairs(truth, p0, 10, np.random.default_rng([0, 0xF16])):
+    bound = ps.for_method(bound_method(PATH_CONFIDENCE))
+    for a, b in slack_pairs(truth, p0, 20, np.random.default_rng([0, 0xF16]), min_dist=1000.0):
         try:
-            route = ps.for_method(bound_method(PATH_CONFIDENCE)).plan(
-                a, b, p0, mode="fast", seed=0, budget_s=3.0
-            )
-            break
+            got = bound.plan(a, b, p0, mode="fast", seed=0, budget_s=3.0)
         except PlanFailure:
             continue
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), dpi=100)
+        if route is None or got.length_m > route.length_m:  # the longest shows best
+            route = got
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), dpi=64)  # < 300 kB: the truth is noisy
     for ax, (title, val) in zip(axes, panels, strict=True):
         im = ax.imshow(
             val.reshape(200, 200),
@@ -301,7 +301,9 @@ def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Pat
         ax.set_xlabel("x (km)")
         ax.set_ylabel("y (km)")
     if route is not None:
-        axes[2].plot(route.waypoints[:, 0] / 1000, route.waypoints[:, 1] / 1000, "w-", lw=1.5)
+        xy = route.waypoints / 1000
+        axes[2].plot(xy[:, 0], xy[:, 1], "-", color="red", lw=2.5)
+        axes[2].plot(xy[[0, -1], 0], xy[[0, -1], 1], "o", color="red", ms=5)
         axes[2].set_title(axes[2].get_title() + f"\npath at P0 = {p0:g}, confidence 0.95")
     fig.colorbar(im, ax=axes, label="outage probability", shrink=0.85)
     fig.savefig(path, bbox_inches="tight")

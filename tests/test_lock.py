@@ -1,6 +1,6 @@
 """requirements/lock.txt pins every distribution that uavfl[dev] needs, and the venv matches it.
 
-The lock is compiled by pip-compile from pyproject.toml (README "Dependencies and the lock");
+The lock is compiled by pip-compile from pyproject.toml (docs/development.md "Dependencies and the lock");
 scripts/setup, scripts/build-wheels and the image build install with it as constraints.
 """
 

@@ -74,4 +74,8 @@ def test_city_figure_script_draws_and_reports_what_it_measured(tmp_path: Path) -
 def test_the_readme_figure_is_committed_and_small() -> None:
     data = README_FIGURE.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) < 300_000
-    assert README_FIGURE.relative_to(REPO).as_posix() in (REPO / "README.md").read_text()
+    # shown where the worlds are described (the README shows the skies figure instead)
+    assert "../img/city_truth_vs_learned.png" in (REPO / "docs/design/worlds.md").read_text()
+    skies = REPO / "docs" / "img" / "skies_city.png"
+    assert skies.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and skies.stat().st_size < 300_000
+    assert "docs/img/skies_city.png" in (REPO / "README.md").read_text()
