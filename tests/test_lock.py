@@ -1,7 +1,7 @@
 """requirements/lock.txt pins every distribution that uavfl[dev] needs, and the venv matches it.
 
-The lock is compiled by pip-compile from pyproject.toml (docs/development.md "Dependencies and the lock");
-scripts/setup, scripts/build-wheels and the image build install with it as constraints.
+The lock is compiled by pip-compile from pyproject.toml (docs/development.md "Dependencies and
+the lock"); scripts/setup, scripts/build-wheels and the image build install with it as constraints.
 """
 
 from __future__ import annotations
