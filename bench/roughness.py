@@ -40,8 +40,7 @@ def main() -> int:
     start(args.out)
     from scipy.spatial import cKDTree
 
-    from uavfl.common.channel import mean_rx_power
-    from uavfl.common.outage_exact import outage_from_powers
+    from uavfl.common.outage_exact import world_outage
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
 
@@ -51,25 +50,18 @@ def main() -> int:
     for world in args.worlds:
         scn = load_scenario(world)
 
-        def exact(p: np.ndarray, scn=scn) -> np.ndarray:
-            out = np.empty(len(p))
-            for lo in range(0, len(p), 20_000):
-                s = mean_rx_power(scn, p[lo : lo + 20_000])
-                out[lo : lo + 20_000] = outage_from_powers(s, scn.noise_w, scn.gamma_th)
-            return out
-
         xs, ys = grid_axes(scn, args.grid)
         gx, gy = np.meshgrid(xs, ys)
         pts = np.column_stack([gx.ravel(), gy.ravel()])
-        p_at = exact(pts)
+        p_at = world_outage(scn, pts)
         rng = np.random.default_rng([args.seed, 0x2055])
         cells = [world]
         for r in RADII_M:
             ang = rng.uniform(0.0, 2.0 * np.pi, len(pts))
             q = pts + r * np.column_stack([np.cos(ang), np.sin(ang)])
-            cells.append(f"{np.mean(np.abs(exact(q) - p_at)):.4f}")
+            cells.append(f"{np.mean(np.abs(world_outage(scn, q) - p_at)):.4f}")
         places = rng.uniform([0, 0], [scn.width_m, scn.length_m], size=(args.places, 2))
-        known = exact(places)
+        known = world_outage(scn, places)
         tree = cKDTree(places)
         for h in BANDWIDTHS_M:
             d, i = tree.query(pts, k=64, distance_upper_bound=4 * h)

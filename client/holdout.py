@@ -13,14 +13,17 @@ The evaluate step (`evaluate_holdout`) predicts with a given global model on the
 committed up to a given round and returns only sums: the kernel sums W, R, V, Q on the anchor
 grid, the reliability histogram, the squared-error sum and the count. No row leaves the UAV.
 
-In the RSRP mode the second report carries the modem's RSRP report too (its own error stream),
-and the evaluate step adds the conformal residual histogram of common/conformal.py: target
-minus prediction per prediction bin, the target being the report's outage corrected for
-censoring with the UAV's *training* rows (common/rsrp.py `targets`), never its held-out bits.
+With an RSRP report (the RSRP mode, or the link mode's holdout-report = rsrp) a held-out place
+also gets HOLDOUT_REPORTS modem reports (their own error stream), and the evaluate step adds the
+conformal residual histogram of common/conformal.py: target minus prediction per prediction
+bin, the target being the reports' mean outage at the locally matched tail fraction. In the RSRP
+mode the held-out place is half-way along the leg from the previous position, not on a
+training place.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -71,8 +74,6 @@ class Holdout:
         self.between = between
         ident = {**identity, "log": "holdout"}
         if modem is not None:
-            from dataclasses import asdict
-
             ident["modem"] = asdict(modem)
         self.log = DataLog(
             Path(data_dir) / HOLDOUT_DIR, ident, modem.cells if modem is not None else 0
@@ -114,10 +115,13 @@ class Holdout:
         if self.modem is not None:
             # HOLDOUT_REPORTS independent reports of the place, in two halves: the mean of all
             # is the target, half the halves' difference a draw of its noise (conformal.py)
+            true = rsrp.true_rsrp_dbm(self.scn, pts, self.modem)  # the world, evaluated once
             halves = []
             for _ in range(2):
                 cols = [
-                    rsrp.log_columns(self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db)
+                    rsrp.log_columns(
+                        self.scn, pts, self.modem, self.modem_rng, self.modem_bias_db, true
+                    )
                     for _ in range(HOLDOUT_REPORTS // 2)
                 ]
                 halves.append(cols)
@@ -170,12 +174,12 @@ def committed_holdout_targets(
     modem: rsrp.RsrpSpec,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(positions, labels, soft targets, uniform weights, noise draws) of the held-out rows up to
-    the round, read only. A target is the mean of the place's two reports' outages at the local
-    tail fraction (common/rsrp.py `targets`), matched to the UAV's training rows' bits and
+    the round, read only. A target is the mean of the place's reports' outages at the local
+    tail fraction (common/rsrp.py `tail_at`), matched to the UAV's training rows' bits and
     reports in the RSRP mode, to the held-out rows' own in the link mode (whose training rows
-    carry no report); a noise draw is half the two reports' difference at that fraction, which
-    has the law of the mean's own error; the weights make the held-out places stand for
-    uniformly random ones (common/conformal.py `uniform_weights`, from their own density)."""
+    carry no report); a noise draw is half the difference of the reports' two halves at that
+    fraction, which has the law of the mean's own error; the weights make the held-out places
+    stand for uniformly random ones (common/conformal.py `uniform_weights`, their density)."""
     import json
 
     folder = Path(data_dir)
@@ -204,20 +208,11 @@ def committed_holdout_targets(
     both = np.where(np.isfinite(twin), 0.5 * (own + twin), own)
     half_diff = np.where(np.isfinite(twin), 0.5 * (own - twin), np.nan)
 
-    def at(reports: np.ndarray, clip: bool) -> np.ndarray:
-        return rsrp.targets(
-            scn_width,
-            scn_length,
-            ref_xy,
-            ref_labels,
-            ref_out,
-            at_xy=xy,
-            at_report=reports,
-            clip=clip,
-        )
-
+    phi = rsrp.tail_at(scn_width, scn_length, ref_xy, ref_labels, ref_out, xy)  # once for both
+    target = np.clip(rsrp.at_tail(both, phi), 0.0, 1.0)
+    noise = rsrp.at_tail(half_diff, phi)
     weights = conformal.uniform_weights(scn_width, scn_length, xy, xy)
-    return xy, labels, at(both, True), weights, at(half_diff, False)
+    return xy, labels, target, weights, noise
 
 
 def evaluate_holdout(

@@ -22,10 +22,6 @@ if TYPE_CHECKING:  # torch is imported on first training, not to open a UAV
     from uavfl.common.model import ModelSpec
 
 
-def dataclass_dict(obj: Any) -> dict[str, Any]:
-    return asdict(obj)
-
-
 def _has_rows(folder: Path) -> bool:
     try:
         return int(json.loads((folder / "state.json").read_text()).get("count", 0)) > 0
@@ -111,7 +107,7 @@ class UAV:
     def _open_log(self, data_dir: str | Path, modem: rsrp.RsrpSpec | None) -> DataLog:
         identity = dict(self._base_identity)
         if modem is not None:  # a link log's identity is the paper's, unchanged
-            identity["modem"] = dataclass_dict(modem)
+            identity["modem"] = asdict(modem)
         return DataLog(data_dir, identity, modem.cells if modem is not None else 0)
 
     def use_modem(

@@ -22,16 +22,15 @@ over all points and over the points whose bound is in any range (the planned ban
 
 What is approximate: t_i is the truth plus the modem's error (1 dB per cell: ~0.04-0.05 of
 outage per report). That noise is independent of the model's error and widens the residuals'
-spread, so the bound errs on the safe side of nominal. To keep that small the held-out target
-is the mean of two reports of the same place (the held-out one and the training row's), which
-halves the noise's variance (measured on paper-18, 20 rounds: coverage 0.957 / 0.987 / 0.998 at
-0.9 / 0.95 / 0.99 with one report, 0.909 / 0.962 / 0.995 with two). Tried and not kept:
-shrinking each quantile's distance from the median by sqrt(1 - Var(noise) / Var(residual)),
-the noise measured from the two reports' difference: at 20 rounds it changed little, at 200
-(paper-18, map MAE 0.010, noise 0.045) it gave 0.72 / 0.76 / 0.82, so the targets and the map
-share an error the residuals cannot see, and the noise's width is what covers it. So where the
-map is far better than one report (paper-18 at R = 200) the bound is conservative (0.995 at
-0.9, mean margin 0.06); the held-out places' bits could measure that shared error (a next step).
+spread, so the bound errs on the safe side of nominal. To keep that small a held-out place has
+several reports (client/holdout.py HOLDOUT_REPORTS) and its target is their mean (paper-18, 40
+rounds: coverage 0.98 at nominal 0.9 with 2 reports, 0.937 / 0.966 / 0.991 at 0.9 / 0.95 /
+0.99 with 8). Tried and not kept: shrinking each quantile's distance from the median by
+sqrt(1 - Var(noise) / Var(residual)), the noise measured from the reports' differences: at 20
+rounds it changed little, at 200 (paper-18, map MAE 0.010) it gave 0.72 / 0.76 / 0.82, so the
+targets and the map share an error the residuals cannot see, and the noise's width is what
+covers it. So where the map is far better than the reports (paper-18 at R = 200) the bound is
+conservative (0.98 at 0.9); the held-out places' bits could measure that shared error.
 
 The held-out places are where the UAVs flew, not uniformly random places: a random-waypoint
 flight spends more time in the middle of its mission area, where its map is best. Each residual
@@ -220,9 +219,8 @@ class ConformalCalibration:
 
     @property
     def noise_std(self) -> float:
-        """The modem noise's standard deviation in one report's outage (from pairs of reports
-        of one place: sqrt(mean square difference / 2)); nan without pairs. A diagnostic: the
-        held-out target averages two reports, so its noise is this / sqrt(2)."""
+        """The standard deviation of the held-out targets' own noise (from its draws: half the
+        difference of the two halves of a place's reports); nan without draws. A diagnostic."""
         if self.noise_sq is None or self.noise_n is None or self.noise_n.sum() == 0:
             return float("nan")
         return math.sqrt(float(self.noise_sq.sum()) / float(self.noise_n.sum()))

@@ -29,7 +29,12 @@ summed over the `top` strongest cells only: a pair with a weak cell has a probab
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from uavfl.common.scenario import Scenario
 
 PAIR_CELLS = 8  # pairs among the 8 strongest cells (the rest: < 1e-6 of coverage, measured)
 
@@ -54,7 +59,6 @@ def coverage_terms(s: np.ndarray, noise_w: float, gamma_th: float, top: int = PA
     m = min(top, s.shape[1])
     order = np.argsort(-s, axis=1)
     strong = np.take_along_axis(s, order[:, :m], axis=1)  # (n, m), strongest first
-    total_log_c = np.zeros(s.shape[0])
     pair = np.zeros(s.shape[0])
     for a in range(m):
         for b in range(a + 1, m):
@@ -64,7 +68,6 @@ def coverage_terms(s: np.ndarray, noise_w: float, gamma_th: float, top: int = PA
             log_rest = np.log1p(c[:, None] * s).sum(axis=1) - np.log1p(c * sj) - np.log1p(c * sk)
             front = (1.0 - t * t) / ((1.0 + t * sj / sk) * (1.0 + t * sk / sj))
             pair += front * np.exp(-c * noise_w - log_rest)
-    del total_log_c
     return single, pair
 
 
@@ -74,6 +77,19 @@ def outage_from_powers(
     """Exact outage P(max_j SINR_j < T) (n,) under Rayleigh fading, mean powers s (n, J)."""
     single, pair = coverage_terms(s, noise_w, gamma_th, top)
     return np.clip(1.0 - (single - pair), 0.0, 1.0)
+
+
+def world_outage(scn: Scenario, xy: np.ndarray, block: int = 20_000) -> np.ndarray:
+    """The exact outage (n,) of a Rayleigh world at points (n, 2): its frozen mean powers
+    (common/channel.py `mean_rx_power`) through `outage_from_powers`, in blocks of points."""
+    from uavfl.common.channel import mean_rx_power
+
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    out = np.empty(len(pts))
+    for lo in range(0, len(pts), block):
+        s = mean_rx_power(scn, pts[lo : lo + block])
+        out[lo : lo + block] = outage_from_powers(s, scn.noise_w, scn.gamma_th)
+    return out
 
 
 def outage_with_tail(

@@ -18,23 +18,19 @@ subcarriers of the carrier (600 for 10 MHz LTE), in dBm. What the modem gets wro
   LTE reporting range) are reported; a cell below it has no value at all: censored, not zero.
 
 From a report the UAV computes the outage its measured gains imply through the channel's own
-fading model (common/outage_exact.py, exact for Rayleigh fading): the reported cells at their
-measured powers, the unreported ones at half the censoring level (each is below both the floor
-and the weakest reported value; half of it in linear terms is the midpoint of what is possible,
-and tests/common/test_rsrp.py measures what censoring costs). That number, not one fading draw's
-bit, is what the RSRP mode learns from: it has the fading averaged out exactly.
+fading model (common/outage_exact.py, exact for Rayleigh fading). That number, not one fading
+draw's bit, is what the RSRP mode learns from: it has the fading averaged out exactly.
 
-What censoring costs, and how the UAV takes it out. Only K of the 18 or 54 cells are reported,
-so the interference of the rest is unknown. Put at zero it makes the report's outage too low
-(paper-18: by 0.16-0.19 on average at K = 8, uma-av-18 0.05, city-18 0.09: the tail of many weak
-cells is ~5-12 dB below the best cell); put at its censoring level, too high. The tail is the sum
-of many far cells and varies slowly over the area, so its effect is estimated where it pools:
-the UAV's own link bits are unbiased draws of the true outage, and the kernel mean of
-(bit - report outage) over its log at 250 m (the calibration's binned kernel,
-common/calibration.py `residual_sums`) is the local bias of the report's outage. The UAV's
-target is the report's outage (tail at zero) plus that local bias: measured on 40,000 positions
-per world, its error is unbiased (|mean| < 0.002) with a per-measurement MAE of 0.039 / 0.053 /
-0.054 (paper / uma-av / city, 1 dB error, K = 8), against 0.4-0.5 for one link bit.
+Censoring. Only K of the 18 or 54 cells are reported, so the interference of the rest is
+unknown: at zero the report's outage is too low (by 0.16-0.19 on average on paper-18 at K = 8,
+0.05 on uma-av-18, 0.09 on city-18), at its censoring level too high. So `report_outage` gives
+it at each of TAIL_FRACTIONS (every unreported cell at that fraction of the level it is known to
+be below), and the UAV's own link bits, unbiased draws of the true outage, pick the fraction
+locally (`tail_index`: where the 250 m kernel mean of bit - report outage crosses zero). The
+tail varies slowly; the strongest cells, which do not, stay each place's own. Measured: targets
+unbiased, per-measurement MAE 0.032 against the exact truth on uma-av-18 and city-18 (an
+additive correction of the zero-tail outage gave 0.04-0.05, with errors correlated with the
+map's own: docs/design/rsrp.md).
 """
 
 from __future__ import annotations
@@ -51,7 +47,6 @@ from uavfl.common.modelspec import ModelSpec
 from uavfl.common.outage_exact import outage_with_tail
 from uavfl.common.scenario import Scenario
 
-MEASUREMENTS = ("link", "rsrp")
 NO_CELL = -1  # cell id of an empty report slot (fewer cells above the floor than slots)
 # Each unreported cell's power as a fraction of its censoring level: the report's outage is
 # computed at each, and the UAV's own link bits pick the fraction locally (`targets`).
@@ -114,10 +109,18 @@ def uav_bias_db(spec: RsrpSpec, seed: int, uav_id: int) -> float:
 
 
 def measure(
-    scn: Scenario, xy: np.ndarray, spec: RsrpSpec, rng: np.random.Generator, bias_db: float
+    scn: Scenario,
+    xy: np.ndarray,
+    spec: RsrpSpec,
+    rng: np.random.Generator,
+    bias_db: float,
+    true: np.ndarray | None = None,
 ) -> Report:
-    """The modem's reports at points xy (n, 2): errors drawn from rng, then 1 dB steps, floor, K."""
-    true = true_rsrp_dbm(scn, xy, spec)
+    """The modem's reports at points xy (n, 2): errors drawn from rng, then 1 dB steps, floor, K.
+
+    `true`: the points' noise-free RSRP (`true_rsrp_dbm`), when already known (several reports
+    of the same places: the world is evaluated once)."""
+    true = true_rsrp_dbm(scn, xy, spec) if true is None else true
     n, j = true.shape
     measured = true + bias_db + spec.error_db * rng.standard_normal((n, j))
     steps = np.floor(measured)
@@ -134,27 +137,6 @@ def measure(
     return Report(cells, vals)
 
 
-def report_powers(
-    report: Report, n_cells: int, spec: RsrpSpec, tail_fraction: float = 0.0
-) -> np.ndarray:
-    """Mean powers (n, n_cells) in W a report implies: reported cells at their step's middle,
-    unreported cells at `tail_fraction` of their censoring level (below the floor and the
-    weakest reported value; 0: no interference from them, what `report_outage` uses)."""
-    cells = np.asarray(report.cells, dtype=np.int64)
-    vals = np.asarray(report.rsrp_dbm, dtype=np.float64) + 0.5
-    have = cells >= 0
-    weakest = np.where(have, vals, np.inf).min(axis=1)
-    full = np.all(have, axis=1)
-    # the censoring level of an unreported cell: the weakest reported step if all K slots were
-    # taken (it measured below that cell), else the floor (it was below the floor)
-    level = np.where(full, weakest - 0.5, spec.floor_dbm)
-    unreported_w = tail_fraction * 10.0 ** ((level - spec.offset_db) / 10.0)
-    s = np.repeat(unreported_w[:, None], n_cells, axis=1)
-    rows = np.nonzero(have)
-    s[rows[0], cells[rows]] = 10.0 ** ((vals[rows] - spec.offset_db) / 10.0)
-    return s
-
-
 def world_allows(scn: Scenario) -> bool:
     """Whether the RSRP mode can compute this world's outage from gains exactly."""
     return scn.fading == "rayleigh" and scn.gamma_th >= 0.5
@@ -162,17 +144,18 @@ def world_allows(scn: Scenario) -> bool:
 
 def check_world(scn: Scenario) -> None:
     """ConfigError unless the RSRP mode can compute this world's outage from gains exactly."""
+    if world_allows(scn):
+        return
     if scn.fading != "rayleigh":
         raise ConfigError(
             f"scenario {scn.name}: the rsrp measurement mode computes outage from gains in "
             f"closed form for Rayleigh fading only, this world's fading is {scn.fading!r}: use "
             "--measurement link, or a scenario with [channel] fading = 'rayleigh'"
         )
-    if scn.gamma_th < 0.5:
-        raise ConfigError(
-            f"scenario {scn.name}: the rsrp mode's exact outage needs gamma_th >= 0.5 "
-            f"(got {scn.gamma_th}): use --measurement link"
-        )
+    raise ConfigError(
+        f"scenario {scn.name}: the rsrp mode's exact outage needs gamma_th >= 0.5 "
+        f"(got {scn.gamma_th}): use --measurement link"
+    )
 
 
 def report_outage(scn: Scenario, report: Report, spec: RsrpSpec) -> np.ndarray:
@@ -256,26 +239,29 @@ def at_tail(outages: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return (1.0 - w) * o[rows, i0] + w * o[rows, i1]
 
 
-def targets(
+def tail_at(
     width_m: float,
     length_m: float,
     xy: np.ndarray,
     labels: np.ndarray,
     report_outages: np.ndarray,
-    at_xy: np.ndarray | None = None,
-    at_report: np.ndarray | None = None,
-    clip: bool = True,
+    at_xy: np.ndarray,
 ) -> np.ndarray:
-    """The soft outage targets of rows (default: the rows the tail is estimated on): each
-    report's outage with the unreported cells at the locally matched tail fraction.
-    labels: 1 = connected; report_outages (n, A)."""
+    """The local tail fraction index (for `at_tail`) at points `at_xy`, matched to the rows
+    (xy, labels: 1 = connected, report_outages (n, A))."""
     bits = 1.0 - np.asarray(labels, dtype=np.float64)
     r = np.asarray(report_outages, dtype=np.float64)
     grid, phi = tail_index(width_m, length_m, xy, bits, r)
-    pts = xy if at_xy is None else at_xy
-    base = r if at_report is None else np.asarray(at_report, dtype=np.float64)
-    got = at_tail(base, bilinear(grid, phi, pts))
-    return np.clip(got, 0.0, 1.0) if clip else got
+    return bilinear(grid, phi, np.asarray(at_xy, dtype=np.float64).reshape(-1, 2))
+
+
+def targets(
+    width_m: float, length_m: float, xy: np.ndarray, labels: np.ndarray, report_outages: np.ndarray
+) -> np.ndarray:
+    """The rows' own soft outage targets: each report's outage with the unreported cells at the
+    locally matched tail fraction, in [0, 1]."""
+    phi = tail_at(width_m, length_m, xy, labels, report_outages, xy)
+    return np.clip(at_tail(report_outages, phi), 0.0, 1.0)
 
 
 def modem_of(spec: ModelSpec) -> RsrpSpec | None:
@@ -304,11 +290,16 @@ def holdout_modem_of(spec: ModelSpec) -> RsrpSpec | None:
 
 
 def log_columns(
-    scn: Scenario, xy: np.ndarray, modem: RsrpSpec, rng: np.random.Generator, bias_db: float
+    scn: Scenario,
+    xy: np.ndarray,
+    modem: RsrpSpec,
+    rng: np.random.Generator,
+    bias_db: float,
+    true: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The modem's reports at xy as a data log's columns: outages (per tail fraction), cell
-    ids, RSRP steps."""
-    rep = measure(scn, xy, modem, rng, bias_db)
+    ids, RSRP steps (`true` as in `measure`)."""
+    rep = measure(scn, xy, modem, rng, bias_db, true)
     return {
         "report_outage": report_outage(scn, rep, modem).astype(np.float32),
         "cells": rep.cells,

@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavfl.common.calibration import Calibration
 from uavfl.common.conformal import ConformalCalibration
+from uavfl.common.modelfile import AnyCalibration
 from uavfl.planner.outage_map import OutageFn, OutageMap
-
-AnyCalibration = Calibration | ConformalCalibration
 
 
 def bound_fn(fn: OutageFn, calibration: AnyCalibration, confidence: float) -> OutageFn:

@@ -32,15 +32,9 @@ Predict = Callable[[np.ndarray], np.ndarray]
 
 def exact_truth(scn: Scenario, xy: np.ndarray) -> np.ndarray:
     """The exact outage at points (Rayleigh closed form on the world's mean powers)."""
-    from uavfl.common.channel import mean_rx_power
-    from uavfl.common.outage_exact import outage_from_powers
+    from uavfl.common.outage_exact import world_outage
 
-    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    out = np.empty(len(pts))
-    for lo in range(0, len(pts), 20_000):
-        s = mean_rx_power(scn, pts[lo : lo + 20_000])
-        out[lo : lo + 20_000] = outage_from_powers(s, scn.noise_w, scn.gamma_th)
-    return out
+    return world_outage(scn, xy)
 
 
 @dataclass
