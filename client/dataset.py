@@ -33,8 +33,8 @@ def row_dtype(report_cells: int = 0) -> np.dtype:
             ("label", "<f4"),
             # the report's outage at each tail fraction of common/rsrp.py TAIL_FRACTIONS
             ("report_outage", "<f4", (TAILS,)),
-            # held-out rows: the same of a second, independent report of the place; training
-            # rows: NaN
+            # held-out rows: the same of the other half of the place's reports (its mean is the
+            # target, half the difference a draw of its noise: client/holdout.py); training: NaN
             ("twin_outage", "<f4", (TAILS,)),
             ("cells", "<i2", (k,)),
             ("rsrp", "<i2", (k,)),
@@ -149,7 +149,8 @@ class DataLog:
     ) -> None:
         """Append measurements and commit them together with the flight's new state.
 
-        An RSRP log's rows need `report`: {"report_outage" (n,), "cells" (n, K), "rsrp" (n, K)}.
+        An RSRP log's rows need `report`: {"report_outage" (n, TAILS), "cells" (n, K), "rsrp"
+        (n, K)} and, for held-out rows, "twin_outage" (n, TAILS).
         """
         if len(labels):
             rows = np.empty(len(labels), dtype=self.dtype)
@@ -181,45 +182,33 @@ def logged_cells(state: dict[str, Any]) -> int:
         raise DataLogError(f"a log's modem identity is unreadable ({err})") from None
 
 
-def read_committed_reports(folder: str | Path, report_cells: int) -> np.ndarray:
-    """The committed rows of an RSRP log as structured records (row_dtype(report_cells))."""
-    path = Path(folder)
-    try:
-        state = json.loads((path / "state.json").read_text())
-    except FileNotFoundError:
-        return np.empty(0, dtype=row_dtype(report_cells))
-    except (OSError, json.JSONDecodeError) as err:
-        raise DataLogError(f"{path / 'state.json'}: unreadable ({err})") from err
-    count = int(state.get("count", 0))
-    dt = row_dtype(report_cells)
-    raw = np.fromfile(path / "measurements.bin", dtype=dt, count=count) if count else None
-    if raw is None:
-        return np.empty(0, dtype=dt)
-    if len(raw) < count:
-        raise DataLogError(f"{path / 'measurements.bin'}: {len(raw)} rows, {count} committed")
-    return raw
-
-
-def read_committed(folder: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """(positions (n, 2) float32, labels (n,) int64, state) of a log's committed rows, read only.
+def read_committed_rows(folder: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
+    """(the committed rows as structured records of the log's own row_dtype, state), read only.
 
     Unlike opening a DataLog, this never truncates an uncommitted tail: another process may be
     appending to the log right now (the simulation runtime can run one UAV's evaluate and its
-    next round's training at once). A folder without a log reads as empty.
+    next round's training at once). A folder without a log reads as empty, with state {}.
     """
     path = Path(folder)
     try:
         state = json.loads((path / "state.json").read_text())
     except FileNotFoundError:
-        return np.empty((0, 2), np.float32), np.empty(0, np.int64), {}
+        return np.empty(0, dtype=_ROW), {}
     except (OSError, json.JSONDecodeError) as err:
         raise DataLogError(f"{path / 'state.json'}: unreadable ({err})") from err
     count = int(state.get("count", 0))
     dt = row_dtype(logged_cells(state))
     raw = np.fromfile(path / "measurements.bin", dtype=dt, count=count) if count else None
     if raw is None:
-        return np.empty((0, 2), np.float32), np.empty(0, np.int64), state
+        return np.empty(0, dtype=dt), state
     if len(raw) < count:
         raise DataLogError(f"{path / 'measurements.bin'}: {len(raw)} rows, {count} committed")
-    xy = np.column_stack([raw["x"], raw["y"]]).astype(np.float32)
+    return raw, state
+
+
+def read_committed(folder: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """(positions (n, 2) float32, labels (n,) int64, state) of a log's committed rows, read
+    only (`read_committed_rows`)."""
+    raw, state = read_committed_rows(folder)
+    xy = np.column_stack([raw["x"], raw["y"]]).astype(np.float32).reshape(-1, 2)
     return xy, raw["label"].astype(np.int64), state

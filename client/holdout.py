@@ -29,10 +29,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from uavfl.client.dataset import DataLog, logged_cells, read_committed, read_committed_reports
+from uavfl.client.dataset import DataLog, logged_cells, read_committed, read_committed_rows
 from uavfl.common import conformal, rsrp
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.channel import sample_labels
+from uavfl.common.errors import DataLogError
 from uavfl.common.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -180,25 +181,17 @@ def committed_holdout_targets(
     carry no report); a noise draw is half the difference of the reports' two halves at that
     fraction, which has the law of the mean's own error; the weights make the held-out places
     stand for uniformly random ones (common/conformal.py `uniform_weights`, their density)."""
-    import json
-
     folder = Path(data_dir)
-    rows = read_committed_reports(folder / HOLDOUT_DIR, modem.cells)
-    try:
-        state = json.loads((folder / HOLDOUT_DIR / "state.json").read_text())
-    except FileNotFoundError:
-        state = {}
+    rows, state = read_committed_rows(folder / HOLDOUT_DIR)
+    if len(rows) and logged_cells(state) != modem.cells:
+        raise DataLogError(f"{folder / HOLDOUT_DIR}: its rows carry no {modem.cells}-cell reports")
     rows = rows[: _round_end(state, up_to_round, len(rows))]
-    xy = np.column_stack([rows["x"], rows["y"]]).astype(np.float64)
+    xy = np.column_stack([rows["x"], rows["y"]]).astype(np.float64).reshape(-1, 2)
     labels = rows["label"].astype(np.int64)
     if not len(rows):
         return xy, labels, np.empty(0), np.empty(0), np.empty(0)
-    try:
-        train_state = json.loads((folder / "state.json").read_text())
-    except (OSError, ValueError):
-        train_state = {}
-    if logged_cells(train_state) == modem.cells:
-        train = read_committed_reports(folder, modem.cells)
+    train, train_state = read_committed_rows(folder)
+    if logged_cells(train_state) == modem.cells:  # the RSRP mode: match on the training rows
         ref_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
         ref_labels, ref_out = train["label"], train["report_outage"]
     else:

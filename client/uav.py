@@ -201,8 +201,9 @@ class UAV:
         return n
 
     def targets(self) -> np.ndarray | None:
-        """The RSRP mode's soft outage targets of every logged row (None in the link mode):
-        each report's outage plus the local censoring bias from this UAV's own link bits."""
+        """The RSRP mode's soft outage targets of every logged row (None in the link mode): each
+        report's outage at the tail fraction this UAV's own link bits match locally. O(rows) a
+        round (the match pools the whole log: 35 ms at 10^5 rows), beside O(H x batch) steps."""
         if self.modem is None:
             return None
         return rsrp.targets(
