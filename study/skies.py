@@ -20,6 +20,7 @@ import numpy as np
 
 from uavfl.common.runconfig import RunSettings
 from uavfl.common.scenario import Scenario
+from uavfl.common.truth import TruthGrid
 
 WORLDS = ("paper-18", "uma-av-18", "city-18")
 MODES = ("link", "rsrp")
@@ -35,6 +36,23 @@ def exact_truth(scn: Scenario, xy: np.ndarray) -> np.ndarray:
     from uavfl.common.outage_exact import world_outage
 
     return world_outage(scn, xy)
+
+
+_GRIDS: dict[tuple[str, int], TruthGrid] = {}
+
+
+def exact_grid(scn: Scenario, n: int) -> TruthGrid:
+    """The exact outage on the n x n cell centres (no Monte Carlo error: stderr 0), computed
+    once per world and n in a process (both modes' pairs come from it)."""
+    from uavfl.common.truth import grid_axes
+
+    key = (scn.sha256, n)
+    if key not in _GRIDS:
+        xs, ys = grid_axes(scn, n)
+        gx, gy = np.meshgrid(xs, ys)
+        exact = exact_truth(scn, np.column_stack([gx.ravel(), gy.ravel()])).reshape(n, n)
+        _GRIDS[key] = TruthGrid(xs, ys, exact, np.zeros_like(exact))
+    return _GRIDS[key]
 
 
 @dataclass
@@ -121,15 +139,11 @@ def paths(
     """Per P0: pairs feasible in truth (slack 0.05) planned on the bound at PATH_CONFIDENCE;
     every waypoint judged exactly; lengths against the margin-free path of the same pair."""
     from uavfl.common.errors import PlanFailure
-    from uavfl.common.truth import TruthGrid, grid_axes
     from uavfl.study.methods import bound_method, build_planner_set, no_margin
     from uavfl.study.pairs import slack_pairs
 
     ps = build_planner_set(run.spec, run.weights, scn, raster_m, run.calibration)
-    xs, ys = grid_axes(scn, 100)
-    gx, gy = np.meshgrid(xs, ys)
-    exact = exact_truth(scn, np.column_stack([gx.ravel(), gy.ravel()])).reshape(100, 100)
-    truth = TruthGrid(xs, ys, exact, np.zeros_like(exact))
+    truth = exact_grid(scn, 100)
     bound, free = ps.for_method(bound_method(PATH_CONFIDENCE)), ps.for_method(no_margin())
     rows = []
     for p0 in P0S:
@@ -249,7 +263,6 @@ def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Pat
 
     from uavfl.common.errors import PlanFailure
     from uavfl.common.scenario import load_scenario
-    from uavfl.common.truth import TruthGrid, grid_axes
     from uavfl.study.methods import bound_method, build_planner_set
     from uavfl.study.pairs import slack_pairs
 
@@ -257,10 +270,9 @@ def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Pat
     if set(by_mode) != set(MODES):
         return None
     scn = load_scenario("city-18")
-    xs, ys = grid_axes(scn, 200)
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    panels = [("truth (exact)", exact_truth(scn, pts))]
+    truth = exact_grid(scn, 200)
+    pts = truth.points
+    panels = [("truth (exact)", truth.outage.ravel())]
     panels += [
         (
             f"learned from {m} ({'link bits' if m == 'link' else 'RSRP reports'})",
@@ -270,7 +282,6 @@ def save_city_figure(path: Path, runs: Sequence[SkyRun], p0: float = 0.4) -> Pat
     ]
     rsrp_run = by_mode["rsrp"]
     ps = build_planner_set(rsrp_run.spec, rsrp_run.weights, scn, 20.0, rsrp_run.calibration)
-    truth = TruthGrid(xs, ys, panels[0][1].reshape(200, 200), np.zeros((200, 200)))
     route = None
     bound = ps.for_method(bound_method(PATH_CONFIDENCE))
     for a, b in slack_pairs(truth, p0, 20, np.random.default_rng([0, 0xF16]), min_dist=1000.0):
