@@ -39,7 +39,9 @@ if TYPE_CHECKING:
 PAIR_CELLS = 8  # pairs among the 8 strongest cells (the rest: < 1e-6 of coverage, measured)
 
 
-def coverage_terms(s: np.ndarray, noise_w: float, gamma_th: float, top: int = PAIR_CELLS):
+def coverage_terms(
+    s: np.ndarray, noise_w: float, gamma_th: float, top: int = PAIR_CELLS
+) -> tuple[np.ndarray, np.ndarray]:
     """Single and pair terms (n,) of the coverage sum for mean powers s (n, J) in watts."""
     s = np.asarray(s, dtype=np.float64)
     if s.ndim != 2:

@@ -1,7 +1,8 @@
 """The outage map of the calibrated upper bound: the mean map plus the calibration's margin.
 
-Two kinds of calibration: the link mode's kernel margin, a function of position added to the
-mean (common/calibration.py), and the RSRP mode's conformal bound, a nondecreasing function of
+Two kinds of calibration: the kernel margin of held-out bits, a function of position added to
+the mean (common/calibration.py), and the conformal bound of held-out RSRP reports (the RSRP
+mode's, and the link mode's by default), a nondecreasing function of
 the prediction itself (common/conformal.py), 1 outside the places the UAVs flew. For the second
 the rasters are mapped through it: `upper` stays >= the bound anywhere in a cell because the
 bound is monotone in the mean, and a cell with a corner outside the support is 1.

@@ -100,12 +100,14 @@ def combine(
 ) -> tuple[Calibration | ConformalCalibration, dict[str, Any], dict[str, Any]]:
     """(the round's calibration, metrics-row fields, reliability summary) from the replies.
 
-    RSRP-mode replies carry conformal residual counts (common/conformal.py) after the link
-    sums: then the calibration is the conformal one, and a round where some UAVs sent them
-    and others not is refused (two versions of uavfl in one run).
+    Replies of UAVs whose held-out log reports RSRP carry conformal residual counts
+    (common/conformal.py) after the kernel sums: then the calibration is the conformal one. A
+    round where only some UAVs sent them (mixed versions, or held-out logs of another report)
+    uses theirs, with a warning; the count is theirs too.
     """
     cal_parts: list[dict[str, np.ndarray]] = []
     conf_parts: list[dict[str, np.ndarray]] = []
+    conf_count = 0
     rel_parts: list[dict[str, np.ndarray]] = []
     count, sq_err, uav_s, uavs = 0, 0.0, [], []
     for m in replies:
@@ -126,6 +128,7 @@ def combine(
         rel_parts.append(rel)
         if conf is not None:
             conf_parts.append(conf)
+            conf_count += n
         count += n
         sq_err += sq
         uavs.append(int(_num(metrics["uav-id"])))
@@ -150,7 +153,7 @@ def combine(
         )
     if conf_parts:
         calibration = conformal_from_parts(
-            conf_parts, count, model_round, grid.width_m, grid.length_m
+            conf_parts, conf_count, model_round, grid.width_m, grid.length_m
         )
     else:
         calibration = calibration_from_sums(sums, grid, bandwidth_m, count, model_round)
