@@ -4,7 +4,8 @@ Run from the repository root:
 
     python -m bench.coverage [--worlds paper-18 uma-av-18 city-18] [--modes link rsrp]
                              [--rounds 200] [--local-steps 10] [--measurements 500] [--uavs 10]
-                             [--seed 0] [--pairs 15] [--work runs/coverage] [--out FILE]
+                             [--seed 0] [--pairs 15] [--work runs/coverage] [--reuse]
+                             [--out FILE]
 
 For each world and measurement mode it trains the paper's federation in one process (Algorithm 1
 as the ServerApp aggregates: study/emulate.py; the UAVs' own logs; a held-out report at every
@@ -44,6 +45,12 @@ def main() -> int:
     ap.add_argument("--budget", type=float, default=2.0, help="planning budget per path (s)")
     ap.add_argument("--work", type=Path, default=Path("runs/coverage"), help="model folders")
     ap.add_argument("--figure", type=Path, help="PNG of the city learned both ways, with a path")
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="keep the trained models a run of the same settings left in --work (its run.json)"
+        " and only calibrate them again (for work on the calibration; train s shows nan)",
+    )
     add_out_option(ap)
     args = ap.parse_args()
     start(args.out)
@@ -76,6 +83,7 @@ def main() -> int:
             args.raster,
             args.budget,
             say=lambda line: print(line, flush=True),
+            reuse=args.reuse,
         )
     except (UavflError, ValueError) as err:
         print(f"bench.coverage: error: {err}", file=sys.stderr)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -167,20 +167,33 @@ def committed_holdout(
     return xy[:n], labels[:n]
 
 
+class HoldoutTargets(NamedTuple):
+    """The held-out rows of a UAV with what the conformal bound needs of each."""
+
+    xy: np.ndarray  # (n, 2) positions
+    labels: np.ndarray  # (n,) link bits, 1 = connected
+    target: np.ndarray  # (n,) soft outage targets
+    weights: np.ndarray  # (n,) uniform weights (mean 1)
+    noise: np.ndarray  # (n,) draws of each target's report noise (NaN: none)
+    match_var: np.ndarray  # (n,) variance of each target's error from the tail match
+
+
 def committed_holdout_targets(
     scn_width: float,
     scn_length: float,
     data_dir: str | Path,
     up_to_round: int | None,
     modem: rsrp.RsrpSpec,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(positions, labels, soft targets, uniform weights, noise draws) of the held-out rows up to
-    the round, read only. A target is the mean of the place's reports' outages at the local
-    tail fraction (common/rsrp.py `tail_at`), matched to the UAV's training rows' bits and
-    reports in the RSRP mode, to the held-out rows' own in the link mode (whose training rows
-    carry no report); a noise draw is half the difference of the reports' two halves at that
-    fraction, which has the law of the mean's own error; the weights make the held-out places
-    stand for uniformly random ones (common/conformal.py `uniform_weights`, their density)."""
+) -> HoldoutTargets:
+    """The held-out rows up to the round, read only, with their targets. A target is the mean
+    of the place's reports' outages at the local tail fraction (common/rsrp.py `tail_match`),
+    matched to the UAV's training bits: against the training rows' reports in the RSRP mode,
+    against the held-out reports in the link mode (whose training rows carry none). Either way
+    the match's error is one the model shares (it learned those bits, or targets matched to
+    them), so its variance goes with the target. A noise draw is half the difference of the
+    reports' two halves at that fraction, which has the law of the mean's own error; the
+    weights make the held-out places stand for uniformly random ones (common/conformal.py
+    `uniform_weights`, their density)."""
     folder = Path(data_dir)
     rows, state = read_committed_rows(folder / HOLDOUT_DIR)
     if len(rows) and logged_cells(state) != modem.cells:
@@ -189,23 +202,30 @@ def committed_holdout_targets(
     xy = np.column_stack([rows["x"], rows["y"]]).astype(np.float64).reshape(-1, 2)
     labels = rows["label"].astype(np.int64)
     if not len(rows):
-        return xy, labels, np.empty(0), np.empty(0), np.empty(0)
-    train, train_state = read_committed_rows(folder)
-    if logged_cells(train_state) == modem.cells:  # the RSRP mode: match on the training rows
-        ref_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64)
-        ref_labels, ref_out = train["label"], train["report_outage"]
-    else:
-        ref_xy, ref_labels, ref_out = xy, labels, rows["report_outage"]
+        empty = np.empty(0)
+        return HoldoutTargets(xy, labels, empty, empty, empty, empty)
     twin = rows["twin_outage"].astype(np.float64)
     own = rows["report_outage"].astype(np.float64)
     both = np.where(np.isfinite(twin), 0.5 * (own + twin), own)
     half_diff = np.where(np.isfinite(twin), 0.5 * (own - twin), np.nan)
-
-    phi = rsrp.tail_at(scn_width, scn_length, ref_xy, ref_labels, ref_out, xy)  # once for both
+    train, train_state = read_committed_rows(folder)
+    train_xy = np.column_stack([train["x"], train["y"]]).astype(np.float64).reshape(-1, 2)
+    if logged_cells(train_state) == modem.cells:  # the RSRP mode: its training rows' reports
+        out_xy, outages = None, train["report_outage"]
+    else:  # the link mode: the training bits against the held-out places' reports
+        out_xy, outages = xy, both
+    if not len(train):  # no training rows yet: the held-out rows' own bits
+        train_xy, train_labels, out_xy, outages = xy, labels, None, both
+    else:
+        train_labels = train["label"]
+    # once for target and noise
+    phi, match_var = rsrp.tail_match(
+        scn_width, scn_length, train_xy, train_labels, out_xy, outages, xy, both
+    )
     target = np.clip(rsrp.at_tail(both, phi), 0.0, 1.0)
     noise = rsrp.at_tail(half_diff, phi)
     weights = conformal.uniform_weights(scn_width, scn_length, xy, xy)
-    return xy, labels, target, weights, noise
+    return HoldoutTargets(xy, labels, target, weights, noise, match_var)
 
 
 def evaluate_holdout(
@@ -226,13 +246,12 @@ def evaluate_holdout(
     modem = rsrp.holdout_modem_of(spec)
     if modem is not None and spec.measurement == "link" and not _logged_report(data_dir):
         modem = None  # the UAV's world allows no RSRP outage (Rician): its rows are bits only
-    target = weight = noise = None
+    held: HoldoutTargets | None = None
     if modem is None:
         xy, labels = committed_holdout(data_dir, server_round)
     else:
-        xy, labels, target, weight, noise = committed_holdout_targets(
-            spec.width_m, spec.length_m, data_dir, server_round, modem
-        )
+        held = committed_holdout_targets(spec.width_m, spec.length_m, data_dir, server_round, modem)
+        xy, labels = held.xy, held.labels
     outage = 1.0 - labels.astype(np.float64)  # label 1 = connected
     if len(xy):
         model = trainer.model(spec)
@@ -244,11 +263,20 @@ def evaluate_holdout(
     rel = reliability_sums(outage, pred)
     sq_err = float(np.sum((np.clip(pred, 0.0, 1.0) - outage) ** 2))
     out: dict[str, dict[str, np.ndarray]] = {"calibration": sums, "reliability": rel}
-    if modem is not None:
-        if target is None or len(target) != len(pred):
-            target = weight = noise = pred = np.empty(0)
+    if held is not None:
+        if len(held.target) != len(pred):
+            empty = np.empty(0)
+            held = HoldoutTargets(empty.reshape(0, 2), empty, empty, empty, empty, empty)
+            pred = empty
         out["conformal"] = {
-            **conformal.residual_histogram(pred, target, weight, noise),
+            **conformal.residual_histogram(
+                pred,
+                held.target,
+                held.weights,
+                held.noise,
+                held.match_var,
+                1.0 - held.labels.astype(np.float64),
+            ),
             "support": conformal.support_counts(xy, spec.width_m, spec.length_m),
         }
     return {"count": len(xy), "sq_err": sq_err}, out

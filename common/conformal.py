@@ -53,10 +53,16 @@ from uavfl.common.errors import ModelFileError
 
 KIND = "conformal"
 PRED_BINS = 20
-RESIDUAL_BINS = 400  # residual steps of 0.005 over [-1, 1]: the bound rounds up by < 0.005
+RESIDUAL_BINS = 1000  # residual steps of 0.002 over [-1, 1]: the bound rounds up by < 0.002
 COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
+MATCH_KEY = "calibration.match_var"
+BIT_SUM_KEY = "calibration.bit_sum"
+TARGET_SUM_KEY = "calibration.target_sum"
+BIT_N_KEY = "calibration.bit_n"
+BIAS_WINDOW = 1  # the bits' mean gap is pooled over this many neighbouring bins each side
+DECONVOLUTION_ITERATIONS = 300  # Richardson-Lucy steps (measured: 100-1000 move a margin < 0.002)
 SUPPORT_KEY = "calibration.support"
 
 
@@ -65,15 +71,21 @@ def residual_histogram(
     target: np.ndarray,
     weights: np.ndarray | None = None,
     noise: np.ndarray | None = None,
+    match_var: np.ndarray | None = None,
+    bits: np.ndarray | None = None,
     bins: int = PRED_BINS,
     steps: int = RESIDUAL_BINS,
 ) -> dict[str, np.ndarray]:
-    """One UAV's sums: counts (bins, steps) of residuals target - pred, by bin of pred, and
-    the sum and count of squared noise samples per bin.
+    """One UAV's sums: counts (bins, steps) of residuals target - pred, by bin of pred, and per
+    bin the weighted sums of squared noise draws, of their weights, of the match variances, of
+    the link bits and of the targets.
 
     `weights` (mean 1): each residual's weight, e.g. `uniform_weights` (covariate shift).
     `noise`: per residual, a draw of its target's own noise (half the difference of the two
     reports' outages at its place, which has the law of their mean's error; NaN: none).
+    `match_var`: per residual, the variance of its target's error from the tail match
+    (common/rsrp.py `tail_index`), an error the model shares. `bits`: per residual, the place's
+    own link bit as an outage (1 = down): a fading draw whose mean is the true outage.
     """
     p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 0.0, 1.0)
     t = np.clip(np.asarray(target, dtype=np.float64).ravel(), 0.0, 1.0)
@@ -89,11 +101,22 @@ def residual_histogram(
     k = np.clip(np.ceil((d + 1.0) / 2.0 * steps).astype(np.int64) - 1, 0, steps - 1)
     counts = np.bincount(b * steps + k, weights=w, minlength=bins * steps)
     nz = np.full_like(p, np.nan) if noise is None else np.asarray(noise, np.float64).ravel()
-    have = np.isfinite(nz)
+    mv = np.zeros_like(p) if match_var is None else np.asarray(match_var, np.float64).ravel()
+    have = np.isfinite(nz) & np.isfinite(mv)
+    bt = np.full_like(p, np.nan) if bits is None else np.asarray(bits, np.float64).ravel()
+    known = np.isfinite(bt)
     return {
         "counts": counts.reshape(bins, steps),
-        "noise_sq": np.bincount(b[have], weights=nz[have] ** 2, minlength=bins),
-        "noise_n": np.bincount(b[have], minlength=bins).astype(np.float64),
+        "noise_sq": np.bincount(b[have], weights=w[have] * nz[have] ** 2, minlength=bins),
+        "noise_n": np.bincount(b[have], weights=w[have], minlength=bins),
+        "match_var": np.bincount(
+            b[have], weights=w[have] * np.maximum(mv[have], 0), minlength=bins
+        ),
+        "bit_sum": np.bincount(
+            b[known], weights=w[known] * np.clip(bt[known], 0, 1), minlength=bins
+        ),
+        "target_sum": np.bincount(b[known], weights=w[known] * t[known], minlength=bins),
+        "bit_n": np.bincount(b[known], weights=w[known], minlength=bins),
     }
 
 
@@ -156,11 +179,16 @@ class ConformalCalibration:
     count: int  # held-out measurements behind it
     round: int  # the model round whose residuals these are
     noise_sq: np.ndarray | None = None  # (PRED_BINS,) sums of squared report differences
-    noise_n: np.ndarray | None = None  # (PRED_BINS,) their counts
+    noise_n: np.ndarray | None = None  # (PRED_BINS,) their weights' sums
+    match_var: np.ndarray | None = None  # (PRED_BINS,) sums of the shared match variances
+    bit_sum: np.ndarray | None = None  # (PRED_BINS,) sums of the held-out bits (as outages)
+    target_sum: np.ndarray | None = None  # (PRED_BINS,) sums of their places' targets
+    bit_n: np.ndarray | None = None  # (PRED_BINS,) their weights' sums
     support: np.ndarray | None = None  # (ny, nx) held-out counts per SUPPORT_CELL_M cell
     width_m: float = 0.0  # the area the support grid covers
     length_m: float = 0.0
     _margins: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
+    _errors: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
 
     kind = KIND
 
@@ -205,10 +233,9 @@ class ConformalCalibration:
                 if right >= left and hi < nb - 1:
                     hi += 1
             if rank <= n and n > 0:
-                h = self.counts[lo : hi + 1].sum(axis=0)
-                cum = np.cumsum(h)
-                q = float(edges[int(np.searchsorted(cum, rank))])
-                margin[b] = max(0.0, q)
+                cum = np.cumsum(self.error_histogram(lo, hi))
+                q = float(edges[min(int(np.searchsorted(cum, rank)), steps - 1)])
+                margin[b] = max(0.0, q + self.bias(lo, hi))
         upper_edge = np.arange(1, nb + 1) / nb
         top = np.minimum(1.0, upper_edge + margin)
         envelope = np.concatenate([[0.0], np.maximum.accumulate(top)[:-1]])
@@ -216,6 +243,41 @@ class ConformalCalibration:
         envelope.setflags(write=False)
         self._margins[key] = (margin, envelope)
         return margin, envelope
+
+    def noise_var(self, lo: int, hi: int) -> float:
+        """The variance to take out of bins lo..hi's residuals to leave the model's own error:
+        the targets' report noise minus the match error the model shares (negative: the
+        residuals are widened). 0 for a file without match sums: its residuals are used as
+        they are."""
+        if self.noise_sq is None or self.noise_n is None or self.match_var is None:
+            return 0.0
+        n = float(self.noise_n[lo : hi + 1].sum())
+        if n <= 0.0:
+            return 0.0
+        sl = slice(lo, hi + 1)
+        return float(self.noise_sq[sl].sum() - self.match_var[sl].sum()) / n
+
+    def bias(self, lo: int, hi: int) -> float:
+        """The held-out bits' mean minus the targets' mean around bins lo..hi (BIAS_WINDOW more
+        each side): the targets' bias against the truth there, which a map trained on them
+        shares and its residuals cannot show (0 without these sums)."""
+        if self.bit_sum is None or self.target_sum is None or self.bit_n is None:
+            return 0.0
+        sl = slice(max(0, lo - BIAS_WINDOW), hi + 1 + BIAS_WINDOW)
+        n = float(self.bit_n[sl].sum())
+        if n <= 0.0:
+            return 0.0
+        return float(self.bit_sum[sl].sum() - self.target_sum[sl].sum()) / n
+
+    def error_histogram(self, lo: int, hi: int) -> np.ndarray:
+        """The weighted histogram of the model's own error (truth - prediction) in bins lo..hi:
+        their residuals with the targets' noise variance taken out (`deconvolve`), cached."""
+        hit = self._errors.get((lo, hi))
+        if hit is None:
+            hit = deconvolve(self.counts[lo : hi + 1].sum(axis=0), self.noise_var(lo, hi))
+            hit.setflags(write=False)
+            self._errors[(lo, hi)] = hit
+        return hit
 
     @property
     def noise_std(self) -> float:
@@ -269,6 +331,14 @@ class ConformalCalibration:
         if self.noise_sq is not None and self.noise_n is not None:
             out[NOISE_SQ_KEY] = np.ascontiguousarray(self.noise_sq, dtype=np.float64)
             out[NOISE_N_KEY] = np.ascontiguousarray(self.noise_n, dtype=np.float64)
+        for key, arr in (
+            (MATCH_KEY, self.match_var),
+            (BIT_SUM_KEY, self.bit_sum),
+            (TARGET_SUM_KEY, self.target_sum),
+            (BIT_N_KEY, self.bit_n),
+        ):
+            if arr is not None:
+                out[key] = np.ascontiguousarray(arr, dtype=np.float64)
         if self.support is not None:
             out[SUPPORT_KEY] = np.ascontiguousarray(self.support, dtype=np.float64)
         return out
@@ -288,12 +358,21 @@ class ConformalCalibration:
     ) -> ConformalCalibration:
         try:
             noise = NOISE_SQ_KEY in tensors
+
+            def opt(key: str, have: bool = True) -> np.ndarray | None:
+                have = have and key in tensors
+                return np.asarray(tensors[key], dtype=np.float64) if have else None
+
             return cls(
                 counts=np.asarray(tensors[COUNTS_KEY], dtype=np.float64),
                 count=int(header["count"]),
                 round=int(header["round"]),
-                noise_sq=np.asarray(tensors[NOISE_SQ_KEY], dtype=np.float64) if noise else None,
-                noise_n=np.asarray(tensors[NOISE_N_KEY], dtype=np.float64) if noise else None,
+                noise_sq=opt(NOISE_SQ_KEY, noise),
+                noise_n=opt(NOISE_N_KEY, noise),
+                match_var=opt(MATCH_KEY),
+                bit_sum=opt(BIT_SUM_KEY),
+                target_sum=opt(TARGET_SUM_KEY),
+                bit_n=opt(BIT_N_KEY),
                 support=(
                     np.asarray(tensors[SUPPORT_KEY], dtype=np.float64)
                     if SUPPORT_KEY in tensors
@@ -320,7 +399,15 @@ def conformal_from_parts(
     if not parts:
         z = np.zeros(PRED_BINS)
         return ConformalCalibration(
-            np.zeros((PRED_BINS, RESIDUAL_BINS)), int(count), int(model_round), z, z.copy()
+            np.zeros((PRED_BINS, RESIDUAL_BINS)),
+            int(count),
+            int(model_round),
+            z,
+            z.copy(),
+            z.copy(),
+            z.copy(),
+            z.copy(),
+            z.copy(),
         )
 
     def total(key: str) -> np.ndarray:
@@ -333,7 +420,44 @@ def conformal_from_parts(
         round=int(model_round),
         noise_sq=total("noise_sq"),
         noise_n=total("noise_n"),
+        match_var=total("match_var"),
+        bit_sum=total("bit_sum"),
+        target_sum=total("target_sum"),
+        bit_n=total("bit_n"),
         support=support,
         width_m=float(width_m),
         length_m=float(length_m),
     )
+
+
+def deconvolve(
+    counts: np.ndarray, var: float, iterations: int = DECONVOLUTION_ITERATIONS
+) -> np.ndarray:
+    """A residual histogram (steps over [-1, 1]) with a Gaussian noise of variance `var` taken
+    out (var < 0: added), the same total.
+
+    Residual = the model's error + the target's noise, independent, so the residuals' law is the
+    error's convolved with the noise's; Richardson-Lucy iterations (Richardson 1972, Lucy 1974:
+    the EM algorithm for this mixture, which keeps the histogram non-negative) undo the
+    convolution, starting from the residuals themselves. A variance under a quarter step
+    squared changes nothing at this resolution and is left alone."""
+    h = np.asarray(counts, dtype=np.float64)
+    total = float(h.sum())
+    step = 2.0 / h.size
+    if total <= 0.0 or abs(var) < (step / 2.0) ** 2:
+        return h
+    sd = math.sqrt(abs(var))
+    half = min(int(math.ceil(4.0 * sd / step)), (h.size - 1) // 2)
+    x = np.arange(-half, half + 1) * step
+    kernel = np.exp(-0.5 * (x / sd) ** 2)
+    kernel /= kernel.sum()
+    if var < 0.0:
+        return np.convolve(h, kernel, mode="same") * (total / max(float(h.sum()), 1e-300))
+    observed = h / total
+    est = observed.copy()
+    for _ in range(iterations):
+        blurred = np.convolve(est, kernel, mode="same")
+        ratio = np.divide(observed, blurred, out=np.zeros_like(observed), where=blurred > 1e-300)
+        est *= np.convolve(ratio, kernel[::-1], mode="same")
+    est *= total / max(float(est.sum()), 1e-300)
+    return est

@@ -19,8 +19,20 @@ from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS, support_shape
 from uavfl.common.errors import PackingError
 
 # the RSRP mode's residual histogram and its noise sums, appended
-CONFORMAL_KEYS = ("counts", "noise_sq", "noise_n", "support")
-CONFORMAL_SIZE = PRED_BINS * RESIDUAL_BINS + 2 * PRED_BINS  # + the support grid's cells
+CONFORMAL_KEYS = (
+    "counts",
+    "noise_sq",
+    "noise_n",
+    "match_var",
+    "bit_sum",
+    "target_sum",
+    "bit_n",
+    "support",
+)
+PER_BIN_KEYS = CONFORMAL_KEYS[1:-1]  # one value per prediction bin each
+CONFORMAL_SIZE = (
+    PRED_BINS * RESIDUAL_BINS + len(PER_BIN_KEYS) * PRED_BINS
+)  # + the support grid's cells
 
 SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
 # A train message may carry the evaluate step of the round that made its weights: its config
@@ -65,12 +77,11 @@ def split_conformal(
         if not np.all(np.isfinite(tail)) or np.any(tail < 0):
             raise PackingError("evaluate sums: bad conformal counts")
         n = PRED_BINS * RESIDUAL_BINS
-        return vec[:base], {
-            "counts": tail[:n].reshape(PRED_BINS, RESIDUAL_BINS),
-            "noise_sq": tail[n : n + PRED_BINS],
-            "noise_n": tail[n + PRED_BINS : n + 2 * PRED_BINS],
-            "support": tail[n + 2 * PRED_BINS :].reshape(sy, sx),
-        }
+        out = {"counts": tail[:n].reshape(PRED_BINS, RESIDUAL_BINS)}
+        for i, key in enumerate(PER_BIN_KEYS):
+            out[key] = tail[n + i * PRED_BINS : n + (i + 1) * PRED_BINS]
+        out["support"] = tail[n + len(PER_BIN_KEYS) * PRED_BINS :].reshape(sy, sx)
+        return vec[:base], out
     return vec, None
 
 

@@ -70,33 +70,62 @@ class SkyRun:
     paths: list[dict[str, Any]] = field(default_factory=list)
 
 
-def train(scn: Scenario, rs: RunSettings, folder: Path) -> SkyRun:
-    """Train and calibrate one federation; its model file and run.json go to `folder`."""
+def _reusable(scn: Scenario, rs: RunSettings, folder: Path) -> bool:
+    """Whether `folder` holds a finished run of exactly these settings on this world."""
+    import json
+
+    try:
+        run = json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return bool(
+        run.get("run_config") == rs.to_run_config()
+        and run.get("scenario_sha256") == scn.sha256
+        and (folder / "global_model.safetensors").is_file()
+    )
+
+
+def train(scn: Scenario, rs: RunSettings, folder: Path, reuse: bool = False) -> SkyRun:
+    """Train and calibrate one federation; its model file and run.json go to `folder`.
+
+    `reuse`: when `folder` already holds a run of the same settings and world (its run.json),
+    keep its trained weights and UAV logs and only calibrate them again with this code (train
+    seconds are then NaN): for work on the calibration, whose training is unchanged."""
     import json
 
     from uavfl.common.model import build_model, predict_outage, set_weights
-    from uavfl.common.modelfile import ModelMeta, save_model
+    from uavfl.common.modelfile import ModelMeta, load_model, save_model
     from uavfl.study import emulate
 
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    tr = emulate.federated(scn, rs, folder / "uavs")
-    cal = tr.calibration  # federated() calibrates the last round's model (held-out rows on)
-    if cal is None:
+    if reuse and _reusable(scn, rs, folder):
+        from uavfl.common.model import get_weights
+
+        old, old_meta = load_model(folder / "global_model.safetensors")
+        spec, weights = old_meta.spec, get_weights(old)
         dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
-        cal = emulate.calibrate(scn, rs, tr.spec, tr.weights, dirs, rs.num_server_rounds)
-    secs = time.monotonic() - t0
-    meta = ModelMeta(rs.num_server_rounds, scn.name, scn.sha256, tr.spec, calibration=cal)
-    save_model(folder / "global_model.safetensors", tr.weights, meta)
+        cal = emulate.calibrate(scn, rs, spec, weights, dirs, rs.num_server_rounds)
+        secs = math.nan
+    else:
+        tr = emulate.federated(scn, rs, folder / "uavs")
+        spec, weights = tr.spec, tr.weights
+        cal = tr.calibration  # federated() calibrates the last round's model (held-out rows on)
+        if cal is None:
+            dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
+            cal = emulate.calibrate(scn, rs, spec, weights, dirs, rs.num_server_rounds)
+        secs = time.monotonic() - t0
+    meta = ModelMeta(rs.num_server_rounds, scn.name, scn.sha256, spec, calibration=cal)
+    save_model(folder / "global_model.safetensors", weights, meta)
     run = {"run_config": rs.to_run_config(), "scenario_sha256": scn.sha256}
     (folder / "run.json").write_text(json.dumps(run, indent=1))
-    model = build_model(tr.spec)
-    set_weights(model, tr.weights)
+    model = build_model(spec)
+    set_weights(model, weights)
     return SkyRun(
         scn.name,
         rs.measurement,
-        tr.spec,
-        tr.weights,
+        spec,
+        weights,
         cal,
         secs,
         lambda p: predict_outage(model, p),
@@ -189,8 +218,10 @@ def run_skies(
     raster_m: float = 10.0,
     budget_s: float = 2.0,
     say: Callable[[str], None] = print,
+    reuse: bool = False,
 ) -> list[SkyRun]:
-    """Train and judge every (world, mode); `say` gets one line per run as it ends."""
+    """Train and judge every (world, mode); `say` gets one line per run as it ends; `reuse`:
+    see `train`."""
     from uavfl.common.scenario import load_scenario
 
     out = []
@@ -200,7 +231,7 @@ def run_skies(
             rs = replace(
                 base, measurement=mode, scenario=world, holdout_every=base.holdout_every or 5
             )
-            run = train(scn, rs, work / f"{world}-{mode}")
+            run = train(scn, rs, work / f"{world}-{mode}", reuse)
             coverage(scn, run, base.seed, points)
             if pairs > 0:
                 paths(scn, run, base.seed, pairs, raster_m, budget_s)

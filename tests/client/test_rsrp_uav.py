@@ -63,7 +63,7 @@ def test_held_out_places_lie_between_training_places_with_two_reports(tmp_path: 
     scn = load_scenario("city-18")
     u = UAV(scn, 1, 10, tmp_path / "u", seed=0, modem=MODEM)
     u.measure(400, server_round=1, holdout_every=5)
-    xy, _labels, t, w, noise = committed_holdout_targets(
+    xy, _labels, t, w, noise, match_var = committed_holdout_targets(
         scn.width_m, scn.length_m, tmp_path / "u", 1, MODEM
     )
     train = u.log.xy.astype(np.float64)
@@ -73,6 +73,8 @@ def test_held_out_places_lie_between_training_places_with_two_reports(tmp_path: 
     assert np.all((t >= 0) & (t <= 1)) and abs(float(w.mean()) - 1.0) < 1e-9
     # two independent reports: their half-difference is noise of the modem's size, not zero
     assert 0.002 < float(np.std(noise)) < 0.2
+    # the tail match's own variance: positive where there are bits, at most an outage's
+    assert np.all((match_var > 0) & (match_var <= rsrp.MAX_MATCH_VAR))
 
 
 def test_the_evaluate_step_sends_conformal_sums_only_in_the_rsrp_mode(tmp_path: Path) -> None:

@@ -100,3 +100,33 @@ def test_worlds_without_a_closed_form_are_refused() -> None:
     scn = replace(load_scenario("uma-av-18"), fading="rician")
     with pytest.raises(ConfigError, match="Rayleigh fading only"):
         rsrp.check_world(scn)
+
+
+@pytest.mark.parametrize("separate", [False, True])
+def test_the_tail_match_says_how_much_its_bits_move_the_targets(separate: bool) -> None:
+    # Outages that grow linearly over the candidates, true at index 3: the bits pick it up to
+    # their own noise, and the variance tail_match states is that of the targets it gives.
+    rng = np.random.default_rng(11)
+    size, n = 2_000.0, 12_000
+    a = np.arange(len(rsrp.TAIL_FRACTIONS), dtype=np.float64)
+
+    def outages(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = 0.3 + 0.15 * np.sin(xy[:, 0] / 700.0)
+        return p, np.clip(p[:, None] + 0.04 * (a[None] - 3.0), 0.0, 1.0)
+
+    xy = rng.uniform(0.0, size, (n, 2))
+    truth, out = outages(xy)
+    places = rng.uniform(300.0, size - 300.0, (40, 2))
+    p_places, at_out = outages(places)
+    out_xy = rng.uniform(0.0, size, (n // 4, 2)) if separate else None
+    out_rows = outages(out_xy)[1] if out_xy is not None else out
+    got, stated = [], []
+    for _ in range(150):
+        labels = (rng.random(n) >= truth).astype(np.int64)  # 1 = connected
+        phi, var = rsrp.tail_match(size, size, xy, labels, out_xy, out_rows, places, at_out)
+        got.append(rsrp.at_tail(at_out, phi) - p_places)
+        stated.append(var)
+    err = np.asarray(got)
+    assert abs(float(err.mean())) < 0.01  # unbiased
+    ratio = err.var(axis=0).mean() / np.mean(stated)
+    assert 0.75 < ratio < 1.33, ratio
