@@ -44,8 +44,8 @@ HOLDOUT_DIR = "holdout"
 STREAM = 0xCA1  # the held-out fading stream: np.random.default_rng([seed, uav_id, STREAM])
 # RSRP reports per held-out place: the modem's L3 reports (one per 200 ms measurement period)
 # over the 1.6 s the UAV takes to pass it, all put at the place itself (the UAV moves 8 m in
-# that time). Their mean's noise is what widens the conformal bound beyond the map's own error:
-# 2 reports gave coverage 0.98 at nominal 0.9 on paper-18 after 40 rounds (measured).
+# that time). Their mean is the target; the difference of their two halves measures its noise,
+# which common/conformal.py takes out of the residuals (the fewer reports, the more it must).
 HOLDOUT_REPORTS = 8
 
 

@@ -20,17 +20,31 @@ in p: a raster cell whose largest prediction is p_max has U_c(p_max) >= U_c anyw
 which keeps the planner's cell test safe (planner/bound.py). Coverage holds per bin, so also
 over all points and over the points whose bound is in any range (the planned band).
 
-What is approximate: t_i is the truth plus the modem's error (1 dB per cell: ~0.04-0.05 of
-outage per report). That noise is independent of the model's error and widens the residuals'
-spread, so the bound errs on the safe side of nominal. To keep that small a held-out place has
-several reports (client/holdout.py HOLDOUT_REPORTS) and its target is their mean (paper-18, 40
-rounds: coverage 0.98 at nominal 0.9 with 2 reports, 0.937 / 0.966 / 0.991 at 0.9 / 0.95 /
-0.99 with 8). Tried and not kept: shrinking each quantile's distance from the median by
-sqrt(1 - Var(noise) / Var(residual)), the noise measured from the reports' differences: at 20
-rounds it changed little, at 200 (paper-18, map MAE 0.010) it gave 0.72 / 0.76 / 0.82, so the
-targets and the map share an error the residuals cannot see, and the noise's width is what
-covers it. So where the map is far better than the reports (paper-18 at R = 200) the bound is
-conservative (0.98 at 0.9); the held-out places' bits could measure that shared error.
+What the residuals do not show as they are, and how it is put right (each step measured at
+R = 200 on seed 0 and judged on seed 1: docs/design/rsrp.md):
+
+- *The targets' own noise.* t_i is the truth plus the modem's error (1 dB per cell, in
+  outage for the mean of a place's 8 reports: ~0.02), independent of the model's error, so the
+  residuals' law is the error's convolved with it: three times wider than the error itself on
+  paper-18 at R = 200 (covered 0.98 at nominal 0.9). A place's two halves of reports give a
+  draw of that noise (half their difference); per bin the sum of their squares is its
+  variance, and `deconvolve` takes a Gaussian of that variance out of the bin's histogram.
+- *An error the model shares.* The tail fraction is matched to the UAV's training bits, whose
+  kernel mean is off by their own fading noise; a map trained on those bits, or on targets
+  matched to them, learned that error, so it cancels from t_i - p(q_i) but not from the
+  truth. Its variance per place is known (common/rsrp.py `tail_match`); it is put back
+  (subtracted from the variance taken out: a negative net variance widens). Without it the
+  bound covered 0.72 at 0.9 on paper-18.
+- *A bias the model shares.* The tail model (every unreported cell at one fraction of its
+  censoring level) is not exact, so targets can be off at a level by a few 0.001; the map
+  learns it. The held-out places' own link bits are fading draws whose mean is the truth: per
+  bin (pooled with BIAS_WINDOW neighbours) their mean minus the targets' mean is added to the
+  margin.
+
+With these the bound is an estimate, not a finite-sample guarantee: its coverage rests on the
+noise draws, the match variance and the bits being what they are said to be (all checked in
+tests/common/test_conformal.py and test_rsrp.py against known laws). Old model files without
+the match sums keep the plain residuals.
 
 The held-out places are where the UAVs flew, not uniformly random places: a random-waypoint
 flight spends more time in the middle of its mission area, where its map is best. Each residual
@@ -38,7 +52,8 @@ is weighted by 1 / (the UAV's flight density there) (`uniform_weights`), so the 
 one of uniformly random places (weighted conformal prediction under covariate shift).
 
 Only sums leave a UAV: per bin of p, a weighted histogram of its held-out residuals on a fixed
-grid of [-1, 1] (`residual_histogram`), which the server adds up over UAVs.
+grid of [-1, 1] and the weighted sums of its noise draws' squares, match variances, bits and
+targets (`residual_histogram`), which the server adds up over UAVs.
 """
 
 from __future__ import annotations
