@@ -157,6 +157,50 @@ class Health(BaseModel):
     worker_pid: int = Field(description="the server process that answered (one per --workers)")
 
 
+class PlannerLimits(BaseModel):
+    """The planner's step bound and the service's request limits (GET /model `planner`)."""
+
+    step_m: float = Field(description="longest step between waypoints, v_max * delta (m)")
+    v_max_mps: float
+    raster_m: float = Field(description="raster cell of the search (m)")
+    default_budget_s: float
+    max_budget_s: float
+    max_batch: int = Field(description="most points per POST /outage")
+    max_body_bytes: int
+    min_map_step_m: float = Field(description="the least step_m GET /map accepts")
+    delta_s: float = Field(description="seconds between waypoints")
+    default_confidence: float
+    calibrated: bool = Field(
+        description="false: the model has no calibration, any confidence is refused"
+    )
+    bound_planners: list[float] = Field(
+        description="the confidences whose bound planner is cached (least recently used first)"
+    )
+
+
+class ModelInfo(BaseModel):
+    """GET /model: the served model file's metadata, where it was loaded from, and the limits.
+    `spec` and `calibration` are the model file's own records (their keys belong to the model
+    format, `common/modelfile.py`), so they are open objects here."""
+
+    version: str = Field(description="derived from the weights (r<round>-<digest>)")
+    round: int
+    created_at: str = Field(description="when the model file was written (ISO 8601)")
+    scenario_name: str
+    scenario_sha256: str
+    spec: dict[str, Any] = Field(description="the model's input normalisation and encoding")
+    metrics: dict[str, float] = Field(description="the round's training metrics")
+    calibration: dict[str, Any] | None = Field(
+        description="the calibration's header; null: the model has none"
+    )
+    path: str = Field(description="the model file served")
+    loaded_at: str = Field(description="when this process loaded it (ISO 8601)")
+    scenario_matches: bool = Field(
+        description="the model's scenario sha256 is the one the service plans over"
+    )
+    planner: PlannerLimits
+
+
 class ValidationIssue(BaseModel):
     loc: list[str | int]
     field: str = Field(description="the offending field, dotted ('' for the whole body)")

@@ -8,6 +8,7 @@ positions the model never trained on, kernel residual sums against its predictio
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import socket
 import subprocess
@@ -104,6 +105,28 @@ class TrainedModels:
     round1: Path
     round2: Path
     uncalibrated: Path
+
+
+def check_model_info(openapi: dict[str, Any], text: str) -> dict[str, Any]:
+    """GET /model's answer (its JSON text) is what /openapi.json documents: a ModelInfo whose
+    properties, all required, are exactly the answer's keys (and its `planner` a
+    PlannerLimits), and the answer validates strictly against that model and round-trips to
+    the same JSON. Returns the answer."""
+    from uavfl.planner.schemas import ModelInfo
+
+    answer = json.loads(text)
+    ok = openapi["paths"]["/model"]["get"]["responses"]["200"]["content"]["application/json"]
+    assert ok["schema"] == {"$ref": "#/components/schemas/ModelInfo"}
+    schemas = openapi["components"]["schemas"]
+    info, limits = schemas["ModelInfo"], schemas["PlannerLimits"]
+    assert list(info["properties"]) == list(answer) == list(ModelInfo.model_fields)
+    assert set(info["required"]) == set(answer)
+    assert info["properties"]["planner"] == {"$ref": "#/components/schemas/PlannerLimits"}
+    assert list(limits["properties"]) == list(answer["planner"])
+    assert set(limits["required"]) == set(answer["planner"])
+    parsed = ModelInfo.model_validate_json(text, strict=True)
+    assert parsed.model_dump(mode="json") == answer
+    return answer
 
 
 # ---------------------------------------------------------------- a real uvicorn process

@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.planner.plannertest_support import BAD_PLAN, GOOD, RAW_PLAN, TEST_RASTER_M, TrainedModels
+from tests.planner.plannertest_support import (
+    BAD_PLAN,
+    GOOD,
+    RAW_PLAN,
+    TEST_RASTER_M,
+    TrainedModels,
+    check_model_info,
+)
 from uavfl.common.model import predict_outage
 from uavfl.common.modelfile import load_model
 from uavfl.planner.confidence import DEFAULT_CONFIDENCE
@@ -291,9 +298,12 @@ def test_bad_map_queries(api: Api, params: dict[str, Any], field: str) -> None:
 
 def test_model_health_metrics_docs(api: Api, trained: TrainedModels) -> None:
     _, meta = load_model(trained.round1)
-    m = api.client.get("/model").json()
-    for k in ("version", "round", "created_at", "scenario_name", "scenario_sha256", "metrics"):
-        assert m[k] == meta.to_dict()[k]
+    m = check_model_info(api.client.get("/openapi.json").json(), api.client.get("/model").text)
+    # Every key of the model file's metadata reaches the answer (the response model drops none).
+    for k, v in meta.to_dict().items():
+        assert m[k] == v, k
+    assert m["path"] == str(api.folder / "global_model.safetensors")
+    assert m["planner"]["calibrated"] is True and m["planner"]["max_batch"] == MAX_BATCH
     assert m["planner"]["step_m"] == 25.0 and m["scenario_matches"] is True
     h = api.client.get("/healthz")
     assert h.status_code == 200 and h.json()["status"] == "ok"

@@ -23,6 +23,7 @@ from tests.planner.plannertest_support import (
     UAVFL,
     Server,
     TrainedModels,
+    check_model_info,
     free_port,
     run_server,
 )
@@ -135,7 +136,8 @@ def test_outage_map_model_metrics_docs_over_http(server: Server, pair: dict[str,
     assert len(m["outage"]) == 10 and len(m["outage"][0]) == 10
     png = httpx.get(b + "/map", params={"step_m": 500, "format": "png"}, timeout=30)
     assert png.content.startswith(b"\x89PNG")
-    info = httpx.get(b + "/model", timeout=10).json()
+    doc = httpx.get(b + "/openapi.json", timeout=10).json()
+    info = check_model_info(doc, httpx.get(b + "/model", timeout=10).text)
     assert info["round"] == 1 and info["scenario_name"] and info["planner"]["max_batch"] == 50
     text = httpx.get(b + "/metrics", timeout=10).text
     assert 'route="/plan",status="200"' in text and "uavfl_plans_total" in text

@@ -17,6 +17,7 @@ from tests.planner.plannertest_support import (
     TEST_RASTER_M,
     TrainedModels,
     calibrate_model,
+    check_model_info,
     constant_calibration,
 )
 from uavfl.common.errors import PlanFailure
@@ -254,7 +255,8 @@ def test_a_model_without_calibration_refuses_a_confidence_clearly(bare: Client) 
     assert bare.plan(**body, confidence=None).status_code == 200
     d = bare.client.post("/outage", json={"points": [[1.0, 1.0]], "confidence": None}).json()
     assert d["bound"] is None
-    assert bare.client.get("/model").json()["planner"]["calibrated"] is False
+    info = check_model_info(bare.client.get("/openapi.json").json(), bare.client.get("/model").text)
+    assert info["calibration"] is None and info["planner"]["calibrated"] is False
 
 
 # ------------------------------------------------------------- "+0.05 everywhere" (item 7)
