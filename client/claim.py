@@ -26,11 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
+from uavfl.common import env
 from uavfl.common.errors import ConfigError, UavflError
 from uavfl.common.files import atomic_write_bytes
 
 PLACEHOLDER = "{uav_id}"  # replaced by the claimed id in the command's arguments
-ENV_VAR = "UAVFL_UAV_ID"  # set to the claimed id in the command's environment
+ENV_VAR = env.UAV_ID  # set to the claimed id in the command's environment
 
 
 @dataclass

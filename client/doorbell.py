@@ -20,8 +20,10 @@ import select
 import socket
 import sys
 
+from uavfl.common import env
+
 # The doorbell's name, for the SuperNode the zygote forks and the executor beside it.
-DOORBELL_ENV = "UAVFL_TASK_DOORBELL"
+DOORBELL_ENV = env.TASK_DOORBELL
 
 AVAILABLE = sys.platform.startswith("linux")  # abstract Unix socket names are Linux's
 

@@ -23,7 +23,8 @@ any process can use it before torch or Flower is loaded):
 
 Read by the shell, not by Python: UAVFL_CLAIM_DIR, UAVFL_UAVS, UAVFL_SCENARIO, UAVFL_ROUNDS,
 UAVFL_LOCAL_STEPS, UAVFL_PLANNER_PORT, UAVFL_BASE_IMAGE (docker/entrypoint.sh, the compose files).
-Writers use the name constants below (`{env.NODE_FOLLOW_PARENT: "1"}`), never a spelled-out name.
+Writers use the name constants below (`{env.NODE_FOLLOW_PARENT: "1"}`), never a spelled-out name
+(tests/common/test_env.py checks both: no read by hand, no UAVFL_ name outside this module).
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic.fields import FieldInfo
 
+from uavfl.common.env import CACHE, SETTINGS_PREFIX
+
 if TYPE_CHECKING:
     from uavfl.planner.settings import Settings
 
@@ -34,7 +36,7 @@ def add_setting_flag(p: argparse.ArgumentParser, field: str, info: FieldInfo) ->
     flag = extra.get("flag", "--" + field.replace("_", "-"))
     if flag is None:
         return
-    env = f"UAVFL_{field.upper()}"
+    env = SETTINGS_PREFIX + field.upper()
     what = f"{info.description} (default: {info.default!r}; env {env})"
     kind: Any = info.annotation
     metavars: dict[Any, str] = {str: "TEXT", int: "N", float: "X"}
@@ -80,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     # unless NUMBA_CACHE_DIR says otherwise; set before any kernel module is imported.
     cache = Path(settings.cache) if settings.cache else default_cache_dir()
     os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
-    os.environ["UAVFL_CACHE"] = str(cache)
+    os.environ[CACHE] = str(cache)
     announce(settings, note, waiting)
     serve(settings, overrides)
     return 0
@@ -155,7 +157,7 @@ def serve(settings: Settings, overrides: dict[str, Any]) -> None:
         tls = {"ssl_certfile": settings.ssl_certfile, "ssl_keyfile": settings.ssl_keyfile}
     if settings.workers > 1:
         for k, v in overrides.items():
-            os.environ[f"UAVFL_{k.upper()}"] = str(v)
+            os.environ[SETTINGS_PREFIX + k.upper()] = str(v)
         uvicorn.run(
             "uavfl.planner.service:app_from_env",
             factory=True,

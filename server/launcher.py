@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from uavfl.common import env as uavfl_env
 from uavfl.common.errors import LaunchError
 from uavfl.common.flower import flower_env
 from uavfl.common.processes import (
@@ -281,7 +282,7 @@ class LocalFederation:
                 cmd += ["--scenario", settings.scenario]
             if keep_updates:
                 cmd.append("--keep-updates")
-            env = {**self._env(f"uav-{i:02d}"), "UAVFL_NODE_FOLLOW_PARENT": "1"}
+            env = {**self._env(f"uav-{i:02d}"), uavfl_env.NODE_FOLLOW_PARENT: "1"}
             if sock:  # its SuperNode and executor are forked by the zygote too
                 env[ZYGOTE_SOCKET_ENV] = sock
                 self._fork(sock, f"uav-{i:02d}", cmd, env, uav_id=i)

@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import sys
+import tokenize
 from pathlib import Path
 
 import numpy as np
@@ -18,16 +19,6 @@ from uavfl.common.files import writable_dir
 from uavfl.common.processes import stop
 
 REPO = Path(__file__).resolve().parents[2]
-# Modules that still read UAVFL_* variables by hand (other engineers' files at the time):
-# switch each to common/env.py and drop it from this list.
-NOT_YET = {
-    "client/cli_node.py",
-    "client/executor.py",
-    "client/zygote.py",
-    "planner/cli_plan.py",
-    "planner/rastercache.py",
-    "planner/service.py",
-}
 
 
 def test_accessors_read_the_environment_at_call_time(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -64,7 +55,28 @@ def test_no_module_reads_a_uavfl_variable_by_hand() -> None:
             rel = path.relative_to(REPO).as_posix()
             if rel != "common/env.py" and read.search(path.read_text()):
                 offenders.add(rel)
-    assert offenders <= NOT_YET, sorted(offenders - NOT_YET)
+    assert not offenders, sorted(offenders)
+
+
+# A string that is a UAVFL_ name itself ("UAVFL_X", or f"UAVFL_{...}"), not prose naming one.
+_NAME_LITERAL = re.compile(r"""^[rbfRBF]*(["']|\"\"\"|''')UAVFL_[A-Z0-9_]*(["'{]|$)""")
+
+
+def test_the_package_spells_uavfl_names_only_in_common_env() -> None:
+    """Readers and writers alike use common/env.py's name constants (`env.UAV_ID`,
+    `env.SETTINGS_PREFIX + NAME`), so each name is defined once; help texts may name them."""
+    offenders = []
+    for d in ("common", "client", "server", "planner", "study", "uavfl"):
+        for path in (REPO / d).rglob("*.py"):
+            rel = path.relative_to(REPO).as_posix()
+            if rel == "common/env.py":
+                continue
+            with path.open("rb") as f:
+                for tok in tokenize.tokenize(f.readline):
+                    fstart = getattr(tokenize, "FSTRING_START", None)
+                    if tok.type in (tokenize.STRING, fstart) and _NAME_LITERAL.match(tok.string):
+                        offenders.append(f"{rel}:{tok.start[0]}: {tok.string}")
+    assert not offenders, offenders
 
 
 def test_stop_terminates_and_kills_what_ignores_sigterm() -> None:
