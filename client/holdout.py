@@ -275,7 +275,6 @@ def evaluate_holdout(
                 held.weights,
                 held.noise,
                 held.match_var,
-                1.0 - held.labels.astype(np.float64),
             ),
             "support": conformal.support_counts(xy, spec.width_m, spec.length_m),
         }

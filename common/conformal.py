@@ -35,14 +35,17 @@ R = 200 on seed 0 and judged on seed 1: docs/design/rsrp.md):
   truth. Its variance per place is known (common/rsrp.py `tail_match`); it is put back
   (subtracted from the variance taken out: a negative net variance widens). Without it the
   bound covered 0.72 at 0.9 on paper-18.
-- *A bias the model shares.* The tail model (every unreported cell at one fraction of its
-  censoring level) is not exact, so targets can be off at a level by a few 0.001; the map
-  learns it. The held-out places' own link bits are fading draws whose mean is the truth: per
-  bin (pooled with BIAS_WINDOW neighbours) their mean minus the targets' mean is added to the
-  margin.
+- *What is left.* The tail model (every unreported cell at one fraction of its censoring
+  level) is not exact: a target follows the truth's local ups and downs only in part (on
+  paper-18 the targets' error and the map's are correlated, -3e-5 to -1e-4 per bin, against
+  the map's error variance of ~3e-4) and sits ~0.001 above it on average. Neither shows in the
+  residuals, nor can the held-out bits measure them (their fading noise is 100x larger): in the
+  link mode the first makes the bound ~1 point optimistic at 0.9 on paper-18, in the RSRP mode
+  the second ~1 point conservative (docs/design/rsrp.md). Correcting the mean by the bits was
+  tried and not kept: it moved every case ~1.5 points down, below nominal in the link mode.
 
 With these the bound is an estimate, not a finite-sample guarantee: its coverage rests on the
-noise draws, the match variance and the bits being what they are said to be (all checked in
+noise draws and the match variance being what they are said to be (both checked in
 tests/common/test_conformal.py and test_rsrp.py against known laws). Old model files without
 the match sums keep the plain residuals.
 
@@ -52,8 +55,8 @@ is weighted by 1 / (the UAV's flight density there) (`uniform_weights`), so the 
 one of uniformly random places (weighted conformal prediction under covariate shift).
 
 Only sums leave a UAV: per bin of p, a weighted histogram of its held-out residuals on a fixed
-grid of [-1, 1] and the weighted sums of its noise draws' squares, match variances, bits and
-targets (`residual_histogram`), which the server adds up over UAVs.
+grid of [-1, 1] and the weighted sums of its noise draws' squares and match variances
+(`residual_histogram`), which the server adds up over UAVs.
 """
 
 from __future__ import annotations
@@ -73,10 +76,6 @@ COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
 MATCH_KEY = "calibration.match_var"
-BIT_SUM_KEY = "calibration.bit_sum"
-TARGET_SUM_KEY = "calibration.target_sum"
-BIT_N_KEY = "calibration.bit_n"
-BIAS_WINDOW = 1  # the bits' mean gap is pooled over this many neighbouring bins each side
 DECONVOLUTION_ITERATIONS = 300  # Richardson-Lucy steps (measured: 100-1000 move a margin < 0.002)
 SUPPORT_KEY = "calibration.support"
 
@@ -87,20 +86,17 @@ def residual_histogram(
     weights: np.ndarray | None = None,
     noise: np.ndarray | None = None,
     match_var: np.ndarray | None = None,
-    bits: np.ndarray | None = None,
     bins: int = PRED_BINS,
     steps: int = RESIDUAL_BINS,
 ) -> dict[str, np.ndarray]:
     """One UAV's sums: counts (bins, steps) of residuals target - pred, by bin of pred, and per
-    bin the weighted sums of squared noise draws, of their weights, of the match variances, of
-    the link bits and of the targets.
+    bin the weighted sums of squared noise draws, of their weights and of the match variances.
 
     `weights` (mean 1): each residual's weight, e.g. `uniform_weights` (covariate shift).
     `noise`: per residual, a draw of its target's own noise (half the difference of the two
     reports' outages at its place, which has the law of their mean's error; NaN: none).
     `match_var`: per residual, the variance of its target's error from the tail match
-    (common/rsrp.py `tail_index`), an error the model shares. `bits`: per residual, the place's
-    own link bit as an outage (1 = down): a fading draw whose mean is the true outage.
+    (common/rsrp.py `tail_index`), an error the model shares.
     """
     p = np.clip(np.asarray(pred, dtype=np.float64).ravel(), 0.0, 1.0)
     t = np.clip(np.asarray(target, dtype=np.float64).ravel(), 0.0, 1.0)
@@ -118,8 +114,6 @@ def residual_histogram(
     nz = np.full_like(p, np.nan) if noise is None else np.asarray(noise, np.float64).ravel()
     mv = np.zeros_like(p) if match_var is None else np.asarray(match_var, np.float64).ravel()
     have = np.isfinite(nz) & np.isfinite(mv)
-    bt = np.full_like(p, np.nan) if bits is None else np.asarray(bits, np.float64).ravel()
-    known = np.isfinite(bt)
     return {
         "counts": counts.reshape(bins, steps),
         "noise_sq": np.bincount(b[have], weights=w[have] * nz[have] ** 2, minlength=bins),
@@ -127,11 +121,6 @@ def residual_histogram(
         "match_var": np.bincount(
             b[have], weights=w[have] * np.maximum(mv[have], 0), minlength=bins
         ),
-        "bit_sum": np.bincount(
-            b[known], weights=w[known] * np.clip(bt[known], 0, 1), minlength=bins
-        ),
-        "target_sum": np.bincount(b[known], weights=w[known] * t[known], minlength=bins),
-        "bit_n": np.bincount(b[known], weights=w[known], minlength=bins),
     }
 
 
@@ -196,9 +185,6 @@ class ConformalCalibration:
     noise_sq: np.ndarray | None = None  # (PRED_BINS,) sums of squared report differences
     noise_n: np.ndarray | None = None  # (PRED_BINS,) their weights' sums
     match_var: np.ndarray | None = None  # (PRED_BINS,) sums of the shared match variances
-    bit_sum: np.ndarray | None = None  # (PRED_BINS,) sums of the held-out bits (as outages)
-    target_sum: np.ndarray | None = None  # (PRED_BINS,) sums of their places' targets
-    bit_n: np.ndarray | None = None  # (PRED_BINS,) their weights' sums
     support: np.ndarray | None = None  # (ny, nx) held-out counts per SUPPORT_CELL_M cell
     width_m: float = 0.0  # the area the support grid covers
     length_m: float = 0.0
@@ -250,7 +236,7 @@ class ConformalCalibration:
             if rank <= n and n > 0:
                 cum = np.cumsum(self.error_histogram(lo, hi))
                 q = float(edges[min(int(np.searchsorted(cum, rank)), steps - 1)])
-                margin[b] = max(0.0, q + self.bias(lo, hi))
+                margin[b] = max(0.0, q)
         upper_edge = np.arange(1, nb + 1) / nb
         top = np.minimum(1.0, upper_edge + margin)
         envelope = np.concatenate([[0.0], np.maximum.accumulate(top)[:-1]])
@@ -271,18 +257,6 @@ class ConformalCalibration:
             return 0.0
         sl = slice(lo, hi + 1)
         return float(self.noise_sq[sl].sum() - self.match_var[sl].sum()) / n
-
-    def bias(self, lo: int, hi: int) -> float:
-        """The held-out bits' mean minus the targets' mean around bins lo..hi (BIAS_WINDOW more
-        each side): the targets' bias against the truth there, which a map trained on them
-        shares and its residuals cannot show (0 without these sums)."""
-        if self.bit_sum is None or self.target_sum is None or self.bit_n is None:
-            return 0.0
-        sl = slice(max(0, lo - BIAS_WINDOW), hi + 1 + BIAS_WINDOW)
-        n = float(self.bit_n[sl].sum())
-        if n <= 0.0:
-            return 0.0
-        return float(self.bit_sum[sl].sum() - self.target_sum[sl].sum()) / n
 
     def error_histogram(self, lo: int, hi: int) -> np.ndarray:
         """The weighted histogram of the model's own error (truth - prediction) in bins lo..hi:
@@ -346,12 +320,7 @@ class ConformalCalibration:
         if self.noise_sq is not None and self.noise_n is not None:
             out[NOISE_SQ_KEY] = np.ascontiguousarray(self.noise_sq, dtype=np.float64)
             out[NOISE_N_KEY] = np.ascontiguousarray(self.noise_n, dtype=np.float64)
-        for key, arr in (
-            (MATCH_KEY, self.match_var),
-            (BIT_SUM_KEY, self.bit_sum),
-            (TARGET_SUM_KEY, self.target_sum),
-            (BIT_N_KEY, self.bit_n),
-        ):
+        for key, arr in ((MATCH_KEY, self.match_var),):
             if arr is not None:
                 out[key] = np.ascontiguousarray(arr, dtype=np.float64)
         if self.support is not None:
@@ -385,9 +354,6 @@ class ConformalCalibration:
                 noise_sq=opt(NOISE_SQ_KEY, noise),
                 noise_n=opt(NOISE_N_KEY, noise),
                 match_var=opt(MATCH_KEY),
-                bit_sum=opt(BIT_SUM_KEY),
-                target_sum=opt(TARGET_SUM_KEY),
-                bit_n=opt(BIT_N_KEY),
                 support=(
                     np.asarray(tensors[SUPPORT_KEY], dtype=np.float64)
                     if SUPPORT_KEY in tensors
@@ -420,9 +386,6 @@ def conformal_from_parts(
             z,
             z.copy(),
             z.copy(),
-            z.copy(),
-            z.copy(),
-            z.copy(),
         )
 
     def total(key: str) -> np.ndarray:
@@ -436,9 +399,6 @@ def conformal_from_parts(
         noise_sq=total("noise_sq"),
         noise_n=total("noise_n"),
         match_var=total("match_var"),
-        bit_sum=total("bit_sum"),
-        target_sum=total("target_sum"),
-        bit_n=total("bit_n"),
         support=support,
         width_m=float(width_m),
         length_m=float(length_m),

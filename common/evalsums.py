@@ -24,9 +24,6 @@ CONFORMAL_KEYS = (
     "noise_sq",
     "noise_n",
     "match_var",
-    "bit_sum",
-    "target_sum",
-    "bit_n",
     "support",
 )
 PER_BIN_KEYS = CONFORMAL_KEYS[1:-1]  # one value per prediction bin each

@@ -108,13 +108,11 @@ def test_the_model_file_carries_it(tmp_path) -> None:
     assert np.array_equal(got.calibration.bound_of(p, 0.95), cal.bound_of(p, 0.95))
 
 
-def _noisy_targets(
-    rng: np.random.Generator, n: int, shared_sd: float, bias: float
-) -> dict[str, np.ndarray]:
-    """A model whose error is 0.01, targets with report noise 0.03 (and its draws), an error
-    shared_sd the model learned with them, and a bias the model learned too; fading bits."""
+def _noisy_targets(rng: np.random.Generator, n: int, shared_sd: float) -> dict[str, np.ndarray]:
+    """A model whose error is 0.01, targets with report noise 0.03 (and its draws), and an
+    error of sd shared_sd the model learned with them."""
     truth = rng.uniform(0.1, 0.8, n)
-    shared = rng.normal(0.0, shared_sd, n) + bias
+    shared = rng.normal(0.0, shared_sd, n)
     pred = np.clip(truth + shared + rng.normal(0.0, 0.01, n), 0.0, 1.0)
     target = np.clip(truth + shared + rng.normal(0.0, 0.03, n), 0.0, 1.0)
     return {
@@ -123,45 +121,46 @@ def _noisy_targets(
         "target": target,
         "noise": rng.normal(0.0, 0.03, n),  # a draw of the same law as the target's noise
         "match": np.full(n, shared_sd**2),
-        "bits": (rng.random(n) < truth).astype(np.float64),
     }
 
 
-@pytest.mark.parametrize(("shared_sd", "bias"), [(0.0, 0.0), (0.015, 0.0), (0.0, -0.02)])
+@pytest.mark.parametrize("shared_sd", [0.0, 0.015])
 def test_the_targets_own_noise_is_taken_out_and_what_the_model_shares_put_back(
-    shared_sd: float, bias: float
+    shared_sd: float,
 ) -> None:
     rng = np.random.default_rng(7)
     parts = []
     for _ in range(3):
-        w = _noisy_targets(rng, 40_000, shared_sd, bias)
-        parts.append(
-            residual_histogram(w["pred"], w["target"], None, w["noise"], w["match"], w["bits"])
-        )
+        w = _noisy_targets(rng, 40_000, shared_sd)
+        parts.append(residual_histogram(w["pred"], w["target"], None, w["noise"], w["match"]))
     cal = conformal_from_parts(parts, 120_000, 5)
-    plain = conformal_from_parts(
-        [{**p, "noise_sq": 0 * p["noise_sq"], "bit_n": 0 * p["bit_n"]} for p in parts], 1, 5
-    )
-    new = _noisy_targets(rng, 60_000, shared_sd, bias)
-    for c in (0.9, 0.95, 0.99):
-        covered = float(np.mean(new["truth"] <= cal.bound_of(new["pred"], c)))
-        # nominal within 2 points, where the residuals alone are far off (the noise is 3x the
-        # model's error: too wide; a shared error or bias: too narrow)
-        assert abs(covered - c) <= 0.02, (c, covered)
-        raw = float(np.mean(new["truth"] <= plain.bound_of(new["pred"], c)))
-        assert abs(raw - c) > abs(covered - c), (c, raw, covered)
+    plain = conformal_from_parts([{**p, "noise_sq": 0 * p["noise_sq"]} for p in parts], 1, 5)
+    unshared = conformal_from_parts([{**p, "match_var": 0 * p["match_var"]} for p in parts], 1, 5)
+    new = _noisy_targets(rng, 60_000, shared_sd)
+
+    def covered(c: ConformalCalibration, conf: float) -> float:
+        return float(np.mean(new["truth"] <= c.bound_of(new["pred"], conf)))
+
+    for conf in (0.9, 0.95, 0.99):
+        got = covered(cal, conf)
+        # near nominal (a bin's 8,500 residuals under noise 3x the error leave it a little on
+        # the safe side), where the residuals alone are far too wide
+        assert conf - 0.02 <= got <= conf + 0.03, (conf, got)
+        assert covered(plain, conf) > got + 0.004, (conf, covered(plain, conf), got)
+    if shared_sd > 0:  # the shared error not put back: too narrow
+        assert covered(unshared, 0.9) < 0.88, covered(unshared, 0.9)
 
 
 def test_a_file_without_match_sums_keeps_its_residuals_as_they_are() -> None:
     rng = np.random.default_rng(8)
-    w = _noisy_targets(rng, 20_000, 0.0, 0.0)
-    part = residual_histogram(w["pred"], w["target"], None, w["noise"], w["match"], w["bits"])
+    w = _noisy_targets(rng, 20_000, 0.0)
+    part = residual_histogram(w["pred"], w["target"], None, w["noise"], w["match"])
     cal = conformal_from_parts([part], 20_000, 1)
     tensors = cal.to_tensors()
-    old = {k: v for k, v in tensors.items() if "match" not in k and "bit" not in k}
+    old = {k: v for k, v in tensors.items() if "match" not in k}
     old_cal = ConformalCalibration.from_parts(cal.header(), old)
     again = ConformalCalibration.from_parts(cal.header(), tensors)
-    assert old_cal.noise_var(0, 19) == 0.0 and old_cal.bias(0, 19) == 0.0
+    assert old_cal.noise_var(0, 19) == 0.0 < cal.noise_var(0, 19)
     np.testing.assert_allclose(old_cal.error_histogram(5, 5), cal.counts[5])
     np.testing.assert_allclose(again.bound_of(w["pred"], 0.95), cal.bound_of(w["pred"], 0.95))
     assert np.mean(old_cal.bound_of(w["pred"], 0.9)) > np.mean(cal.bound_of(w["pred"], 0.9))
