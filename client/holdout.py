@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from uavfl.client.dataset import DataLog, logged_cells, read_committed, read_committed_rows
-from uavfl.common import conformal, rsrp
+from uavfl.common import conformal, flight_weights, rsrp, tail_match
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.channel import sample_labels
 from uavfl.common.errors import DataLogError
@@ -219,12 +219,12 @@ def committed_holdout_targets(
     else:
         train_labels = train["label"]
     # once for target and noise
-    phi, match_var = rsrp.tail_match(
+    phi, match_var = tail_match.tail_match(
         scn_width, scn_length, train_xy, train_labels, out_xy, outages, xy, both
     )
-    target = np.clip(rsrp.at_tail(both, phi), 0.0, 1.0)
-    noise = rsrp.at_tail(half_diff, phi)
-    weights = conformal.uniform_weights(scn_width, scn_length, xy, xy)
+    target = np.clip(tail_match.at_tail(both, phi), 0.0, 1.0)
+    noise = tail_match.at_tail(half_diff, phi)
+    weights = flight_weights.uniform_weights(scn_width, scn_length, xy, xy)
     return HoldoutTargets(xy, labels, target, weights, noise, match_var)
 
 

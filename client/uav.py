@@ -11,7 +11,7 @@ import numpy as np
 
 from uavfl.client.dataset import DataLog
 from uavfl.client.holdout import HOLDOUT_DIR, Holdout
-from uavfl.common import rsrp
+from uavfl.common import rsrp, tail_match
 from uavfl.common.channel import sample_labels
 from uavfl.common.errors import DataLogError
 from uavfl.common.flight import Flight
@@ -206,7 +206,7 @@ class UAV:
         round (the match pools the whole log: 35 ms at 10^5 rows), beside O(H x batch) steps."""
         if self.modem is None:
             return None
-        return rsrp.targets(
+        return tail_match.targets(
             self.scn.width_m,
             self.scn.length_m,
             self.log.xy,

@@ -67,6 +67,7 @@ from typing import Any
 
 import numpy as np
 
+from uavfl.common.deconvolve import deconvolve
 from uavfl.common.errors import ModelFileError
 
 KIND = "conformal"
@@ -76,7 +77,6 @@ COUNTS_KEY = "calibration.residual_counts"
 NOISE_SQ_KEY = "calibration.noise_sq"
 NOISE_N_KEY = "calibration.noise_n"
 MATCH_KEY = "calibration.match_var"
-DECONVOLUTION_ITERATIONS = 300  # Richardson-Lucy steps (measured: 100-1000 move a margin < 0.002)
 SUPPORT_KEY = "calibration.support"
 
 
@@ -143,36 +143,6 @@ def support_counts(xy: np.ndarray, width_m: float, length_m: float) -> np.ndarra
 
 def support_shape(width_m: float, length_m: float) -> tuple[int, int]:
     return max(1, round(length_m / SUPPORT_CELL_M)), max(1, round(width_m / SUPPORT_CELL_M))
-
-
-DENSITY_CELL_M = 50.0
-DENSITY_BANDWIDTH_M = 100.0
-MAX_WEIGHT = 10.0
-
-
-def uniform_weights(
-    width_m: float, length_m: float, flight_xy: np.ndarray, at: np.ndarray
-) -> np.ndarray:
-    """Weights that make residuals at `at` (a UAV's held-out positions) stand for uniformly
-    random places of its flight's area (weighted conformal prediction under covariate shift,
-    Tibshirani, Foygel Barber, Candes & Ramdas, NeurIPS 2019): w ~ 1 / f(q), f the density of
-    the UAV's own flight (a 100 m kernel estimate from its positions), capped at MAX_WEIGHT x
-    the mean and normalised to mean 1. A random-waypoint flight lingers in its area's middle;
-    without this the bound is calibrated where the UAV flew most, where the map is best."""
-    from uavfl.common.calibration import AnchorGrid, bilinear, residual_sums
-
-    pts = np.asarray(at, dtype=np.float64).reshape(-1, 2)
-    if len(pts) == 0:
-        return np.empty(0)
-    fxy = np.asarray(flight_xy, dtype=np.float64).reshape(-1, 2)
-    grid = AnchorGrid(width_m, length_m, DENSITY_CELL_M)
-    zeros = np.zeros(len(fxy))
-    dens = residual_sums(fxy, zeros, zeros, grid, DENSITY_BANDWIDTH_M)["weight"]
-    f = bilinear(grid, dens, pts)
-    f = np.maximum(f, 1e-12 + f.max() / MAX_WEIGHT / 10.0)
-    w = 1.0 / f
-    w = np.minimum(w / w.mean(), MAX_WEIGHT)
-    return w / w.mean()
 
 
 @dataclass(frozen=True, eq=False)
@@ -403,36 +373,3 @@ def conformal_from_parts(
         width_m=float(width_m),
         length_m=float(length_m),
     )
-
-
-def deconvolve(
-    counts: np.ndarray, var: float, iterations: int = DECONVOLUTION_ITERATIONS
-) -> np.ndarray:
-    """A residual histogram (steps over [-1, 1]) with a Gaussian noise of variance `var` taken
-    out (var < 0: added), the same total.
-
-    Residual = the model's error + the target's noise, independent, so the residuals' law is the
-    error's convolved with the noise's; Richardson-Lucy iterations (Richardson 1972, Lucy 1974:
-    the EM algorithm for this mixture, which keeps the histogram non-negative) undo the
-    convolution, starting from the residuals themselves. A variance under a quarter step
-    squared changes nothing at this resolution and is left alone."""
-    h = np.asarray(counts, dtype=np.float64)
-    total = float(h.sum())
-    step = 2.0 / h.size
-    if total <= 0.0 or abs(var) < (step / 2.0) ** 2:
-        return h
-    sd = math.sqrt(abs(var))
-    half = min(int(math.ceil(4.0 * sd / step)), (h.size - 1) // 2)
-    x = np.arange(-half, half + 1) * step
-    kernel = np.exp(-0.5 * (x / sd) ** 2)
-    kernel /= kernel.sum()
-    if var < 0.0:
-        return np.convolve(h, kernel, mode="same") * (total / max(float(h.sum()), 1e-300))
-    observed = h / total
-    est = observed.copy()
-    for _ in range(iterations):
-        blurred = np.convolve(est, kernel, mode="same")
-        ratio = np.divide(observed, blurred, out=np.zeros_like(observed), where=blurred > 1e-300)
-        est *= np.convolve(ratio, kernel[::-1], mode="same")
-    est *= total / max(float(est.sum()), 1e-300)
-    return est

@@ -110,10 +110,15 @@ def train(scn: Scenario, rs: RunSettings, folder: Path, reuse: bool = False) -> 
     else:
         tr = emulate.federated(scn, rs, folder / "uavs")
         spec, weights = tr.spec, tr.weights
-        cal = tr.calibration  # federated() calibrates the last round's model (held-out rows on)
-        if cal is None:
-            dirs = emulate.uav_dirs(folder / "uavs", rs.num_uavs)
-            cal = emulate.calibrate(scn, rs, spec, weights, dirs, rs.num_server_rounds)
+        # federated() calibrates the last round's model (held-out rows on)
+        cal = tr.calibration or emulate.calibrate(
+            scn,
+            rs,
+            spec,
+            weights,
+            emulate.uav_dirs(folder / "uavs", rs.num_uavs),
+            rs.num_server_rounds,
+        )
         secs = time.monotonic() - t0
     meta = ModelMeta(rs.num_server_rounds, scn.name, scn.sha256, spec, calibration=cal)
     save_model(folder / "global_model.safetensors", weights, meta)

@@ -10,7 +10,7 @@ import pytest
 from uavfl.client.dataset import row_dtype
 from uavfl.client.holdout import HOLDOUT_DIR, committed_holdout_targets, evaluate_holdout
 from uavfl.client.uav import UAV
-from uavfl.common import rsrp
+from uavfl.common import rsrp, tail_match
 from uavfl.common.calibration import AnchorGrid
 from uavfl.common.errors import DataLogError
 from uavfl.common.modelspec import ModelSpec
@@ -74,7 +74,7 @@ def test_held_out_places_lie_between_training_places_with_two_reports(tmp_path: 
     # two independent reports: their half-difference is noise of the modem's size, not zero
     assert 0.002 < float(np.std(noise)) < 0.2
     # the tail match's own variance: positive where there are bits, at most an outage's
-    assert np.all((match_var > 0) & (match_var <= rsrp.MAX_MATCH_VAR))
+    assert np.all((match_var > 0) & (match_var <= tail_match.MAX_MATCH_VAR))
 
 
 def test_the_evaluate_step_sends_conformal_sums_only_in_the_rsrp_mode(tmp_path: Path) -> None:

@@ -9,8 +9,8 @@ from uavfl.common.conformal import (
     ConformalCalibration,
     conformal_from_parts,
     residual_histogram,
-    uniform_weights,
 )
+from uavfl.common.flight_weights import uniform_weights
 
 
 def _world(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +167,7 @@ def test_a_file_without_match_sums_keeps_its_residuals_as_they_are() -> None:
 
 
 def test_deconvolution_keeps_the_total_and_undoes_a_known_blur() -> None:
-    from uavfl.common.conformal import deconvolve
+    from uavfl.common.deconvolve import deconvolve
 
     rng = np.random.default_rng(9)
     steps = 1000

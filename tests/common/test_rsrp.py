@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from uavfl.common import rsrp
+from uavfl.common import rsrp, tail_match
 from uavfl.common.channel import mean_rx_power, sample_labels
 from uavfl.common.errors import ConfigError
 from uavfl.common.outage_exact import outage_from_powers
@@ -75,7 +75,7 @@ def test_the_censoring_bias_taken_out_with_the_uavs_own_bits(world: str) -> None
     raw = outages[:, 0]
     assert float(np.mean(truth - raw)) > 0.03  # censoring: the tail's interference is missing
     assert float(np.mean(outages[:, -1] - truth)) > 0.03  # each at its level: too much
-    t = rsrp.targets(scn.width_m, scn.length_m, xy, labels, outages)
+    t = tail_match.targets(scn.width_m, scn.length_m, xy, labels, outages)
     assert abs(float(np.mean(t - truth))) < 0.01
     assert float(np.mean(np.abs(t - truth))) < 0.7 * float(np.mean(np.abs(raw - truth)))
 
@@ -123,8 +123,8 @@ def test_the_tail_match_says_how_much_its_bits_move_the_targets(separate: bool) 
     got, stated = [], []
     for _ in range(150):
         labels = (rng.random(n) >= truth).astype(np.int64)  # 1 = connected
-        phi, var = rsrp.tail_match(size, size, xy, labels, out_xy, out_rows, places, at_out)
-        got.append(rsrp.at_tail(at_out, phi) - p_places)
+        phi, var = tail_match.tail_match(size, size, xy, labels, out_xy, out_rows, places, at_out)
+        got.append(tail_match.at_tail(at_out, phi) - p_places)
         stated.append(var)
     err = np.asarray(got)
     assert abs(float(err.mean())) < 0.01  # unbiased
