@@ -22,8 +22,8 @@ def deconvolve(
     Residual = the model's error + the target's noise, independent, so the residuals' law is the
     error's convolved with the noise's; Richardson-Lucy iterations (Richardson 1972, Lucy 1974:
     the EM algorithm for this mixture, which keeps the histogram non-negative) undo the
-    convolution, starting from the residuals themselves. A variance under a quarter step
-    squared changes nothing at this resolution and is left alone."""
+    convolution, starting from the residuals themselves. A standard deviation under half a
+    step changes nothing at this resolution and is left alone."""
     h = np.asarray(counts, dtype=np.float64)
     total = float(h.sum())
     step = 2.0 / h.size
