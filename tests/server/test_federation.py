@@ -322,8 +322,10 @@ def test_a_uav_whose_executor_dies_leaves_and_the_run_goes_on(
     tmp_path: Path, leftover_processes: Any
 ) -> None:
     out = tmp_path / "exec-lost"
-    # 4 rounds: the kill comes once round 1's row is written, when round 2 may be done already
-    rs = _fault_settings(out, uavs=3, rounds=4, min_uavs=2, timeout=15.0)
+    # 8 rounds: the kill comes once round 1's row is written, which (held-out sums riding in
+    # round 2's train messages) is after round 2; on a busy CI machine (three test workers and
+    # the container build) it landed after round 4 of a 4-round run, as in the test below
+    rs = _fault_settings(out, uavs=3, rounds=8, min_uavs=2, timeout=15.0)
     feds: list[LocalFederation] = []
     killed: list[int] = []
 
