@@ -227,8 +227,13 @@ def serve(socket_path: Path, parent_pid: int) -> None:
     me = os.getpid()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     socket_path.unlink(missing_ok=True)
-    listener.bind(str(socket_path))
+    # bound and listening under a temporary name, then renamed: the launcher waits for the
+    # path to exist, and a connect between bind and listen would be refused (seen under load)
+    staging = socket_path.with_name(socket_path.name + ".new")
+    staging.unlink(missing_ok=True)
+    listener.bind(str(staging))
     listener.listen(64)
+    os.replace(staging, socket_path)
     sel = selectors.DefaultSelector()
     sel.register(listener, selectors.EVENT_READ)
     waiting: dict[int, socket.socket] = {}  # child PID -> the connection that asked for it
