@@ -215,6 +215,11 @@ def test_simulation_engine_runs_on_an_existing_ray_cluster(
         got = (out / "uavs" / f"uav-{uav:02d}" / "measurements.bin").read_bytes()
         want = (tmp_path / f"ref-{uav}" / "measurements.bin").read_bytes()
         assert len(got) == 12 * 2 * MEASUREMENTS and got == want, uav
+    # the cluster's raylet ends the run's actor workers after the driver has gone, on its own
+    # time (under CI load a ClientAppActor was still there at once): within 30 s
+    deadline = time.monotonic() + 30.0
+    while leftover_processes(str(out)) and time.monotonic() < deadline:
+        time.sleep(0.5)
     assert leftover_processes(str(out)) == []
 
 
