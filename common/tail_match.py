@@ -27,6 +27,7 @@ def tail_index(
     outage_bits: np.ndarray,
     outages: np.ndarray,
     out_xy: np.ndarray | None = None,
+    with_noise: bool = True,
 ) -> tuple[AnchorGrid, np.ndarray, np.ndarray, np.ndarray]:
     """The local tail fraction, as a fractional index into TAIL_FRACTIONS, on an anchor grid;
     the variance of the targets' error the match causes there, and the targets' mean slope.
@@ -36,7 +37,8 @@ def tail_index(
     one whose outages agree with the link bits there (moment matching, linear between the
     candidates; the ends where it does not cross). `out_xy`: where the outages were reported
     when that is not at the bits' rows (the link mode's held-out reports, matched to its
-    training bits): then the two kernel means are taken apart.
+    training bits): then the two kernel means are taken apart. `with_noise=False`: the fraction
+    only (the noise grids are zeros), for the training targets every round.
 
     The bits are fading draws, so the match is off by their kernel mean's noise: the targets
     near an anchor move by delta = sum_i w_i (b_i - P_i) / sum_i w_i, whose variance
@@ -103,6 +105,9 @@ def tail_index(
         0.0,
         float(last),
     )
+    if not with_noise:  # the training targets need the fraction only (every round: skip)
+        zero = np.zeros_like(phi)
+        return grid, phi, zero, zero
     # the match's own noise: a Gaussian kernel squared is the kernel of sigma / sqrt(2) over
     # 4 pi sigma^2 (gaussian_filter's kernels sum to 1 per axis)
     row_phi = bilinear(grid, phi, opts)
@@ -151,7 +156,9 @@ def tail_at(
     """The local tail fraction index (for `at_tail`) at points `at_xy`, matched to the rows
     (xy, labels: 1 = connected, report_outages (n, A))."""
     bits = 1.0 - np.asarray(labels, dtype=np.float64)
-    grid, phi, _var, _slope = tail_index(width_m, length_m, xy, bits, report_outages)
+    grid, phi, _var, _slope = tail_index(
+        width_m, length_m, xy, bits, report_outages, with_noise=False
+    )
     return bilinear(grid, phi, np.asarray(at_xy, dtype=np.float64).reshape(-1, 2))
 
 
