@@ -82,7 +82,7 @@ def main() -> int:
             args.pairs,
             args.raster,
             args.budget,
-            say=lambda line: print(line, flush=True),
+            say=lambda line: print(line, file=sys.stderr, flush=True),  # progress; the table below
             reuse=args.reuse,
         )
     except (UavflError, ValueError) as err:

@@ -11,8 +11,12 @@ common/outage_exact.py):
 - an oracle: the outage at each grid point estimated from the EXACT outage at N random places
   (no fading, no modem error, no censoring: more than any UAV can know) by a Gaussian kernel of
   bandwidth h over the nearest 64 of them. N = 1,000,000 is the paper configuration's number of
-  measurements (10 UAVs x 200 rounds x 500), i.e. one per 100 m^2.
-A learned map's MAE below the oracle's would be a surprise; the learned maps' numbers are
+  measurements (10 UAVs x 200 rounds x 500), i.e. one per 100 m^2;
+- a gain oracle: the same, but what it interpolates is every cell's EXACT large-scale gain
+  (dB) at those places, the outage then computed from the interpolated gains through the
+  closed form: what a map of the gains, learned from perfect RSRP of every cell (no modem
+  error, no report floor), could reach at that density.
+A learned map's MAE below the oracles' would be a surprise; the learned maps' numbers are
 `python -m bench.coverage`'s.
 """
 
@@ -40,12 +44,14 @@ def main() -> int:
     start(args.out)
     from scipy.spatial import cKDTree
 
-    from uavfl.common.outage_exact import world_outage
+    from uavfl.common.channel import mean_rx_power
+    from uavfl.common.outage_exact import outage_from_powers, world_outage
     from uavfl.common.scenario import load_scenario
     from uavfl.common.truth import grid_axes
 
     head = ["world"] + [f"|dP| at {r:g} m" for r in RADII_M]
     head += [f"oracle MAE h = {h:g} m" for h in BANDWIDTHS_M]
+    head += [f"gain oracle MAE h = {h:g} m" for h in BANDWIDTHS_M]
     rows = []
     for world in args.worlds:
         scn = load_scenario(world)
@@ -71,8 +77,18 @@ def main() -> int:
                 w.sum(axis=1), 1e-300
             )
             cells.append(f"{np.mean(np.abs(est - p_at)):.4f}")
+        for h in BANDWIDTHS_M:
+            d, i = tree.query(pts, k=64, distance_upper_bound=4 * h)
+            w = np.where(np.isfinite(d), np.exp(-0.5 * (d / h) ** 2), 0.0)
+            i = np.minimum(i, len(places) - 1)
+            need, inv = np.unique(i, return_inverse=True)
+            gain_db = 10.0 * np.log10(mean_rx_power(scn, places[need]))  # (m, J)
+            g = gain_db[inv.reshape(i.shape)]  # (n, 64, J)
+            g = (w[..., None] * g).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)[:, None]
+            est = outage_from_powers(10.0 ** (g / 10.0), scn.noise_w, scn.gamma_th)
+            cells.append(f"{np.mean(np.abs(est - p_at)):.4f}")
         rows.append(cells)
-        print(" | ".join(cells), flush=True)
+        print(" | ".join(cells), file=sys.stderr, flush=True)  # progress; the table below
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for r in rows:
         print("| " + " | ".join(r) + " |")

@@ -136,3 +136,59 @@ def test_a_rician_world_keeps_link_mode_held_out_bits_and_refuses_the_rsrp_mode(
     cmd += [str(toml), "--rounds", "1", "--out", str(tmp_path / "out")]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "Rayleigh fading only" in proc.stderr, proc.stderr
+
+
+def test_mini_batches_follow_the_row_weights() -> None:
+    """Rows of weight 0 are never drawn: a model trained on rows whose weighted half says
+    'outage 0' and whose unweighted half says 'outage 1' learns 0 everywhere."""
+    from uavfl.client.trainer import Trainer
+    from uavfl.common.model import build_model, get_weights, predict_outage, set_weights
+    from uavfl.common.runconfig import TrainConfig
+
+    spec = ModelSpec(encoding="fourier", fourier_features=8, fourier_scale=0.5)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 10_000, size=(4000, 2))
+    targets = np.r_[np.zeros(2000), np.ones(2000)]
+    cfg = TrainConfig(local_steps=60, batch_size=200, learning_rate=1e-2, optimizer="adam")
+    w0 = get_weights(build_model(spec))
+    trainer = Trainer()
+    got = {}
+    for name, rw in (("uniform", None), ("weighted", np.r_[np.ones(2000), np.zeros(2000)])):
+        w, _ = trainer.train(
+            spec, w0, xy, np.zeros(4000), cfg, np.random.default_rng(1), targets, rw
+        )
+        model = build_model(spec)
+        set_weights(model, w)
+        got[name] = float(predict_outage(model, xy).mean())
+    assert got["weighted"] < 0.1 and 0.3 < got["uniform"] < 0.7, got
+    with pytest.raises(ValueError, match="row_weights"):
+        trainer.train(spec, w0, xy, np.zeros(4000), cfg, rng, targets, np.zeros(4000))
+    with pytest.raises(ValueError, match="row_weights"):
+        trainer.train(spec, w0, xy, np.zeros(4000), cfg, rng, targets, np.ones(10))
+
+
+def test_an_rsrp_uav_weighs_its_rows_up_where_its_flight_is_thin(tmp_path: Path) -> None:
+    """The RSRP mode draws its mini-batches by 1 / (flight density): the rows near its area's
+    edge, where a random-waypoint flight seldom goes, weigh more than those in its middle; the
+    link mode draws uniformly (the paper's), with no weights."""
+    from uavfl.common.flight import mission_areas
+
+    scn = load_scenario("paper-18")
+    u = UAV(scn, 0, 4, tmp_path / "r", seed=0, modem=MODEM)
+    u.measure(4000)
+    w = u.row_weights()
+    assert w is not None and w.shape == (len(u.log),) and np.all(w > 0)
+    area = mission_areas(scn, 4)[0]
+    edge = np.minimum.reduce(
+        [
+            u.log.xy[:, 0] - area.x0,
+            area.x1 - u.log.xy[:, 0],
+            u.log.xy[:, 1] - area.y0,
+            area.y1 - u.log.xy[:, 1],
+        ]
+    )
+    mid = edge > 0.3 * (area.x1 - area.x0)
+    assert w[edge < 150].mean() > 2.0 * w[mid].mean()
+    link = UAV(scn, 0, 4, tmp_path / "l", seed=0)
+    link.measure(100)
+    assert link.row_weights() is None
