@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from uavfl.client.dataset import DataLog, logged_cells, read_committed, read_committed_rows
-from uavfl.common import conformal, flight_weights, rsrp, tail_match
+from uavfl.common import conformal, conformal_support, flight_weights, rsrp, tail_match
 from uavfl.common.calibration import AnchorGrid, reliability_sums, residual_sums
 from uavfl.common.channel import sample_labels
 from uavfl.common.errors import DataLogError
@@ -275,8 +275,9 @@ def evaluate_holdout(
                 held.weights,
                 held.noise,
                 held.match_var,
+                conformal_support.zone_of(held.xy, spec.width_m, spec.length_m),
             ),
-            "support": conformal.support_counts(xy, spec.width_m, spec.length_m),
+            "support": conformal_support.support_counts(xy, spec.width_m, spec.length_m),
         }
     return {"count": len(xy), "sq_err": sq_err}, out
 

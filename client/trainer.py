@@ -37,13 +37,10 @@ class Trainer:
         cfg: TrainConfig,
         rng: np.random.Generator,
         targets: np.ndarray | None = None,
-        row_weights: np.ndarray | None = None,
     ) -> tuple[dict[str, np.ndarray], float]:
         """Start from the global weights, run H steps; returns the new weights and mean loss.
 
         `targets` (n,): soft outage targets (the RSRP mode) instead of the labels' bits.
-        `row_weights` (n,): mini-batches drawn with probability proportional to them (the
-        RSRP mode's flight-density correction) instead of uniformly (the paper's).
         """
         model = self.model(spec)
         set_weights(model, weights)
@@ -63,19 +60,9 @@ class Trainer:
             t = np.clip(np.asarray(targets, dtype=np.float32), 0.0, 1.0)
             y_all = torch.from_numpy(np.column_stack([t, 1.0 - t]))
         n = x_all.shape[0]
-        size = min(cfg.batch_size, n)
-        cdf = None
-        if row_weights is not None:
-            cdf = np.cumsum(np.asarray(row_weights, dtype=np.float64))
-            if cdf.shape != (n,) or not (np.isfinite(cdf[-1]) and cdf[-1] > 0):
-                raise ValueError("row_weights must be n finite non-negative weights, not all 0")
         losses = []
         for _ in range(cfg.local_steps):
-            if cdf is None:
-                idx = torch.from_numpy(rng.integers(0, n, size=size))
-            else:  # inverse-CDF draws: O(batch log n) a step
-                pick = np.searchsorted(cdf, rng.random(size) * cdf[-1], side="right")
-                idx = torch.from_numpy(np.minimum(pick, n - 1))
+            idx = torch.from_numpy(rng.integers(0, n, size=min(cfg.batch_size, n)))
             opt.zero_grad(set_to_none=True)
             loss = self._loss(model(x_all[idx]), y_all[idx])
             loss.backward()

@@ -15,7 +15,6 @@ from uavfl.common import rsrp, tail_match
 from uavfl.common.channel import sample_labels
 from uavfl.common.errors import DataLogError
 from uavfl.common.flight import Flight
-from uavfl.common.flight_weights import uniform_weights
 from uavfl.common.scenario import Scenario
 
 if TYPE_CHECKING:  # torch is imported on first training, not to open a UAV
@@ -215,16 +214,6 @@ class UAV:
             self.log.report_outage,
         )
 
-    def row_weights(self) -> np.ndarray | None:
-        """The RSRP mode's mini-batch weights of every logged row (None in the link mode):
-        1 / (this UAV's flight density there), capped (common/flight_weights.py), so that local
-        training fits the UAV's whole area as uniformly as the planner asks it. A random-waypoint
-        flight's density falls to ~0 at its area's edge; drawn uniformly, the rows there are too
-        few to fit, and the map's error within 100 m of the world's edge was ~5x its interior's."""
-        if self.modem is None:
-            return None
-        return uniform_weights(self.scn.width_m, self.scn.length_m, self.log.xy, self.log.xy)
-
     def _rng_state(self) -> dict[str, Any]:
         out = {
             "flight": self.flight.state(),
@@ -266,14 +255,7 @@ class UAV:
         if len(self.log) == 0:
             raise RuntimeError("no measurements yet: measurements-per-round must be > 0")
         new_w, loss = self.trainer.train(
-            spec,
-            weights,
-            self.log.xy,
-            self.log.labels,
-            cfg,
-            self.sampler,
-            self.targets(),
-            self.row_weights(),
+            spec, weights, self.log.xy, self.log.labels, cfg, self.sampler, self.targets()
         )
         # Persist the sampler too, so a restarted UAV continues the same random stream.
         self.log.append(np.empty((0, 2)), np.empty(0), self._rng_state())

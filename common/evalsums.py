@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from uavfl.common.calibration import RELIABILITY_BINS, SUM_KEYS
-from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS, support_shape
+from uavfl.common.conformal import PRED_BINS, RESIDUAL_BINS
+from uavfl.common.conformal_support import ZONES, support_shape
 from uavfl.common.errors import PackingError
 
 # the RSRP mode's residual histogram and its noise sums, appended
@@ -26,10 +27,9 @@ CONFORMAL_KEYS = (
     "match_var",
     "support",
 )
-PER_BIN_KEYS = CONFORMAL_KEYS[1:-1]  # one value per prediction bin each
-CONFORMAL_SIZE = (
-    PRED_BINS * RESIDUAL_BINS + len(PER_BIN_KEYS) * PRED_BINS
-)  # + the support grid's cells
+PER_BIN_KEYS = CONFORMAL_KEYS[1:-1]  # one value per (zone, prediction bin) row each
+ROWS = ZONES * PRED_BINS
+CONFORMAL_SIZE = ROWS * RESIDUAL_BINS + len(PER_BIN_KEYS) * ROWS  # + the support grid's cells
 
 SUMS_KEY = "holdout-sums"  # the ArrayRecord key of the vector
 # A train message may carry the evaluate step of the round that made its weights: its config
@@ -73,11 +73,11 @@ def split_conformal(
         tail = np.asarray(vec[base:], dtype=np.float64)
         if not np.all(np.isfinite(tail)) or np.any(tail < 0):
             raise PackingError("evaluate sums: bad conformal counts")
-        n = PRED_BINS * RESIDUAL_BINS
-        out = {"counts": tail[:n].reshape(PRED_BINS, RESIDUAL_BINS)}
+        n = ROWS * RESIDUAL_BINS
+        out = {"counts": tail[:n].reshape(ROWS, RESIDUAL_BINS)}
         for i, key in enumerate(PER_BIN_KEYS):
-            out[key] = tail[n + i * PRED_BINS : n + (i + 1) * PRED_BINS]
-        out["support"] = tail[n + len(PER_BIN_KEYS) * PRED_BINS :].reshape(sy, sx)
+            out[key] = tail[n + i * ROWS : n + (i + 1) * ROWS]
+        out["support"] = tail[n + len(PER_BIN_KEYS) * ROWS :].reshape(sy, sx)
         return vec[:base], out
     return vec, None
 

@@ -29,7 +29,10 @@ FORMAT_VERSION = "2"  # 2: optional calibration block (common/calibration.py)
 # 3: the calibration block may be the RSRP mode's conformal one (common/conformal.py); a file
 # is written as 3 only when it is, so a link-mode file stays readable by older uavfl
 CONFORMAL_FORMAT_VERSION = "3"
-READABLE_VERSIONS = ("1", "2", "3")
+# 4: the conformal block has the edge zone's rows (common/conformal_support.py), which a reader
+# of 3 would take for prediction bins: written only then, so an older uavfl refuses it clearly
+ZONED_FORMAT_VERSION = "4"
+READABLE_VERSIONS = ("1", "2", "3", "4")
 AnyCalibration = Calibration | ConformalCalibration
 CALIBRATION_PREFIX = "calibration."
 MAX_FILE_BYTES = 64 * 1024 * 1024
@@ -104,11 +107,7 @@ def encode_model(weights: dict[str, np.ndarray], meta: ModelMeta) -> tuple[bytes
     )
     header = {
         "format": FORMAT,
-        "format_version": (
-            CONFORMAL_FORMAT_VERSION
-            if isinstance(meta.calibration, ConformalCalibration)
-            else FORMAT_VERSION
-        ),
+        "format_version": _format_version(meta.calibration),
         "weights_sha256": digest,
         "meta": json.dumps(meta.to_dict(), sort_keys=True),
     }
@@ -215,3 +214,10 @@ def load_model(path: str | Path) -> tuple[OutageNet, ModelMeta]:
         raise ModelFileError(f"{p}: weights do not fit the declared model: {err}") from None
     model.eval()
     return model, meta
+
+
+def _format_version(calibration: AnyCalibration | None) -> str:
+    """The oldest format that holds this calibration (so older readers keep what they can)."""
+    if isinstance(calibration, ConformalCalibration):
+        return ZONED_FORMAT_VERSION if calibration.zones > 1 else CONFORMAL_FORMAT_VERSION
+    return FORMAT_VERSION

@@ -160,8 +160,8 @@ def test_a_file_without_match_sums_keeps_its_residuals_as_they_are() -> None:
     old = {k: v for k, v in tensors.items() if "match" not in k}
     old_cal = ConformalCalibration.from_parts(cal.header(), old)
     again = ConformalCalibration.from_parts(cal.header(), tensors)
-    assert old_cal.noise_var(0, 19) == 0.0 < cal.noise_var(0, 19)
-    np.testing.assert_allclose(old_cal.error_histogram(5, 5), cal.counts[5])
+    assert old_cal.noise_var(tuple(range(20))) == 0.0 < cal.noise_var(tuple(range(20)))
+    np.testing.assert_allclose(old_cal.error_histogram((5,)), cal.counts[5])
     np.testing.assert_allclose(again.bound_of(w["pred"], 0.95), cal.bound_of(w["pred"], 0.95))
     assert np.mean(old_cal.bound_of(w["pred"], 0.9)) > np.mean(cal.bound_of(w["pred"], 0.9))
 
@@ -184,3 +184,68 @@ def test_deconvolution_keeps_the_total_and_undoes_a_known_blur() -> None:
         assert abs(got - np.quantile(err, q)) < tol, (q, got, np.quantile(err, q))
     widened = deconvolve(h.astype(np.float64), -(0.02**2))  # a negative variance adds it
     assert np.sum(widened * centers**2) / widened.sum() > np.sum(h * centers**2) / h.sum()
+
+
+def _edge_world(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Uniform places over 10 km x 10 km; the map errs 6x more within 250 m of the edge."""
+    from uavfl.common.conformal_support import zone_of
+
+    xy = rng.uniform(0.0, 10_000.0, size=(n, 2))
+    zone = zone_of(xy, 10_000.0, 10_000.0)
+    pred = rng.uniform(0.1, 0.6, n)
+    truth = np.clip(pred + rng.normal(0.0, np.where(zone > 0, 0.06, 0.01)), 0.0, 1.0)
+    return {"xy": xy, "zone": zone, "pred": pred, "truth": truth}
+
+
+def test_the_edge_strip_has_its_own_quantile() -> None:
+    """Where the map extrapolates (near the world's edge) its error is larger; with bands of
+    distance to the edge as Mondrian groups the bound covers there too, and inside it is not
+    widened by the edge's residuals. Without zones (an old file) the edge under-covers."""
+    rng = np.random.default_rng(11)
+    w = _edge_world(rng, 200_000)
+    part = residual_histogram(w["pred"], w["truth"], zone=w["zone"])
+    cal = conformal_from_parts([part], 200_000, 1, 10_000.0, 10_000.0)
+    flat = conformal_from_parts(
+        [residual_histogram(w["pred"], w["truth"])], 200_000, 1, 10_000.0, 10_000.0
+    )
+    assert cal.zones == 4
+    new = _edge_world(rng, 100_000)
+    edge = new["zone"] > 0
+    for c in (0.9, 0.95):
+        b = cal.bound(new["xy"], new["pred"], c)
+        assert np.mean(new["truth"][edge] <= b[edge]) >= c - 0.015
+        assert np.mean(new["truth"][~edge] <= b[~edge]) >= c - 0.01
+        f = flat.bound(new["xy"], new["pred"], c)
+        assert np.mean(new["truth"][edge] <= f[edge]) < c - 0.1
+        assert np.mean(b[~edge]) < np.mean(f[~edge])  # the interior's bound is tighter
+    # the model file keeps the zones; one without them (before zones) has one
+    again = ConformalCalibration.from_parts(cal.header(), cal.to_tensors())
+    np.testing.assert_array_equal(
+        again.bound(new["xy"], new["pred"], 0.9), cal.bound(new["xy"], new["pred"], 0.9)
+    )
+    old_header = {k: v for k, v in flat.header().items() if k != "zones"}
+    old = ConformalCalibration.from_parts(old_header, flat.to_tensors())
+    assert old.zones == 1
+    for z in range(1, 4):  # every band: its own bound, covering
+        inz = new["zone"] == z
+        b = cal.bound(new["xy"][inz], new["pred"][inz], 0.9)
+        assert np.mean(new["truth"][inz] <= b) >= 0.9 - 0.02, z
+    # a raster cell (200 m) at the edge spans zones 1-3 and takes the largest of their bounds
+    vals = np.full((50, 50), 0.3)
+    rb, _ = cal.bound_rasters(vals, vals, 10_000.0, 10_000.0, 0.9)
+    top = max(float(cal.bound_of(0.3, 0.9, z)) for z in (1, 2, 3))
+    assert rb[0, 25] == top > rb[25, 25] == cal.bound_of(0.3, 0.9, 0)
+    assert rb[1, 25] == cal.bound_of(0.3, 0.9, 1)  # 200-400 m from the edge: zones 0 and 1
+    assert cal.bound_of(0.3, 0.9, 1) >= cal.bound_of(0.3, 0.9, 0)
+
+
+def test_an_edge_strip_without_residuals_takes_the_interiors() -> None:
+    rng = np.random.default_rng(12)
+    w = _edge_world(rng, 50_000)
+    inner = w["zone"] == 0
+    part = residual_histogram(w["pred"][inner], w["truth"][inner], zone=w["zone"][inner])
+    cal = conformal_from_parts([part], int(inner.sum()), 1, 10_000.0, 10_000.0)
+    p = np.linspace(0.0, 1.0, 101)
+    np.testing.assert_array_equal(cal.bound_of(p, 0.95, 1), cal.bound_of(p, 0.95, 0))
+    with pytest.raises(ValueError, match="zone"):
+        residual_histogram(w["pred"], w["truth"], zone=np.full(len(w["pred"]), 4))

@@ -160,3 +160,40 @@ def test_version_1_files_still_load(tmp_path: Path) -> None:
     (tmp_path / "v1.safetensors").write_bytes(st_save(tensors, metadata=old))
     _, got = load_model(tmp_path / "v1.safetensors")
     assert got.calibration is None and got.round == 3
+
+
+def test_a_zoned_conformal_bound_is_format_4_and_older_bounds_keep_theirs(tmp_path: Path) -> None:
+    """A conformal bound with the edge zone's rows is written as format 4 (a reader of 3 would
+    take them for prediction bins, so an older uavfl refuses it); one without zones stays 3."""
+    import json
+    from dataclasses import replace
+
+    from safetensors import safe_open
+
+    from uavfl.common.conformal import (
+        ConformalCalibration,
+        conformal_from_parts,
+        residual_histogram,
+    )
+    from uavfl.common.conformal_support import zone_of
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 10_000, (4000, 2))
+    pred = rng.uniform(0, 1, 4000)
+    part = residual_histogram(pred, pred + 0.01, zone=zone_of(xy, 10_000.0, 10_000.0))
+    zoned = conformal_from_parts([part], 4000, 3, 10_000.0, 10_000.0)
+    rows = zoned.counts.reshape(zoned.zones, -1, zoned.steps).sum(axis=0)
+    flat = ConformalCalibration(rows, 4000, 3, width_m=10_000.0, length_m=10_000.0)
+    weights = get_weights(build_model(_meta().spec))
+    for cal, version in ((zoned, "4"), (flat, "3")):
+        path = tmp_path / f"m{version}.safetensors"
+        save_model(path, weights, replace(_meta(), calibration=cal))
+        with safe_open(str(path), "np") as f:
+            assert f.metadata()["format_version"] == version
+        _, got = load_model(path)
+        assert isinstance(got.calibration, ConformalCalibration)
+        assert got.calibration.zones == cal.zones
+        np.testing.assert_array_equal(
+            got.calibration.bound(xy, pred, 0.9), cal.bound(xy, pred, 0.9)
+        )
+    assert json.loads(json.dumps(zoned.header()))["zones"] == 4
