@@ -27,6 +27,9 @@ MODES = ("link", "rsrp")
 CONFIDENCES = (0.9, 0.95, 0.99)
 BAND = (0.1, 0.6)
 P0S = (0.2, 0.3, 0.4)
+# bands of distance to the world's edge (m) the coverage is also reported in: the map
+# extrapolates there, where the UAVs seldom fly (common/conformal_support.py)
+EDGE_REPORT_M = ((0.0, 50.0), (50.0, 250.0), (250.0, math.inf))
 PATH_CONFIDENCE = 0.95
 Predict = Callable[[np.ndarray], np.ndarray]
 
@@ -163,6 +166,14 @@ def coverage(scn: Scenario, run: SkyRun, seed: int, n: int) -> dict[Any, Any]:
             "mean_bound": float(np.mean(b)),
             "below_1": float(np.mean(b < 1.0)),
         }
+        edge = np.minimum(
+            np.minimum(pts[:, 0], scn.width_m - pts[:, 0]),
+            np.minimum(pts[:, 1], scn.length_m - pts[:, 1]),
+        )
+        out[c]["by_edge"] = [
+            (float(np.mean(truth[k] <= b[k])) if k.any() else math.nan, int(k.sum()))
+            for k in ((edge >= lo) & (edge < hi) for lo, hi in EDGE_REPORT_M)
+        ]
     run.coverage = out
     return out
 
@@ -270,6 +281,21 @@ def coverage_line(run: SkyRun) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def edge_head() -> str:
+    bands = [
+        f"{lo:g}-{hi:g} m" if math.isfinite(hi) else f">= {lo:g} m" for lo, hi in EDGE_REPORT_M
+    ]
+    cells = ["world", "mode", *(f"{c:g}: {b}" for c in CONFIDENCES[:2] for b in bands)]
+    return "| " + " | ".join(cells) + " |\n|" + "---|" * len(cells)
+
+
+def edge_line(run: SkyRun) -> str:
+    cells = [run.world, run.mode]
+    for c in CONFIDENCES[:2]:
+        cells += [f"{pct(v)} ({n})" for v, n in run.coverage[c]["by_edge"]]
+    return "| " + " | ".join(cells) + " |"
+
+
 def path_lines(run: SkyRun) -> list[str]:
     return [
         f"| {run.world} | {run.mode} | {p['p0']:g} | {p['planned']} / {p['pairs']} | "
@@ -280,8 +306,11 @@ def path_lines(run: SkyRun) -> list[str]:
 
 
 def markdown(runs: Sequence[SkyRun]) -> str:
-    """The coverage table (and the paths table when paths were planned)."""
+    """The coverage table, coverage by distance to the world's edge, and the paths table when
+    paths were planned."""
     text = [COVERAGE_HEAD, *(coverage_line(r) for r in runs)]
+    text += ["", "Covered % (n) by distance to the world's edge:", "", edge_head()]
+    text += [edge_line(r) for r in runs]
     lines = [line for r in runs for line in path_lines(r)]
     if lines:
         text += ["", f"Paths at confidence {PATH_CONFIDENCE:g} on pairs feasible in truth:", ""]

@@ -37,6 +37,10 @@ def test_the_bound_of_a_learned_map_covers_the_truth(world: str, mode: str, tmp_
         if got["band_n"] >= 300:  # where paths are planned; on city-18 after 12 rounds the
             # band is its weak spot (0.869 at 0.9 measured: docs/design/rsrp.md)
             assert got["band"] >= c - 0.04, (c, got)
+    # the coverage by distance to the world's edge partitions the same points
+    for c in skies.CONFIDENCES:
+        assert sum(n for _, n in run.coverage[c]["by_edge"]) == 6000
+    assert "distance to the world's edge" in skies.markdown([run])
     # informative, not 1 everywhere: most of the flown area has a bound below 1 at 0.9
     assert run.coverage[0.9]["below_1"] > 0.6, run.coverage[0.9]
     pts = np.random.default_rng(0).uniform(0, 10_000, (500, 2))
