@@ -66,6 +66,7 @@ import numpy as np
 from uavfl.common.conformal_support import (
     SUPPORT_MIN,
     ZONES,
+    pooled_rows,
     raster_zones,
     zone_of,
 )
@@ -186,7 +187,7 @@ class ConformalCalibration:
         envelope = np.zeros(self.zones * nb)
         for z in range(self.zones):
             for b in range(nb):
-                rows = _pooled(per_row, nb, z, b, key, self.zones)
+                rows = pooled_rows(per_row, nb, z, b, key, self.zones)
                 if rows is None:
                     continue
                 n = float(per_row[list(rows)].sum())
@@ -382,31 +383,3 @@ def conformal_from_parts(
         length_m=float(length_m),
         zones=ZONES if counts.shape[0] == ZONES * PRED_BINS else 1,
     )
-
-
-def _pooled(
-    per_row: np.ndarray, nb: int, zone: int, b: int, c: float, zones: int
-) -> tuple[int, ...] | None:
-    """The rows whose residuals give bin b of `zone` its quantile at confidence c: the bin,
-    widened over neighbouring bins (towards the side with more residuals, both when tied) until
-    the rank ceil((n + 1) c) exists, first within its zone, then with the zones inside it one by
-    one (a band at the edge borrows from the band next to it, not from the interior first),
-    then all. None if even all rows have too few (the margin is then 1)."""
-    table = per_row.reshape(zones, nb)
-    groups = [list(range(zone, k - 1, -1)) for k in range(zone, -1, -1)] + [list(range(zones))]
-    for group in groups:
-        counts = table[group].sum(axis=0)
-        lo = hi = b
-        while True:
-            n = counts[lo : hi + 1].sum()
-            if math.ceil((n + 1) * c) <= n and n > 0:
-                return tuple(z * nb + k for z in group for k in range(lo, hi + 1))
-            if lo == 0 and hi == nb - 1:
-                break
-            left = counts[lo - 1] if lo > 0 else -1.0
-            right = counts[hi + 1] if hi < nb - 1 else -1.0
-            if left >= right:
-                lo -= 1
-            if right >= left and hi < nb - 1:
-                hi += 1
-    return None

@@ -13,12 +13,14 @@ Two facts about the held-out places shape the bound (common/conformal.py):
   covered 0.3-0.7 at nominal 0.9 within 50 m of the edge. So each band of distance to the
   edge, EDGE_BANDS_M, is its own Mondrian group with its own quantiles (group-conditional
   conformal prediction, Vovk et al. 2005 ch. 4); a band with too few residuals for a rank
-  borrows those of the band inside it.
+  borrows those of the band inside it (`pooled_rows`).
 
 Numpy only.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -49,8 +51,14 @@ def zone_of(xy: np.ndarray, width_m: float, length_m: float) -> np.ndarray:
     pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if not (width_m > 0 and length_m > 0):
         return np.zeros(len(pts), dtype=np.int64)
+    return _zone_at(edge_distance(pts, width_m, length_m))
+
+
+def edge_distance(xy: np.ndarray, width_m: float, length_m: float) -> np.ndarray:
+    """Each point's distance (m) to the nearest edge of the width_m x length_m area."""
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     x, y = pts[:, 0], pts[:, 1]
-    return _zone_at(np.minimum(np.minimum(x, width_m - x), np.minimum(y, length_m - y)))
+    return np.minimum(np.minimum(x, width_m - x), np.minimum(y, length_m - y))
 
 
 def _zone_at(edge_distance_m: np.ndarray) -> np.ndarray:
@@ -72,3 +80,34 @@ def raster_zones(
     near = np.minimum(near_y[:, None], near_x[None, :])
     far = np.minimum(far_y[:, None], far_x[None, :])
     return _zone_at(far), _zone_at(near)
+
+
+def pooled_rows(
+    per_row: np.ndarray, nb: int, zone: int, b: int, c: float, zones: int
+) -> tuple[int, ...] | None:
+    """The rows (zone * nb + bin; `per_row` holds each row's residual count) whose residuals
+    give bin b of `zone` its quantile at confidence c: the bin, widened over neighbouring bins
+    (towards the side with more residuals, both when tied) until the rank ceil((n + 1) c)
+    exists, first within its zone, then with the zones inside it one by one (a band at the
+    edge borrows from the band next to it, not from the interior first), then all. None if
+    even all rows have too few (the margin is then 1)."""
+    table = per_row.reshape(zones, nb)
+    groups = [list(range(zone, k - 1, -1)) for k in range(zone, -1, -1)]
+    if zone < zones - 1:  # the outer zones too, last (for the outermost, groups[-1] is all)
+        groups.append(list(range(zones)))
+    for group in groups:
+        counts = table[group].sum(axis=0)
+        lo = hi = b
+        while True:
+            n = counts[lo : hi + 1].sum()
+            if math.ceil((n + 1) * c) <= n and n > 0:
+                return tuple(z * nb + k for z in group for k in range(lo, hi + 1))
+            if lo == 0 and hi == nb - 1:
+                break
+            left = counts[lo - 1] if lo > 0 else -1.0
+            right = counts[hi + 1] if hi < nb - 1 else -1.0
+            if left >= right:
+                lo -= 1
+            if right >= left and hi < nb - 1:
+                hi += 1
+    return None

@@ -144,6 +144,7 @@ def coverage(scn: Scenario, run: SkyRun, seed: int, n: int) -> dict[Any, Any]:
     """MAE (50 x 50 grid, random points) and, per confidence, the share of n uniformly random
     points whose true outage is <= the bound: over all and over the band, with the mean bound
     and the share of points whose bound is below 1 (what is left to plan on)."""
+    from uavfl.common.conformal_support import edge_distance
     from uavfl.common.truth import grid_axes
 
     rng = np.random.default_rng([seed, 0xC0E])
@@ -166,10 +167,7 @@ def coverage(scn: Scenario, run: SkyRun, seed: int, n: int) -> dict[Any, Any]:
             "mean_bound": float(np.mean(b)),
             "below_1": float(np.mean(b < 1.0)),
         }
-        edge = np.minimum(
-            np.minimum(pts[:, 0], scn.width_m - pts[:, 0]),
-            np.minimum(pts[:, 1], scn.length_m - pts[:, 1]),
-        )
+        edge = edge_distance(pts, scn.width_m, scn.length_m)
         out[c]["by_edge"] = [
             (float(np.mean(truth[k] <= b[k])) if k.any() else math.nan, int(k.sum()))
             for k in ((edge >= lo) & (edge < hi) for lo, hi in EDGE_REPORT_M)
