@@ -69,24 +69,20 @@ def main() -> int:
         places = rng.uniform([0, 0], [scn.width_m, scn.length_m], size=(args.places, 2))
         known = world_outage(scn, places)
         tree = cKDTree(places)
-        for h in BANDWIDTHS_M:
-            d, i = tree.query(pts, k=64, distance_upper_bound=4 * h)
-            ok = np.isfinite(d)
-            w = np.where(ok, np.exp(-0.5 * (d / h) ** 2), 0.0)
-            est = (w * known[np.minimum(i, len(places) - 1)]).sum(axis=1) / np.maximum(
-                w.sum(axis=1), 1e-300
-            )
-            cells.append(f"{np.mean(np.abs(est - p_at)):.4f}")
-        for h in BANDWIDTHS_M:
+        plain, by_gain = [], []
+        for h in BANDWIDTHS_M:  # one neighbour query per h serves both oracles
             d, i = tree.query(pts, k=64, distance_upper_bound=4 * h)
             w = np.where(np.isfinite(d), np.exp(-0.5 * (d / h) ** 2), 0.0)
+            wsum = np.maximum(w.sum(axis=1), 1e-300)
             i = np.minimum(i, len(places) - 1)
+            est = (w * known[i]).sum(axis=1) / wsum
+            plain.append(f"{np.mean(np.abs(est - p_at)):.4f}")
             need, inv = np.unique(i, return_inverse=True)
             gain_db = 10.0 * np.log10(mean_rx_power(scn, places[need]))  # (m, J)
-            g = gain_db[inv.reshape(i.shape)]  # (n, 64, J)
-            g = (w[..., None] * g).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)[:, None]
+            g = (w[..., None] * gain_db[inv.reshape(i.shape)]).sum(axis=1) / wsum[:, None]
             est = outage_from_powers(10.0 ** (g / 10.0), scn.noise_w, scn.gamma_th)
-            cells.append(f"{np.mean(np.abs(est - p_at)):.4f}")
+            by_gain.append(f"{np.mean(np.abs(est - p_at)):.4f}")
+        cells += plain + by_gain
         rows.append(cells)
         print(" | ".join(cells), file=sys.stderr, flush=True)  # progress; the table below
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
